@@ -1,0 +1,197 @@
+"""The ``bots`` command line: a thin layer over the engine.
+
+    bots run [CONFIG.toml] [--method M] [--space S] [--schedule R14B10] [--reps N] [--seed S] [--out DIR]
+    bots simulate [CONFIG.toml] --actions 0,2,3,... [--seed S] [--json]
+    bots oracle [CONFIG.toml]
+    bots validate CONFIG.toml
+    bots plan [CONFIG.toml] --out plan.csv
+
+CONFIG is a study TOML file (see ``presets/``); without it the built-in default study is used.
+Invalid input prints one line per problem and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .config import METHODS, SPACES, ConfigError, StudyConfig, load_config
+
+
+def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
+    cfg = load_config(getattr(args, "config", None))
+    over: dict = {}
+    if getattr(args, "method", None):
+        over.setdefault("optimiser", {})["method"] = args.method
+    if getattr(args, "space", None):
+        over.setdefault("policy", {})["space"] = args.space
+    if getattr(args, "schedule", None):
+        over.setdefault("schedule", {})["batch_sizes"] = args.schedule
+    if getattr(args, "reps", None) is not None:
+        over["repetitions"] = args.reps
+    if getattr(args, "seed", None) is not None:
+        over["seed"] = args.seed
+    return cfg.with_overrides(**over) if over else cfg
+
+
+def _fmt(x) -> str:
+    return "n/a" if x is None else f"{x:,.1f}"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .export.tables import write_outputs
+    from .study.runner import run_repetitions, summarise
+
+    cfg = _config_with_overrides(args)
+    reps = cfg.repetitions
+    print(f"running {cfg.name}: method {cfg.optimiser.method}, space {cfg.policy.space}, schedule "
+          f"{cfg.schedule.label} ({cfg.schedule.total_participants} participants), {reps} repetition(s)", flush=True)
+    t0 = time.perf_counter()
+
+    def progress(res):
+        print(f"  rep {res.repetition}: study-average return {res.metrics['study_average_return']:.1f} "
+              f"({res.wall_seconds:.1f} s)", flush=True)
+
+    results = run_repetitions(cfg, reps, workers=args.workers, on_done=progress)
+    summary = summarise(cfg, results, time.perf_counter() - t0)
+    s = summary
+    rows = [
+        ("method", s["method"]), ("space", s["space"]), ("schedule", s["schedule"]), ("reps", str(s["reps"])),
+        ("study-average return", f"{s['study_average_return']['mean']:.1f} ± {s['study_average_return']['se']:.1f}"),
+        ("final-round return", f"{s['final_round_return']['mean']:.1f} ± {s['final_round_return']['se']:.1f}"),
+        ("recommended return", f"{s['recommended_return']['mean']:.1f} ± {s['recommended_return']['se']:.1f}"),
+        ("disengagement rate", f"{s['disengagement_rate']['mean']:.3f}"),
+        ("optimal return", _fmt(s["optimal_return"])),
+        ("wall seconds", f"{s['wall_seconds']:.1f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    print("\n".join(f"{k:<{width}}  {v}" for k, v in rows))
+    if args.out:
+        paths = write_outputs(cfg, results, summary, args.out)
+        print(f"wrote {', '.join(p.name for p in paths)} to {args.out}")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .environment.jitai import simulate_fixed_actions
+
+    cfg = _config_with_overrides(args)
+    try:
+        actions = [int(a) for a in args.actions.replace(" ", "").split(",") if a != ""]
+    except ValueError:
+        raise ConfigError([f"--actions: must be comma-separated integers 0..3, got {args.actions!r}"]) from None
+    bad = [a for a in actions if not 0 <= a <= 3]
+    if not actions or bad:
+        raise ConfigError([f"--actions: every action must be in 0..3 (0 none, 1 generic, 2/3 tailored), got {args.actions!r}"])
+    rows = simulate_fixed_actions(cfg.dynamics, actions, seed=cfg.seed if args.seed is None else args.seed)
+    if args.json:
+        print(json.dumps({"days": rows, "return": sum(r["reward"] for r in rows),
+                          "terminated": rows[-1]["disengaged"], "days_in_study": len(rows)}, indent=2))
+        return 0
+    print(f"{'day':>4} {'act':>3} {'c':>2} {'p1':>6} {'h':>6} {'d':>6} {'h_after':>8} {'d_after':>8} {'reward':>9}")
+    for r in rows:
+        print(f"{r['day']:>4} {r['action']:>3} {r['context']:>2} {r['p1']:>6.3f} {r['habituation']:>6.3f} "
+              f"{r['disengagement']:>6.3f} {r['habituation_after']:>8.3f} {r['disengagement_after']:>8.3f} "
+              f"{r['reward']:>9.3f}{'  disengaged: episode ends' if r['disengaged'] else ''}")
+    total = sum(r["reward"] for r in rows)
+    end = "terminated (disengaged)" if rows[-1]["disengaged"] else f"completed {len(rows)} days"
+    print(f"return {total:.3f}; {end}")
+    return 0
+
+
+def cmd_oracle(args: argparse.Namespace) -> int:
+    from .environment.oracle import oracle
+
+    cfg = _config_with_overrides(args)
+    res = oracle(cfg.dynamics, cfg.schedule.episode_length)
+    if res.optimal_return is None:
+        print(f"optimal return: not available ({res.reason})")
+        return 0
+    print(f"optimal return: {res.optimal_return:.3f}  [{res.reason}]")
+    print(f"best fixed habituation-threshold policy: {res.threshold_policy_return:.3f} (message iff h < {res.best_threshold:.3f})")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    cfg = _config_with_overrides(args)
+    print(f"# valid: {cfg.schedule.label}, {cfg.schedule.total_participants} participants, "
+          f"{cfg.schedule.num_rounds} rounds")
+    print(cfg.to_toml(), end="")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from .export.tables import plan_duration_days, study_plan
+
+    cfg = _config_with_overrides(args)
+    plan = study_plan(cfg)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    plan.to_csv(out, index=False)
+    days = plan_duration_days(cfg)
+    warn = "  WARNING: longer than two years" if days > 730 else ""
+    print(f"wrote {len(plan)} participant slots in {cfg.schedule.num_rounds} rounds to {out}; "
+          f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days){warn}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bots", description="BOTS study designer: simulate and plan adaptive-intervention studies")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def with_config(sp, required=False):
+        if required:
+            sp.add_argument("config", metavar="CONFIG.toml")
+        else:
+            sp.add_argument("config", metavar="CONFIG.toml", nargs="?", default=None,
+                            help="study config (default: the built-in default study)")
+
+    r = sub.add_parser("run", help="simulate whole studies and write their results")
+    with_config(r)
+    r.add_argument("--method", choices=METHODS)
+    r.add_argument("--space", choices=SPACES)
+    r.add_argument("--schedule", help="e.g. R14B10: rounds in all (MRT and Sobol included) and BO batch size")
+    r.add_argument("--reps", type=int, help="repetitions (>= 1)")
+    r.add_argument("--seed", type=int, help="seed (>= 0)")
+    r.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    r.add_argument("--out", help="directory for summary.json and the CSV files")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("simulate", help="one participant under a fixed action sequence")
+    with_config(s)
+    s.add_argument("--actions", required=True, help="comma-separated actions 0..3, one per day")
+    s.add_argument("--seed", type=int)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+
+    o = sub.add_parser("oracle", help="the optimal return of the dynamics (and the best threshold policy)")
+    with_config(o)
+    o.set_defaults(func=cmd_oracle)
+
+    v = sub.add_parser("validate", help="validate a config and print it resolved")
+    with_config(v, required=True)
+    v.set_defaults(func=cmd_validate)
+
+    pl = sub.add_parser("plan", help="write the study plan: one row per participant slot")
+    with_config(pl)
+    pl.add_argument("--out", required=True, help="CSV file to write")
+    pl.set_defaults(func=cmd_plan)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print("error: invalid configuration", file=sys.stderr)
+        for problem in exc.problems:
+            print(f"  - {problem}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,335 @@
+"""The one validated configuration object that describes a whole study.
+
+``StudyConfig`` drives the simulator, the study runner, the CLI, presets and saved studies.
+It is a frozen pydantic v2 model with four sections plus a seed:
+
+* ``dynamics``  - the JITAI simulator (SPEC section 2): every parameter, the observed features,
+  the deterministic or stochastic variant and the context noise sigma.
+* ``schedule``  - MRT size, Sobol size, the BO batch size of every later round (the shorthand
+  ``"R14B10"`` means 14 rounds in all: MRT, Sobol and 12 BO rounds of 10), episode length,
+  days between rounds and the start date.
+* ``policy``    - the xTS parameter space searched by BO and its bounds, the prior settings and
+  the prior mode (``fixed`` = TS(Fixed), ``update`` = TS(Update)).
+* ``optimiser`` - the method and the acquisition / GP / trust-region settings.
+
+Invalid input raises :class:`ConfigError` whose ``problems`` list holds one message per problem,
+each naming the field, the value given and the allowed range.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+FEATURE_NAMES: tuple[str, ...] = ("C", "P", "L", "H", "D", "S", "T")
+"""Observable features: C true context, P probability of context 1, L inferred context,
+H habituation, D disengagement risk, S step count (last reward), T day parity."""
+
+SPACES: tuple[str, ...] = ("beta", "beta+sigma", "beta+sigma_a")
+BO_METHODS: tuple[str, ...] = ("sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei")
+TS_METHODS: tuple[str, ...] = ("ts-fixed", "ts-update")
+METHODS: tuple[str, ...] = BO_METHODS + TS_METHODS
+NUM_ACTIONS = 4
+
+_SCHEDULE_RE = re.compile(r"^\s*R\s*(\d+)\s*B\s*(\d+)\s*$", re.IGNORECASE)
+
+
+class ConfigError(ValueError):
+    """Raised for invalid configuration; ``problems`` holds one readable message per problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("invalid configuration:\n  - " + "\n  - ".join(self.problems))
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, validate_default=True)
+
+
+class DynamicsConfig(_Section):
+    """JITAI simulator parameters (SPEC section 2). Symbols in brackets are the paper's."""
+
+    habituation_decay: float = Field(0.1, ge=0.0, le=1.0, description="[delta_h] decay of h on a day without message")
+    habituation_increment: float = Field(0.05, ge=0.0, le=1.0, description="[eps_h] increase of h per message")
+    disengagement_decay: float = Field(0.1, ge=0.0, le=1.0, description="[delta_d] decay of d after a correct message")
+    disengagement_increment: float = Field(0.4, ge=0.0, le=1.0, description="[eps_d] increase of d after a wrong message")
+    baseline_steps: tuple[float, float] = Field((0.1, 0.1), description="[mu_s] reward without message, per context")
+    generic_reward: float = Field(50.0, ge=0.0, description="[rho_1] gain of a generic message")
+    tailored_reward: float = Field(200.0, ge=0.0, description="[rho_2] gain of the correctly tailored message")
+    wrong_tailored_reward: float = Field(0.0, ge=0.0, description="[rho_3] gain of the wrongly tailored message")
+    disengagement_threshold: float = Field(0.99, gt=0.0, le=1.0, description="[D_threshold] d' at which the participant leaves")
+    context_noise: float = Field(0.1, ge=0.0, le=10.0, description="[sigma] sd of the context feature x ~ N(c, sigma^2)")
+    observed_features: tuple[str, ...] = Field(("C", "H", "D"), description="features the policy sees, in order")
+    day_one_hot: bool = Field(False, description="append a one-hot day-of-study vector to the observation")
+    variant: Literal["deterministic", "stochastic"] = "deterministic"
+    stochastic_kind: Literal["uniform", "beta"] = Field("uniform", description="noise on h' and d' in the stochastic variant")
+    stochastic_width: float = Field(0.1, ge=0.0, le=1.0, description="relative half-width a of the uniform noise")
+    stochastic_concentration: float = Field(100.0, gt=0.0, description="Beta concentration kappa")
+    step_noise_sd: float = Field(5.0, ge=0.0, description="[sigma_s] sd of the Gamma noise on the step count s'")
+
+    @field_validator("baseline_steps")
+    @classmethod
+    def _non_negative_steps(cls, v: tuple[float, float]) -> tuple[float, float]:
+        for x in v:
+            if not math.isfinite(x) or x < 0:
+                raise ValueError(f"each value must be a finite number >= 0, got {x!r}")
+        return v
+
+    @field_validator("observed_features")
+    @classmethod
+    def _known_features(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = [f for f in v if f not in FEATURE_NAMES]
+        if unknown:
+            raise ValueError(f"unknown feature name(s) {unknown}; allowed: {', '.join(FEATURE_NAMES)}")
+        if len(set(v)) != len(v):
+            raise ValueError(f"features must not repeat, got {list(v)}")
+        return v
+
+
+class ScheduleConfig(_Section):
+    """Round schedule: round 0 is the MRT, round 1 the Sobol batch, then one BO round per batch size."""
+
+    mrt_size: int = Field(10, ge=1, le=100_000, description="participants of the micro-randomised trial (round 0)")
+    sobol_size: int = Field(10, ge=1, le=100_000, description="participants of the Sobol round (round 1)")
+    batch_sizes: tuple[int, ...] = Field((10,) * 12, description="participants per BO round; accepts 'R14B10'")
+    budget: int | None = Field(None, ge=1, description="if given, must equal mrt + sobol + sum(batch_sizes)")
+    episode_length: int = Field(50, ge=1, le=3650, description="days per participant [L]")
+    days_between_rounds: int = Field(0, ge=0, le=3650, description="gap in days between the end of a round and the next")
+    start_date: _dt.date = Field(_dt.date(2027, 1, 4), description="first day of round 0")
+
+    @field_validator("batch_sizes", mode="before")
+    @classmethod
+    def _parse_shorthand(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            return parse_schedule(v)
+        return v
+
+    @field_validator("batch_sizes")
+    @classmethod
+    def _positive_batches(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        bad = [b for b in v if b < 1]
+        if bad:
+            raise ValueError(f"every batch size must be >= 1, got {list(v)}")
+        if len(v) > 10_000:
+            raise ValueError(f"at most 10000 BO rounds, got {len(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _budget_matches(self) -> "ScheduleConfig":
+        if self.budget is not None and self.total_participants != self.budget:
+            raise ValueError(
+                f"schedule.budget: {self.budget} disagrees with the schedule's participant total "
+                f"{self.total_participants} (mrt {self.mrt_size} + sobol {self.sobol_size} + "
+                f"BO {sum(self.batch_sizes)})"
+            )
+        return self
+
+    @property
+    def total_participants(self) -> int:
+        return self.mrt_size + self.sobol_size + sum(self.batch_sizes)
+
+    @property
+    def num_rounds(self) -> int:
+        return 2 + len(self.batch_sizes)
+
+    @property
+    def round_sizes(self) -> tuple[int, ...]:
+        return (self.mrt_size, self.sobol_size, *self.batch_sizes)
+
+    @property
+    def label(self) -> str:
+        """``R14B10`` when all BO batches are equal, else an explicit list."""
+        if self.batch_sizes and len(set(self.batch_sizes)) == 1:
+            return f"R{self.num_rounds}B{self.batch_sizes[0]}"
+        return "R" + str(self.num_rounds) + "[" + ",".join(map(str, self.batch_sizes)) + "]"
+
+
+def parse_schedule(text: str) -> tuple[int, ...]:
+    """``"R14B10"`` -> twelve BO rounds of 10 (R counts every round, MRT and Sobol included)."""
+    m = _SCHEDULE_RE.match(text)
+    if not m:
+        raise ValueError(f"schedule shorthand must look like 'R14B10' (R >= 3 rounds in all, B >= 1), got {text!r}")
+    rounds, batch = int(m.group(1)), int(m.group(2))
+    if rounds < 3 or batch < 1:
+        raise ValueError(f"schedule shorthand needs R >= 3 and B >= 1, got {text!r}")
+    return (batch,) * (rounds - 2)
+
+
+class PolicyConfig(_Section):
+    """xTS settings: the searched parameter space and the prior (SPEC sections 3 and 4)."""
+
+    space: Literal["beta", "beta+sigma", "beta+sigma_a"] = "beta"
+    beta_bounds: tuple[float, float] = Field((-100.0, 0.0), description="bounds of each action bias beta_1..beta_3")
+    sigma_bounds: tuple[float, float] = Field((0.1, 50.0), description="bounds of each reward-noise sd sigma_Y")
+    prior_mean: float = Field(0.0, description="broad prior mean of every weight")
+    prior_variance: float = Field(100.0, gt=0.0, description="broad prior covariance is prior_variance * I")
+    reward_noise_sd: float = Field(25.0, gt=0.0, description="sigma_Y used when sigma is not searched and for prior fits")
+    prior_mode: Literal["fixed", "update"] = Field("fixed", description="TS(Fixed) or TS(Update) priors across rounds")
+    mrt_action_probabilities: tuple[float, float, float, float] | None = Field(
+        None, description="randomisation of the MRT round; None = uniform over the 4 actions"
+    )
+    probability_nodes: int = Field(64, ge=8, le=512, description="Gauss-Hermite nodes for the chosen-action probability")
+
+    @field_validator("beta_bounds", "sigma_bounds")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float], info: Any) -> tuple[float, float]:
+        lo, hi = v
+        if not lo < hi:
+            raise ValueError(f"lower bound must be below upper bound, got [{lo}, {hi}]")
+        if info.field_name == "sigma_bounds" and lo <= 0:
+            raise ValueError(f"sigma bounds must be > 0, got [{lo}, {hi}]")
+        return v
+
+    @field_validator("mrt_action_probabilities")
+    @classmethod
+    def _distribution(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if v is None:
+            return v
+        if any(p < 0 for p in v) or abs(sum(v) - 1.0) > 1e-6:
+            raise ValueError(f"must be 4 probabilities >= 0 summing to 1, got {list(v)}")
+        return v
+
+
+class TrustRegionConfig(_Section):
+    """TuRBO state constants (Eriksson et al. 2019; SPEC section 4)."""
+
+    length_init: float = Field(0.8, gt=0.0, le=2.0)
+    length_min: float = Field(0.5**7, gt=0.0, le=1.0)
+    length_max: float = Field(1.6, gt=0.0, le=4.0)
+    success_tolerance: int = Field(3, ge=1, le=1000, description="successes in a row that double the side")
+    improvement_threshold: float = Field(1e-3, ge=0.0, le=1.0, description="relative gain over best that counts as success")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "TrustRegionConfig":
+        if not self.length_min < self.length_init <= self.length_max:
+            raise ValueError(
+                f"need length_min < length_init <= length_max, got {self.length_min}, {self.length_init}, {self.length_max}"
+            )
+        return self
+
+
+class GPConfig(_Section):
+    """GP hyper-priors of the paper (SPEC section 4)."""
+
+    lengthscale_prior: tuple[float, float] = Field((3.0, 6.0), description="Gamma(concentration, rate) on lengthscales")
+    outputscale_prior: tuple[float, float] = Field((2.0, 0.15), description="Gamma(concentration, rate) on output scale")
+    noise_init_sd: float = Field(0.7, gt=0.0, le=10.0, description="initial likelihood noise sd (standardised units)")
+
+    @field_validator("lengthscale_prior", "outputscale_prior")
+    @classmethod
+    def _positive(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if any(x <= 0 for x in v):
+            raise ValueError(f"Gamma parameters must be > 0, got {list(v)}")
+        return v
+
+
+class OptimiserConfig(_Section):
+    """How later rounds' parameters are chosen."""
+
+    method: Literal["sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei", "ts-fixed", "ts-update"] = "turbo-qei"
+    mc_samples: int = Field(128, ge=16, le=4096, description="quasi-MC samples of q-acquisition functions")
+    num_restarts: int = Field(4, ge=1, le=100, description="L-BFGS restarts of the acquisition optimiser")
+    raw_samples: int = Field(128, ge=8, le=10_000, description="raw samples to seed the restarts")
+    max_iterations: int = Field(60, ge=1, le=10_000, description="L-BFGS iterations per acquisition optimisation")
+    ts_candidates: int = Field(2000, ge=10, le=100_000, description="candidate points for turbo-ts")
+    first_bo_round_global: bool = Field(False, description="the first BO round after Sobol optimises over the whole cube")
+    recommendation_participants: int = Field(100, ge=1, le=100_000, description="fresh participants to score the final recommendation")
+    trust_region: TrustRegionConfig = TrustRegionConfig()
+    gp: GPConfig = GPConfig()
+
+
+class StudyConfig(_Section):
+    """A whole study. ``StudyConfig()`` is the paper's default scenario (TuRBO(qEI), beta, R14 B10)."""
+
+    name: str = Field("default", min_length=1, max_length=200)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    repetitions: int = Field(1, ge=1, le=10_000)
+    dynamics: DynamicsConfig = DynamicsConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+    policy: PolicyConfig = PolicyConfig()
+    optimiser: OptimiserConfig = OptimiserConfig()
+
+    # ----- construction helpers -------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "StudyConfig":
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc)) from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "StudyConfig":
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError([f"config file {str(path)!r} does not exist"]) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError([f"{path}: not valid TOML ({exc})"]) from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def from_json(cls, text: str) -> "StudyConfig":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError([f"not valid JSON ({exc})"]) from None
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude_none=True)
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.to_dict())
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    def save_toml(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_toml(), encoding="utf-8")
+
+    def with_overrides(self, **sections: dict[str, Any]) -> "StudyConfig":
+        """Deep-merge overrides, e.g. ``cfg.with_overrides(optimiser={"method": "bo-qei"})``; revalidated."""
+        data = self.to_dict()
+        for key, value in sections.items():
+            if isinstance(value, dict) and isinstance(data.get(key), dict):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        return StudyConfig.from_dict(data)
+
+    # ----- derived quantities -----------------------------------------------------------------
+    @property
+    def num_features(self) -> int:
+        """Length of the xTS feature vector [1, obs...]."""
+        extra = self.schedule.episode_length if self.dynamics.day_one_hot else 0
+        return 1 + len(self.dynamics.observed_features) + extra
+
+
+def format_validation_error(exc: ValidationError) -> list[str]:
+    """One line per problem: ``field.path: message (got value)``."""
+    problems = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "config"
+        msg = err["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling; see `bots validate` output for the allowed fields)"
+        given = err.get("input")
+        given_txt = "" if isinstance(given, dict) else f" (got {given!r})"
+        problems.append(f"{loc}: {msg}{given_txt}")
+    return problems
+
+
+def load_config(path: str | Path | None) -> StudyConfig:
+    """The config at ``path``, or the built-in default when ``path`` is None."""
+    return StudyConfig() if path is None else StudyConfig.from_toml(path)

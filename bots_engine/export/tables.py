@@ -1,0 +1,135 @@
+"""Tables and files a study produces: summary.json, rounds.csv, participants.csv, decisions.csv,
+the resolved config, and the study plan (one row per participant slot with its dates)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..config import StudyConfig
+from ..optimisation.space import make_space
+from ..study.core import RoundProposal, Study
+from ..study.runner import StudyResult
+
+ACTION_NAMES = ("none", "generic", "tailored_0", "tailored_1")
+
+
+def feature_columns(config: StudyConfig) -> list[str]:
+    cols = list(config.dynamics.observed_features)
+    if config.dynamics.day_one_hot:
+        cols += [f"day_{t}" for t in range(config.schedule.episode_length)]
+    return cols
+
+
+def round_dates(config: StudyConfig, round_index: int) -> tuple[dt.date, dt.date]:
+    """First and last day of a round's cohort."""
+    s = config.schedule
+    start = s.start_date + dt.timedelta(days=round_index * (s.episode_length + s.days_between_rounds))
+    return start, start + dt.timedelta(days=s.episode_length - 1)
+
+
+def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None) -> pd.DataFrame:
+    """One row per participant slot: round, phase, cohort dates and parameter values where known."""
+    space = make_space(config.policy)
+    known = {p.round_index: p for p in (proposals or [])}
+    phase_of = Study(config).phase_of
+    rows = []
+    slot = 0
+    for i, size in enumerate(config.schedule.round_sizes):
+        start, end = round_dates(config, i)
+        prop = known.get(i)
+        for b in range(size):
+            row = {"slot": slot, "round": i, "phase": phase_of(i), "cohort_start": start.isoformat(),
+                   "cohort_end": end.isoformat()}
+            for j, name in enumerate(space.names):
+                row[name] = float(prop.values[b, j]) if prop is not None and prop.values is not None else np.nan
+            if i == 0:
+                probs = config.policy.mrt_action_probabilities or (0.25,) * 4
+                row["randomisation"] = " ".join(f"{p:g}" for p in probs)
+            rows.append(row)
+            slot += 1
+    return pd.DataFrame(rows)
+
+
+def plan_duration_days(config: StudyConfig) -> int:
+    s = config.schedule
+    return s.num_rounds * s.episode_length + (s.num_rounds - 1) * s.days_between_rounds
+
+
+def rounds_table(results: list[StudyResult]) -> pd.DataFrame:
+    rows = []
+    for res in results:
+        for r in res.rounds:
+            tr = r.proposal.trust_region
+            gp = r.proposal.gp
+            rows.append({
+                "rep": res.repetition, "round": r.round_index, "phase": r.phase, "participants": r.proposal.size,
+                "mean_return": r.mean_return, "sd_return": float(r.returns.std(ddof=0)),
+                "best_so_far": r.best_value, "study_average_so_far": r.cumulative_mean_return,
+                "disengagement_rate": float(r.trajectory.disengaged.mean()),
+                "trust_region_length": tr.state.length if tr else None,
+                "trust_region_event": tr.state.last_outcome if tr else None,
+                "gp_lengthscales": " ".join(f"{v:.4g}" for v in gp.lengthscales) if gp else None,
+                "gp_noise_variance": gp.noise_variance if gp else None,
+                "ask_seconds": r.timings["ask"], "simulate_seconds": r.timings["simulate"],
+            })
+    return pd.DataFrame(rows)
+
+
+def participants_table(results: list[StudyResult]) -> pd.DataFrame:
+    frames = []
+    for res in results:
+        names = make_space(res.config.policy).names
+        for r in res.rounds:
+            traj = r.trajectory
+            counts = np.stack([(traj.actions == a).sum(axis=1) for a in range(4)], axis=1)
+            df = pd.DataFrame({"rep": res.repetition, "round": r.round_index, "phase": r.phase,
+                               "participant": r.proposal.slots, "return": traj.returns,
+                               "days_in_study": traj.days_in_study, "disengaged": traj.disengaged.astype(int)})
+            for j, name in enumerate(names):
+                df[name] = r.proposal.values[:, j] if r.proposal.values is not None else np.nan
+            for a, an in enumerate(ACTION_NAMES):
+                df[f"n_{an}"] = counts[:, a]
+            frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+def decisions_table(results: list[StudyResult]) -> pd.DataFrame:
+    """One row per participant-day in the study: features at decision time, action, probability, reward."""
+    frames = []
+    for res in results:
+        cols = feature_columns(res.config)
+        for r in res.rounds:
+            t = r.trajectory
+            p_idx, d_idx = np.nonzero(t.present)
+            df = pd.DataFrame({"rep": res.repetition, "round": r.round_index, "phase": r.phase,
+                               "participant": r.proposal.slots[p_idx], "day": d_idx})
+            feats = t.features[p_idx, d_idx, 1:]
+            for j, c in enumerate(cols):
+                df[c] = feats[:, j]
+            df["action"] = t.actions[p_idx, d_idx]
+            df["probability"] = t.probabilities[p_idx, d_idx]
+            df["reward"] = t.rewards[p_idx, d_idx]
+            df["habituation_after"] = t.habituation[p_idx, d_idx]
+            df["disengagement_after"] = t.disengagement[p_idx, d_idx]
+            df["disengaged"] = (~t.learn[p_idx, d_idx]).astype(int)
+            frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+def write_outputs(config: StudyConfig, results: list[StudyResult], summary: dict, out_dir: str | Path) -> list[Path]:
+    """Write summary.json, rounds.csv, participants.csv, decisions.csv and config.toml into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"summary": out / "summary.json", "rounds": out / "rounds.csv", "participants": out / "participants.csv",
+             "decisions": out / "decisions.csv", "config": out / "config.toml"}
+    paths["summary"].write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    rounds_table(results).to_csv(paths["rounds"], index=False)
+    participants_table(results).to_csv(paths["participants"], index=False)
+    decisions_table(results).to_csv(paths["decisions"], index=False, float_format="%.6g")
+    config.save_toml(paths["config"])
+    return list(paths.values())

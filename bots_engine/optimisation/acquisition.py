@@ -1,0 +1,97 @@
+"""Batch proposals on the unit cube: Sobol, global qEI, TuRBO with qEI / qLogNEI / Thompson sampling.
+
+Each proposer is a small typed function; :func:`propose_batch` picks one by method name.
+
+* ``sobol``         - scrambled Sobol points (the baseline, and every study's round 1)
+* ``bo-qei``        - q-expected improvement over the whole cube (the paper's BO(qEI))
+* ``turbo-qei``     - qEI inside the trust region (the paper's TuRBO(qEI))
+* ``turbo-ts``      - Thompson sampling from the GP on perturbed Sobol candidates in the region
+* ``turbo-qlognei`` - q-log noisy expected improvement inside the region (modern, noise-aware;
+  reported next to the paper's methods, never in their place)
+
+``best_f`` of qEI is the best observed return, as in the paper.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+from botorch.acquisition import qExpectedImprovement, qLogNoisyExpectedImprovement
+from botorch.exceptions.warnings import NumericsWarning
+from botorch.generation import MaxPosteriorSampling
+from botorch.optim import optimize_acqf
+from botorch.sampling import SobolQMCNormalSampler
+from torch.quasirandom import SobolEngine
+
+from ..config import OptimiserConfig
+from .gp import DTYPE
+
+
+def sobol_points(n: int, dim: int, seed: int) -> np.ndarray:
+    return SobolEngine(dim, scramble=True, seed=seed).draw(n).to(DTYPE).numpy()
+
+
+def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig) -> np.ndarray:
+    bounds = torch.as_tensor(np.stack([lower, upper]), dtype=DTYPE)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumericsWarning)
+        cand, _ = optimize_acqf(acq, bounds=bounds, q=q, num_restarts=cfg.num_restarts, raw_samples=cfg.raw_samples,
+                                options={"batch_limit": cfg.num_restarts, "maxiter": cfg.max_iterations})
+    return cand.detach().numpy()
+
+
+def propose_qei(model, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
+                seed: int) -> np.ndarray:
+    sampler = SobolQMCNormalSampler(sample_shape=torch.Size([cfg.mc_samples]), seed=seed)
+    with warnings.catch_warnings():
+        # the paper's method is plain qEI; its log-space successor is offered as turbo-qlognei
+        warnings.simplefilter("ignore", NumericsWarning)
+        acq = qExpectedImprovement(model, best_f=float(np.max(train_y)), sampler=sampler)
+    return _optimise(acq, lower, upper, q, cfg)
+
+
+def propose_qlognei(model, train_x: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
+                    seed: int) -> np.ndarray:
+    sampler = SobolQMCNormalSampler(sample_shape=torch.Size([cfg.mc_samples]), seed=seed)
+    acq = qLogNoisyExpectedImprovement(model, X_baseline=torch.as_tensor(train_x, dtype=DTYPE), sampler=sampler,
+                                       prune_baseline=True, cache_root=False)
+    return _optimise(acq, lower, upper, q, cfg)
+
+
+def propose_thompson(model, center: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
+                     seed: int) -> np.ndarray:
+    """TuRBO-TS: perturb a random subset of the centre's coordinates with Sobol points in the region."""
+    dim = center.shape[0]
+    n_cand = max(cfg.ts_candidates, q)
+    rng = np.random.default_rng(seed)
+    pert = lower + (upper - lower) * sobol_points(n_cand, dim, seed)
+    prob = min(20.0 / dim, 1.0)
+    mask = rng.random((n_cand, dim)) <= prob
+    none = np.where(mask.sum(axis=1) == 0)[0]
+    mask[none, rng.integers(0, dim, size=len(none))] = True
+    cand = np.where(mask, pert, center[None, :])
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        chosen = MaxPosteriorSampling(model=model, replacement=False)(torch.as_tensor(cand, dtype=DTYPE), num_samples=q)
+    return chosen.numpy()
+
+
+def propose_batch(method: str, model, train_x: np.ndarray, train_y: np.ndarray, q: int, cfg: OptimiserConfig, seed: int,
+                  region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None) -> np.ndarray:
+    """``q`` new points on the unit cube; ``region`` is the trust region (None = the whole cube)."""
+    dim = train_x.shape[1]
+    lower, upper = region if region is not None else (np.zeros(dim), np.ones(dim))
+    torch.manual_seed(seed)
+    if method == "sobol":
+        return sobol_points(q, dim, seed)
+    if method in ("bo-qei", "turbo-qei"):
+        return propose_qei(model, train_y, lower, upper, q, cfg, seed)
+    if method == "turbo-qlognei":
+        return propose_qlognei(model, train_x, lower, upper, q, cfg, seed)
+    if method == "turbo-ts":
+        if center is None:
+            center = train_x[int(np.argmax(train_y))]
+        return propose_thompson(model, center, lower, upper, q, cfg, seed)
+    raise ValueError(f"unknown BO method {method!r}")

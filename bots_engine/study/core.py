@@ -1,0 +1,279 @@
+"""The ask/tell core of a BOTS study (SPEC sections 3-5), shaped after Ax's ask/tell loop.
+
+A study is a sequence of rounds: round 0 is the MRT, round 1 the Sobol batch, every later round a
+BO batch (or, for the ``ts-fixed`` / ``ts-update`` baselines, a plain TS round with all biases 0).
+
+    study = Study(config)
+    while not study.done:
+        proposal = study.ask()          # next cohort: slots, phase, parameter values, prior
+        outcome = ...                   # run the cohort (simulated or a real study)
+        study.tell(outcome)             # update priors, GP data and the trust region
+
+``ask`` is idempotent until ``tell``; all randomness of round ``i`` comes from
+``(seed, repetition, i)``, so a study is reproducible bit for bit wherever and whenever its rounds
+run. The GP is refit at every BO round's ``ask``. The whole state is plain arrays and
+dataclasses (:meth:`Study.state_dict` / :meth:`Study.from_state_dict`) so that it can be stored
+between rounds of a real study.
+
+Choices where the paper is silent: the prior regressions (MRT, TS(Update)) use
+``policy.reward_noise_sd`` as the noise sd and learn from every observed participant-day (the day
+a participant disengages has no observed reward and is not used); the recommended parameters are
+the evaluated point with the highest GP posterior mean.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..config import NUM_ACTIONS, TS_METHODS, StudyConfig
+from ..optimisation.acquisition import propose_batch, sobol_points
+from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
+from ..optimisation.space import ParameterSpace, make_space
+from ..optimisation.turbo import TrustRegionState, init_trust_region, trust_region_bounds, update_trust_region
+from ..policy.thompson import GaussianPrior, fit_linear_prior
+
+PHASE_MRT, PHASE_SOBOL, PHASE_BO, PHASE_TS = "mrt", "sobol", "bo", "ts"
+
+
+def round_seed(seed: int, repetition: int, round_index: int, stream: int) -> int:
+    """A 32-bit seed for one (study seed, repetition, round, stream) - stream 0 ask, 1 simulation."""
+    return int(np.random.SeedSequence([seed, repetition, round_index, stream]).generate_state(1)[0])
+
+
+@dataclass
+class TrustRegionView:
+    """The trust region used for one round: state, centre and box, on the cube and in parameter units."""
+
+    state: TrustRegionState
+    center_unit: np.ndarray
+    lower_unit: np.ndarray
+    upper_unit: np.ndarray
+    center: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"state": self.state.to_dict(), **{k: getattr(self, k).tolist() for k in
+                ("center_unit", "lower_unit", "upper_unit", "center", "lower", "upper")}}
+
+
+@dataclass
+class RoundProposal:
+    """What ``ask`` returns: everything needed to run one round's cohort."""
+
+    round_index: int
+    phase: str
+    size: int
+    first_slot: int
+    prior: GaussianPrior
+    beta: np.ndarray  # (B, 4)
+    noise_sd: np.ndarray  # (B, 4)
+    unit: np.ndarray | None = None  # (B, d) BO/Sobol points on the cube
+    values: np.ndarray | None = None  # (B, d) in parameter units
+    action_probabilities: np.ndarray | None = None  # MRT randomisation
+    trust_region: TrustRegionView | None = None
+    gp: GPSnapshot | None = None
+    ask_seconds: float = 0.0
+
+    @property
+    def slots(self) -> np.ndarray:
+        return np.arange(self.first_slot, self.first_slot + self.size)
+
+
+@dataclass
+class RoundOutcome:
+    """What ``tell`` takes: per-participant returns and the round's observed participant-days."""
+
+    returns: np.ndarray  # (B,)
+    features: np.ndarray  # (k, F) feature vectors [1, obs]
+    actions: np.ndarray  # (k,)
+    rewards: np.ndarray  # (k,)
+
+    @classmethod
+    def from_trajectory(cls, traj) -> "RoundOutcome":
+        f, a, r = traj.learning_data()
+        return cls(returns=traj.returns, features=f, actions=a, rewards=r)
+
+
+@dataclass
+class Recommendation:
+    values: np.ndarray
+    unit: np.ndarray | None
+    gp_mean: float | None
+    gp_sd: float | None
+    prior: GaussianPrior
+    beta: np.ndarray
+    noise_sd: np.ndarray
+
+
+@dataclass
+class _RoundRecord:
+    phase: str
+    size: int
+
+
+class Study:
+    """Ask/tell state machine of one study (one repetition)."""
+
+    def __init__(self, config: StudyConfig, repetition: int = 0):
+        self.config = config
+        self.repetition = int(repetition)
+        self.space: ParameterSpace = make_space(config.policy)
+        self.method = config.optimiser.method
+        self.round_index = 0
+        self.X = np.zeros((0, self.space.dim))
+        self.Y = np.zeros(0)
+        F = config.num_features
+        self.data_features = np.zeros((0, F))
+        self.data_actions = np.zeros(0, dtype=np.int64)
+        self.data_rewards = np.zeros(0)
+        self.mrt_prior: GaussianPrior | None = None
+        self.trust_region: TrustRegionState | None = None
+        self.rounds: list[_RoundRecord] = []
+        self._pending: RoundProposal | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def done(self) -> bool:
+        return self.round_index >= self.config.schedule.num_rounds
+
+    @property
+    def participants_used(self) -> int:
+        return sum(r.size for r in self.rounds)
+
+    @property
+    def is_ts_baseline(self) -> bool:
+        return self.method in TS_METHODS
+
+    @property
+    def prior_mode(self) -> str:
+        if self.method == "ts-fixed":
+            return "fixed"
+        if self.method == "ts-update":
+            return "update"
+        return self.config.policy.prior_mode
+
+    def phase_of(self, round_index: int) -> str:
+        if round_index == 0:
+            return PHASE_MRT
+        if self.is_ts_baseline:
+            return PHASE_TS
+        return PHASE_SOBOL if round_index == 1 else PHASE_BO
+
+    # ------------------------------------------------------------------ priors
+    def broad_prior(self) -> GaussianPrior:
+        p = self.config.policy
+        return GaussianPrior.broad(NUM_ACTIONS, self.config.num_features, p.prior_mean, p.prior_variance)
+
+    def current_prior(self) -> GaussianPrior:
+        """The prior the next round's participants start from."""
+        if self.round_index == 0:
+            return self.broad_prior()
+        if self.prior_mode == "update":
+            return fit_linear_prior(self.data_features, self.data_actions, self.data_rewards, self.broad_prior(),
+                                    self.config.policy.reward_noise_sd)
+        return self.mrt_prior
+
+    # ------------------------------------------------------------------ ask
+    def ask(self) -> RoundProposal:
+        if self.done:
+            raise RuntimeError("the study is complete; there is no next round")
+        if self._pending is None:
+            t0 = time.perf_counter()
+            self._pending = self._propose()
+            self._pending.ask_seconds = time.perf_counter() - t0
+        return self._pending
+
+    def _propose(self) -> RoundProposal:
+        i = self.round_index
+        size = self.config.schedule.round_sizes[i]
+        phase = self.phase_of(i)
+        prior = self.current_prior()
+        common = dict(round_index=i, phase=phase, size=size, first_slot=self.participants_used, prior=prior)
+        if phase == PHASE_MRT:
+            probs = self.config.policy.mrt_action_probabilities
+            probs = np.full(NUM_ACTIONS, 1.0 / NUM_ACTIONS) if probs is None else np.asarray(probs, dtype=float)
+            return RoundProposal(**common, beta=np.zeros((size, NUM_ACTIONS)),
+                                 noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd),
+                                 action_probabilities=probs)
+        if phase == PHASE_TS:
+            return RoundProposal(**common, beta=np.zeros((size, NUM_ACTIONS)),
+                                 noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd))
+        seed = round_seed(self.config.seed, self.repetition, i, 0)
+        torch.manual_seed(seed)
+        gp_snap, region_view = None, None
+        if phase == PHASE_SOBOL or self.method == "sobol":
+            # the Sobol baseline continues round 1's scrambled sequence rather than restarting it
+            start = self.X.shape[0]
+            unit = sobol_points(start + size, self.space.dim, round_seed(self.config.seed, self.repetition, 1, 0))[start:]
+        else:
+            model = fit_gp(self.X, self.Y, self.config.optimiser.gp)
+            gp_snap = snapshot(model, self.X, self.Y)
+            region = None
+            center = self.X[int(np.argmax(self.Y))]
+            if self.trust_region is not None and not (self.config.optimiser.first_bo_round_global and i == 2):
+                lo, hi = trust_region_bounds(center, gp_snap.lengthscales, self.trust_region.length)
+                region = (lo, hi)
+                region_view = TrustRegionView(self.trust_region, center, lo, hi, self.space.from_unit(center),
+                                              self.space.from_unit(lo), self.space.from_unit(hi))
+            unit = propose_batch(self.method, model, self.X, self.Y, size, self.config.optimiser, seed, region, center)
+        unit = np.clip(unit, 0.0, 1.0)
+        values = self.space.from_unit(unit)
+        beta, noise = self.space.xts_settings(values)
+        return RoundProposal(**common, beta=beta, noise_sd=noise, unit=unit, values=values, trust_region=region_view,
+                             gp=gp_snap)
+
+    # ------------------------------------------------------------------ tell
+    def tell(self, outcome: RoundOutcome) -> None:
+        proposal = self.ask()
+        returns = np.asarray(outcome.returns, dtype=float).reshape(-1)
+        if returns.shape[0] != proposal.size:
+            raise ValueError(f"round {proposal.round_index} has {proposal.size} participants, got {returns.shape[0]} returns")
+        if not np.isfinite(returns).all():
+            raise ValueError("returns must be finite numbers")
+        self.data_features = np.concatenate([self.data_features, outcome.features])
+        self.data_actions = np.concatenate([self.data_actions, np.asarray(outcome.actions, dtype=np.int64)])
+        self.data_rewards = np.concatenate([self.data_rewards, outcome.rewards])
+        if proposal.phase == PHASE_MRT:
+            self.mrt_prior = fit_linear_prior(outcome.features, outcome.actions, outcome.rewards, self.broad_prior(),
+                                              self.config.policy.reward_noise_sd)
+        if proposal.unit is not None:
+            self.X = np.concatenate([self.X, proposal.unit])
+            self.Y = np.concatenate([self.Y, returns])
+            self._advance_trust_region(proposal, returns)
+        self.rounds.append(_RoundRecord(proposal.phase, proposal.size))
+        self.round_index += 1
+        self._pending = None
+
+    def _advance_trust_region(self, proposal: RoundProposal, returns: np.ndarray) -> None:
+        if not self.method.startswith("turbo"):
+            return
+        sizes = self.config.schedule.round_sizes
+        nxt = proposal.round_index + 1
+        next_batch = sizes[nxt] if nxt < len(sizes) else proposal.size
+        if proposal.phase == PHASE_SOBOL:
+            self.trust_region = init_trust_region(self.space.dim, next_batch, float(self.Y.max()),
+                                                  self.config.optimiser.trust_region)
+        elif self.trust_region is not None:
+            self.trust_region = update_trust_region(self.trust_region, returns, next_batch)
+
+    # ------------------------------------------------------------------ recommendation
+    def recommend(self) -> Recommendation:
+        """The parameters a designer would deploy after the study."""
+        prior = self.current_prior() if self.round_index > 0 else self.broad_prior()
+        if self.is_ts_baseline or self.X.shape[0] == 0:
+            # standard TS: all biases 0, the configured reward noise
+            values = np.concatenate([np.zeros(3), np.full(self.space.dim - 3, self.config.policy.reward_noise_sd)])
+            return Recommendation(values, None, None, None, prior, np.zeros(NUM_ACTIONS),
+                                  np.full(NUM_ACTIONS, self.config.policy.reward_noise_sd))
+        torch.manual_seed(round_seed(self.config.seed, self.repetition, self.round_index, 0))
+        model = fit_gp(self.X, self.Y, self.config.optimiser.gp)
+        mean, sd = posterior_mean_sd(model, self.X)
+        k = int(np.argmax(mean))
+        values = self.space.from_unit(self.X[k])
+        beta, noise = self.space.xts_settings(values[None])
+        return Recommendation(values, self.X[k].copy(), float(mean[k]), float(sd[k]), prior, beta[0], noise[0])
