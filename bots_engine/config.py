@@ -206,6 +206,8 @@ class TrustRegionConfig(_Section):
     length_max: float = Field(1.6, gt=0.0, le=4.0)
     success_tolerance: int = Field(3, ge=1, le=1000, description="successes in a row that double the side")
     improvement_threshold: float = Field(1e-3, ge=0.0, le=1.0, description="relative gain over best that counts as success")
+    center: Literal["best_observed", "best_posterior_mean"] = Field(
+        "best_observed", description="centre on the best observed return (paper) or the best GP mean among evaluated points")
 
     @model_validator(mode="after")
     def _ordered(self) -> "TrustRegionConfig":
@@ -239,6 +241,8 @@ class OptimiserConfig(_Section):
     num_restarts: int = Field(4, ge=1, le=100, description="L-BFGS restarts of the acquisition optimiser")
     raw_samples: int = Field(128, ge=8, le=10_000, description="raw samples to seed the restarts")
     max_iterations: int = Field(60, ge=1, le=10_000, description="L-BFGS iterations per acquisition optimisation")
+    best_f: Literal["observed", "posterior_mean"] = Field(
+        "observed", description="qEI incumbent: best observed return (paper) or best GP mean at evaluated points")
     ts_candidates: int = Field(2000, ge=10, le=100_000, description="candidate points for turbo-ts")
     first_bo_round_global: bool = Field(False, description="the first BO round after Sobol optimises over the whole cube")
     recommendation_participants: int = Field(100, ge=1, le=100_000, description="fresh participants to score the final recommendation")

@@ -18,7 +18,7 @@ import warnings
 
 import numpy as np
 import torch
-from botorch.acquisition import qExpectedImprovement, qLogNoisyExpectedImprovement
+from botorch.acquisition import qLogNoisyExpectedImprovement
 from botorch.exceptions.warnings import NumericsWarning
 from botorch.generation import MaxPosteriorSampling
 from botorch.optim import optimize_acqf
@@ -26,6 +26,7 @@ from botorch.sampling import SobolQMCNormalSampler
 from torch.quasirandom import SobolEngine
 
 from ..config import OptimiserConfig
+from .fast_qei import CachedQExpectedImprovement
 from .gp import DTYPE
 
 
@@ -44,11 +45,8 @@ def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserC
 
 def propose_qei(model, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
                 seed: int) -> np.ndarray:
-    sampler = SobolQMCNormalSampler(sample_shape=torch.Size([cfg.mc_samples]), seed=seed)
-    with warnings.catch_warnings():
-        # the paper's method is plain qEI; its log-space successor is offered as turbo-qlognei
-        warnings.simplefilter("ignore", NumericsWarning)
-        acq = qExpectedImprovement(model, best_f=float(np.max(train_y)), sampler=sampler)
+    """The paper's qEI (plain, not log-space: its successor is offered as ``turbo-qlognei``)."""
+    acq = CachedQExpectedImprovement(model, best_f=float(np.max(train_y)), q=q, mc_samples=cfg.mc_samples, seed=seed)
     return _optimise(acq, lower, upper, q, cfg)
 
 

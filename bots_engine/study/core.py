@@ -214,13 +214,18 @@ class Study:
             model = fit_gp(self.X, self.Y, self.config.optimiser.gp)
             gp_snap = snapshot(model, self.X, self.Y)
             region = None
-            center = self.X[int(np.argmax(self.Y))]
+            opt = self.config.optimiser
+            gp_mean = None
+            if opt.trust_region.center == "best_posterior_mean" or opt.best_f == "posterior_mean":
+                gp_mean, _ = posterior_mean_sd(model, self.X)
+            center = self.X[int(np.argmax(gp_mean if opt.trust_region.center == "best_posterior_mean" else self.Y))]
+            incumbent = self.Y if opt.best_f == "observed" else gp_mean
             if self.trust_region is not None and not (self.config.optimiser.first_bo_round_global and i == 2):
                 lo, hi = trust_region_bounds(center, gp_snap.lengthscales, self.trust_region.length)
                 region = (lo, hi)
                 region_view = TrustRegionView(self.trust_region, center, lo, hi, self.space.from_unit(center),
                                               self.space.from_unit(lo), self.space.from_unit(hi))
-            unit = propose_batch(self.method, model, self.X, self.Y, size, self.config.optimiser, seed, region, center)
+            unit = propose_batch(self.method, model, self.X, incumbent, size, self.config.optimiser, seed, region, center)
         unit = np.clip(unit, 0.0, 1.0)
         values = self.space.from_unit(unit)
         beta, noise = self.space.xts_settings(values)

@@ -119,8 +119,11 @@ def study_metrics(rounds: list[RoundResult]) -> dict:
     returns = np.concatenate([r.returns for r in rounds])
     disengaged = np.concatenate([r.trajectory.disengaged for r in rounds])
     counts = sum(r.trajectory.action_counts() for r in rounds)
+    bots = [r.returns for r in rounds if r.phase != PHASE_MRT]
     return {
         "study_average_return": float(returns.mean()),
+        # the same average without the MRT round (for comparison with figures that leave it out)
+        "post_mrt_average_return": float(np.concatenate(bots).mean()) if bots else float("nan"),
         "per_round_mean_return": [r.mean_return for r in rounds],
         "final_round_return": rounds[-1].mean_return,
         "disengagement_rate": float(disengaged.mean()),
@@ -212,6 +215,7 @@ def summarise(config: StudyConfig, results: list[StudyResult], wall_seconds: flo
         "reps": len(results),
         "seed": config.seed,
         "study_average_return": {**_mean_se(avg), "per_rep": avg},
+        "post_mrt_average_return": _mean_se([r.metrics["post_mrt_average_return"] for r in results]),
         "final_round_return": _mean_se([r.metrics["final_round_return"] for r in results]),
         "recommended_return": _mean_se([r.recommended_return for r in results]),
         "disengagement_rate": _mean_se([r.metrics["disengagement_rate"] for r in results]),
