@@ -45,6 +45,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .export.tables import write_outputs
     from .study.runner import run_repetitions, summarise
 
+    import torch
+
+    torch.set_num_threads(1)  # small GP algebra: one thread is faster and leaves cores to the workers
     cfg = _config_with_overrides(args)
     reps = cfg.repetitions
     print(f"running {cfg.name}: method {cfg.optimiser.method}, space {cfg.policy.space}, schedule "
@@ -86,6 +89,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     bad = [a for a in actions if not 0 <= a <= 3]
     if not actions or bad:
         raise ConfigError([f"--actions: every action must be in 0..3 (0 none, 1 generic, 2/3 tailored), got {args.actions!r}"])
+    actions = actions[: cfg.schedule.episode_length]  # the episode ends after episode_length days
     rows = simulate_fixed_actions(cfg.dynamics, actions, seed=cfg.seed if args.seed is None else args.seed)
     if args.json:
         print(json.dumps({"days": rows, "return": sum(r["reward"] for r in rows),
@@ -177,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="write the study plan: one row per participant slot")
     with_config(pl)
+    pl.add_argument("--schedule", help="e.g. R14B10 (overrides the config's schedule)")
     pl.add_argument("--out", required=True, help="CSV file to write")
     pl.set_defaults(func=cmd_plan)
     return p

@@ -126,7 +126,7 @@ class ScheduleConfig(_Section):
     def _budget_matches(self) -> "ScheduleConfig":
         if self.budget is not None and self.total_participants != self.budget:
             raise ValueError(
-                f"schedule.budget: {self.budget} disagrees with the schedule's participant total "
+                f"budget = {self.budget} disagrees with the schedule's participant total "
                 f"{self.total_participants} (mrt {self.mrt_size} + sobol {self.sobol_size} + "
                 f"BO {sum(self.batch_sizes)})"
             )

@@ -83,6 +83,16 @@ class RoundProposal:
     def slots(self) -> np.ndarray:
         return np.arange(self.first_slot, self.first_slot + self.size)
 
+    def assignments(self) -> list[dict]:
+        """One dict per participant slot: slot, round, phase, and the per-action beta / sigma the phone app runs."""
+        rows = []
+        for b, slot in enumerate(self.slots):
+            row = {"slot": int(slot), "round": self.round_index, "phase": self.phase}
+            row.update({f"beta_{a}": float(self.beta[b, a]) for a in range(NUM_ACTIONS)})
+            row.update({f"sigma_{a}": float(self.noise_sd[b, a]) for a in range(NUM_ACTIONS)})
+            rows.append(row)
+        return rows
+
 
 @dataclass
 class RoundOutcome:

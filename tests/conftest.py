@@ -1,0 +1,64 @@
+"""Shared fixtures: a tiny study configuration that every study/CLI test can afford to run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bots_engine.config import StudyConfig
+
+# pytest-xdist already runs one worker per core; extra intra-op threads only oversubscribe the CPUs
+# (and make GP fits orders of magnitude slower when the cores are busy)
+torch.set_num_threads(1)
+
+TINY = {
+    "name": "tiny",
+    "schedule": {"mrt_size": 4, "sobol_size": 4, "batch_sizes": "R4B3", "episode_length": 10},
+    "optimiser": {
+        "mc_samples": 32,
+        "num_restarts": 2,
+        "raw_samples": 32,
+        "max_iterations": 20,
+        "ts_candidates": 200,
+        "recommendation_participants": 10,
+    },
+}
+
+TINY_TOML = """\
+name = "tiny"
+seed = 3
+
+[schedule]
+mrt_size = 4
+sobol_size = 4
+batch_sizes = "R4B3"
+episode_length = 10
+
+[optimiser]
+method = "turbo-qei"
+mc_samples = 32
+num_restarts = 2
+raw_samples = 32
+max_iterations = 20
+ts_candidates = 200
+recommendation_participants = 10
+"""
+
+
+@pytest.fixture
+def tiny_config() -> StudyConfig:
+    """MRT 4, Sobol 4, two BO rounds of 3 (R4B3), 10-day episodes, cheap acquisition settings."""
+    return StudyConfig.from_dict(TINY)
+
+
+@pytest.fixture
+def tiny_toml(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML, encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
