@@ -249,3 +249,25 @@ def test_mrt_prior_is_regression_on_mrt_data(tiny_config):
     np.testing.assert_allclose(study.mrt_prior.mean, ref.mean)
     np.testing.assert_allclose(study.mrt_prior.cov, ref.cov)
     assert traj.learn.sum() == f.shape[0]
+
+
+def test_state_dict_round_trip_resumes_identically(tiny_config):
+    """A study paused after round 2, stored as JSON and resumed proposes exactly what an uninterrupted one does."""
+    import json
+
+    straight = Study(tiny_config)
+    for _ in range(3):
+        _run_round(tiny_config, straight)
+    paused = Study(tiny_config)
+    for _ in range(3):
+        _run_round(tiny_config, paused)
+    resumed = Study.from_state_dict(json.loads(json.dumps(paused.state_dict())))
+    a, b = straight.ask(), resumed.ask()
+    assert b.round_index == a.round_index == 3 and b.first_slot == a.first_slot
+    np.testing.assert_array_equal(a.unit, b.unit)
+    np.testing.assert_array_equal(a.prior.mean, b.prior.mean)
+    assert resumed.trust_region == straight.trust_region
+    _run_round(tiny_config, straight)
+    _run_round(tiny_config, resumed)
+    assert straight.done and resumed.done
+    np.testing.assert_array_equal(straight.Y, resumed.Y)

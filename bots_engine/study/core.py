@@ -276,6 +276,33 @@ class Study:
         elif self.trust_region is not None:
             self.trust_region = update_trust_region(self.trust_region, returns, next_batch)
 
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict:
+        """JSON-ready state after the last ``tell`` (a pending proposal is recomputed identically by ``ask``)."""
+        return {
+            "config": self.config.to_dict(), "repetition": self.repetition, "round_index": self.round_index,
+            "X": self.X.tolist(), "Y": self.Y.tolist(), "data_features": self.data_features.tolist(),
+            "data_actions": self.data_actions.tolist(), "data_rewards": self.data_rewards.tolist(),
+            "mrt_prior": None if self.mrt_prior is None else self.mrt_prior.to_dict(),
+            "trust_region": None if self.trust_region is None else self.trust_region.to_dict(),
+            "rounds": [[r.phase, r.size] for r in self.rounds],
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "Study":
+        study = cls(StudyConfig.from_dict(state["config"]), state["repetition"])
+        F, d = study.config.num_features, study.space.dim
+        study.round_index = int(state["round_index"])
+        study.X = np.asarray(state["X"], dtype=float).reshape(-1, d)
+        study.Y = np.asarray(state["Y"], dtype=float).reshape(-1)
+        study.data_features = np.asarray(state["data_features"], dtype=float).reshape(-1, F)
+        study.data_actions = np.asarray(state["data_actions"], dtype=np.int64).reshape(-1)
+        study.data_rewards = np.asarray(state["data_rewards"], dtype=float).reshape(-1)
+        study.mrt_prior = None if state["mrt_prior"] is None else GaussianPrior.from_dict(state["mrt_prior"])
+        study.trust_region = None if state["trust_region"] is None else TrustRegionState.from_dict(state["trust_region"])
+        study.rounds = [_RoundRecord(p, int(n)) for p, n in state["rounds"]]
+        return study
+
     # ------------------------------------------------------------------ recommendation
     def recommend(self) -> Recommendation:
         """The parameters a designer would deploy after the study."""
