@@ -19,7 +19,7 @@ import warnings
 import numpy as np
 import torch
 from botorch.acquisition import qLogNoisyExpectedImprovement
-from botorch.exceptions.warnings import NumericsWarning
+from botorch.exceptions.warnings import BadInitialCandidatesWarning, NumericsWarning
 from botorch.generation import MaxPosteriorSampling
 from botorch.optim import optimize_acqf
 from botorch.sampling import SobolQMCNormalSampler
@@ -38,6 +38,8 @@ def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserC
     bounds = torch.as_tensor(np.stack([lower, upper]), dtype=DTYPE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumericsWarning)
+        # raised when the acquisition is 0 at every raw sample (a tiny region); BoTorch then starts at random points
+        warnings.simplefilter("ignore", BadInitialCandidatesWarning)
         cand, _ = optimize_acqf(acq, bounds=bounds, q=q, num_restarts=cfg.num_restarts, raw_samples=cfg.raw_samples,
                                 options={"batch_limit": cfg.num_restarts, "maxiter": cfg.max_iterations})
     return cand.detach().numpy()

@@ -24,7 +24,7 @@ the evaluated point with the highest GP posterior mean.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch

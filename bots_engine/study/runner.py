@@ -13,12 +13,12 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import NUM_ACTIONS, StudyConfig
+from ..config import StudyConfig
 from ..environment.oracle import optimal_return
 from .core import PHASE_MRT, Recommendation, RoundOutcome, RoundProposal, Study, round_seed
 from .episode import CohortTrajectory, run_cohort
@@ -185,8 +185,6 @@ def run_repetitions(config: StudyConfig, repetitions: int | None = None, workers
     payload = config.to_json()
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
         futures = {pool.submit(_run_one, (payload, r)): r for r in range(n)}
-        from concurrent.futures import as_completed
-
         for fut in as_completed(futures):
             res = fut.result()
             results[futures[fut]] = res
