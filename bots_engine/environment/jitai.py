@@ -39,9 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import DynamicsConfig
+from ..config import NUM_ACTIONS, DynamicsConfig
 
-NUM_ACTIONS = 4
 INITIAL_HABITUATION = 0.1
 INITIAL_DISENGAGEMENT = 0.1
 INITIAL_STEPS = 0.1
