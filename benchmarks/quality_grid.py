@@ -56,7 +56,8 @@ def main() -> None:
         results = run_repetitions(cfg, args.reps)
         s = summarise(cfg, results, time.perf_counter() - t0)
         cells[key] = {k: s[k] for k in ("method", "space", "schedule", "reps", "study_average_return",
-                                        "post_mrt_average_return", "final_round_return", "recommended_return",
+                                        "post_mrt_average_return", "late_average_return", "final_round_return",
+                                        "recommended_return",
                                         "disengagement_rate", "wall_seconds", "seconds_per_study")}
         cells[key]["tag"] = args.tag
         out.write_text(json.dumps(cells, indent=1))

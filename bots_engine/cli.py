@@ -1,7 +1,9 @@
 """The ``bots`` command line: a thin layer over the engine.
 
     bots run [CONFIG.toml] [--method M] [--space S] [--schedule R14B10] [--reps N] [--seed S] [--out DIR]
+    bots run --method dqn --episodes 1500 --sequential     # no participant budget: 1500 episodes, one per round
     bots simulate [CONFIG.toml] --actions 0,2,3,... [--seed S] [--json]
+    bots mdp {1,2,3} [--episodes N] [--reps K] [--json FILE]   # toy MDPs: TS, BOTS, Q-learning vs optimal
     bots oracle [CONFIG.toml]
     bots validate CONFIG.toml
     bots plan [CONFIG.toml] --out plan.csv
@@ -18,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .config import METHODS, SPACES, ConfigError, StudyConfig, load_config
+from .config import METHODS, SPACES, ConfigError, StudyConfig, episodes_schedule, load_config
 
 
 def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
@@ -30,6 +32,13 @@ def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
         over.setdefault("policy", {})["space"] = args.space
     if getattr(args, "schedule", None):
         over.setdefault("schedule", {})["batch_sizes"] = args.schedule
+    if getattr(args, "episodes", None) is not None:
+        if getattr(args, "schedule", None):
+            raise ConfigError(["--episodes and --schedule: give one or the other, not both"])
+        batch = 1 if args.sequential or args.batch is None else args.batch
+        over.setdefault("schedule", {}).update(episodes_schedule(args.episodes, batch, cfg.schedule.mrt_size))
+    elif getattr(args, "sequential", False) or getattr(args, "batch", None) is not None:
+        raise ConfigError(["--sequential / --batch: only with --episodes N (an unlimited-budget run)"])
     if getattr(args, "reps", None) is not None:
         over["repetitions"] = args.reps
     if getattr(args, "seed", None) is not None:
@@ -42,10 +51,10 @@ def _fmt(x) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import torch
+
     from .export.tables import write_outputs
     from .study.runner import run_repetitions, summarise
-
-    import torch
 
     torch.set_num_threads(1)  # small GP algebra: one thread is faster and leaves cores to the workers
     cfg = _config_with_overrides(args)
@@ -65,6 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         ("method", s["method"]), ("space", s["space"]), ("schedule", s["schedule"]), ("reps", str(s["reps"])),
         ("study-average return", f"{s['study_average_return']['mean']:.1f} ± {s['study_average_return']['se']:.1f}"),
         ("final-round return", f"{s['final_round_return']['mean']:.1f} ± {s['final_round_return']['se']:.1f}"),
+        ("last 20% of participants", f"{s['late_average_return']['mean']:.1f} ± {s['late_average_return']['se']:.1f}"),
         ("recommended return", f"{s['recommended_return']['mean']:.1f} ± {s['recommended_return']['se']:.1f}"),
         ("disengagement rate", f"{s['disengagement_rate']['mean']:.3f}"),
         ("optimal return", _fmt(s["optimal_return"])),
@@ -115,7 +125,39 @@ def cmd_oracle(args: argparse.Namespace) -> int:
         print(f"optimal return: not available ({res.reason})")
         return 0
     print(f"optimal return: {res.optimal_return:.3f}  [{res.reason}]")
-    print(f"best fixed habituation-threshold policy: {res.threshold_policy_return:.3f} (message iff h < {res.best_threshold:.3f})")
+    print(f"best fixed habituation-threshold policy: {res.threshold_policy_return:.3f} "
+          f"(message iff h < {res.best_threshold:.3f})")
+    return 0
+
+
+def cmd_mdp(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    import torch
+
+    from .baselines.q_learning import QLearningConfig
+    from .study.toy_mdp_demo import METHOD_NAMES, ToyDemoSettings, toy_mdp_demo
+
+    torch.set_num_threads(1)
+    q = QLearningConfig() if args.q_epsilon_decay is None else replace(QLearningConfig(), epsilon_decay_rate=args.q_epsilon_decay)
+    if not 0 < q.epsilon_decay_rate <= 10:
+        raise ConfigError([f"--q-epsilon-decay: must be in (0, 10], got {q.epsilon_decay_rate}"])
+    settings = ToyDemoSettings(episodes=args.episodes, repetitions=args.reps, seed=args.seed, q_learning=q)
+    print(f"toy MDP {args.mdp}: {settings.episodes} episodes x {settings.repetitions} repetition(s); score = mean return "
+          "over the last 20% of episodes of the policy learned so far", flush=True)
+    summary = toy_mdp_demo(args.mdp, settings, workers=args.workers).summary()
+    labels = {"ts": "TS (posterior carried over)", "bots": "BOTS (TuRBO, recommended bias)",
+              "q_learning": "Q-learning (greedy policy)"}
+    print(f"{'method':<32} {'score':>16} {'% of optimal':>13} {'episodes run':>14}")
+    for name in METHOD_NAMES:
+        m = summary["methods"][name]
+        print(f"{labels[name]:<32} {m['mean']:>8.1f} ± {m['se']:<5.1f} {100 * m['fraction_of_optimal']:>12.1f}% "
+              f"{m['behaviour_mean']:>14.1f}")
+    print(f"{'optimal return':<32} {summary['optimal']:>8.1f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2), encoding="utf-8")
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -158,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--method", choices=METHODS)
     r.add_argument("--space", choices=SPACES)
     r.add_argument("--schedule", help="e.g. R14B10: rounds in all (MRT and Sobol included) and BO batch size")
+    r.add_argument("--episodes", type=int, help="unlimited-budget run: this many episodes instead of the schedule")
+    r.add_argument("--sequential", action="store_true", help="with --episodes: one episode per round (the default)")
+    r.add_argument("--batch", type=int, help="with --episodes: participants per round instead of 1")
     r.add_argument("--reps", type=int, help="repetitions (>= 1)")
     r.add_argument("--seed", type=int, help="seed (>= 0)")
     r.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
@@ -175,6 +220,17 @@ def build_parser() -> argparse.ArgumentParser:
     with_config(o)
     o.set_defaults(func=cmd_oracle)
 
+    m = sub.add_parser("mdp", help="toy-MDP demonstration: TS, BOTS and Q-learning against the optimum (SPEC section 7)")
+    m.add_argument("mdp", type=int, choices=(1, 2, 3))
+    m.add_argument("--episodes", type=int, default=100, help="episodes per method and repetition (5..100000)")
+    m.add_argument("--reps", type=int, default=5, help="repetitions (1..1000)")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    m.add_argument("--q-epsilon-decay", type=float, default=None,
+                   help="Q-learning epsilon decay rate per episode (default 0.02; the paper's 0.1 is also possible)")
+    m.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    m.set_defaults(func=cmd_mdp)
+
     v = sub.add_parser("validate", help="validate a config and print it resolved")
     with_config(v, required=True)
     v.set_defaults(func=cmd_validate)
@@ -184,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--schedule", help="e.g. R14B10 (overrides the config's schedule)")
     pl.add_argument("--out", required=True, help="CSV file to write")
     pl.set_defaults(func=cmd_plan)
+    from .storage.cli import add_study_commands
+    add_study_commands(sub)
     return p
 
 

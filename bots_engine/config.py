@@ -1,7 +1,7 @@
 """The one validated configuration object that describes a whole study.
 
 ``StudyConfig`` drives the simulator, the study runner, the CLI, presets and saved studies.
-It is a frozen pydantic v2 model with four sections plus a seed:
+It is a frozen pydantic v2 model with five sections plus a seed:
 
 * ``dynamics``  - the JITAI simulator (SPEC section 2): every parameter, the observed features,
   the deterministic or stochastic variant and the context noise sigma.
@@ -11,6 +11,7 @@ It is a frozen pydantic v2 model with four sections plus a seed:
 * ``policy``    - the xTS parameter space searched by BO and its bounds, the prior settings and
   the prior mode (``fixed`` = TS(Fixed), ``update`` = TS(Update)).
 * ``optimiser`` - the method and the acquisition / GP / trust-region settings.
+* ``baselines`` - hyperparameters of the deep-RL baselines REINFORCE, DQN and PPO (SPEC section 6).
 
 Invalid input raises :class:`ConfigError` whose ``problems`` list holds one message per problem,
 each naming the field, the value given and the allowed range.
@@ -36,7 +37,8 @@ H habituation, D disengagement risk, S step count (last reward), T day parity.""
 SPACES: tuple[str, ...] = ("beta", "beta+sigma", "beta+sigma_a")
 BO_METHODS: tuple[str, ...] = ("sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei")
 TS_METHODS: tuple[str, ...] = ("ts-fixed", "ts-update")
-METHODS: tuple[str, ...] = BO_METHODS + TS_METHODS
+RL_METHODS: tuple[str, ...] = ("reinforce", "ppo", "dqn")
+METHODS: tuple[str, ...] = BO_METHODS + TS_METHODS + RL_METHODS
 NUM_ACTIONS = 4
 
 _SCHEDULE_RE = re.compile(r"^\s*R\s*(\d+)\s*B\s*(\d+)\s*$", re.IGNORECASE)
@@ -163,6 +165,29 @@ def parse_schedule(text: str) -> tuple[int, ...]:
     return (batch,) * (rounds - 2)
 
 
+def episodes_schedule(episodes: int, batch: int = 1, mrt_size: int = 10) -> dict[str, Any]:
+    """Schedule overrides for an unlimited-budget run of ``episodes`` episodes in all.
+
+    Round 0 keeps its ``mrt_size`` participants (the MRT whose data give TS and BOTS their prior;
+    for the deep-RL baselines an ordinary first round); every later round has ``batch``
+    participants (the last may be smaller). ``batch = 1`` is the sequential mode of the paper's "no
+    episode limit" experiment.
+    """
+    problems = []
+    if batch < 1:
+        problems.append(f"--batch: must be >= 1, got {batch}")
+    elif episodes < mrt_size + batch + 1:
+        problems.append(f"--episodes: must be at least MRT {mrt_size} + 2 rounds of {batch} = "
+                        f"{mrt_size + batch + 1} or more, got {episodes}")
+    elif episodes > 1_000_000:
+        problems.append(f"--episodes: at most 1000000, got {episodes}")
+    if problems:
+        raise ConfigError(problems)
+    rest = episodes - mrt_size - batch
+    sizes = [batch] * (rest // batch) + ([rest % batch] if rest % batch else [])
+    return {"mrt_size": mrt_size, "sobol_size": batch, "batch_sizes": sizes, "budget": None}
+
+
 class PolicyConfig(_Section):
     """xTS settings: the searched parameter space and the prior (SPEC sections 3 and 4)."""
 
@@ -236,7 +261,8 @@ class GPConfig(_Section):
 class OptimiserConfig(_Section):
     """How later rounds' parameters are chosen."""
 
-    method: Literal["sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei", "ts-fixed", "ts-update"] = "turbo-qei"
+    method: Literal["sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei", "ts-fixed", "ts-update",
+                    "reinforce", "ppo", "dqn"] = "turbo-qei"
     mc_samples: int = Field(128, ge=16, le=4096, description="quasi-MC samples of q-acquisition functions")
     num_restarts: int = Field(4, ge=1, le=100, description="L-BFGS restarts of the acquisition optimiser")
     raw_samples: int = Field(128, ge=8, le=10_000, description="raw samples to seed the restarts")
@@ -245,9 +271,59 @@ class OptimiserConfig(_Section):
         "observed", description="qEI incumbent: best observed return (paper) or best GP mean at evaluated points")
     ts_candidates: int = Field(2000, ge=10, le=100_000, description="candidate points for turbo-ts")
     first_bo_round_global: bool = Field(False, description="the first BO round after Sobol optimises over the whole cube")
-    recommendation_participants: int = Field(100, ge=1, le=100_000, description="fresh participants to score the final recommendation")
+    recommendation_participants: int = Field(100, ge=1, le=100_000,
+                                             description="fresh participants to score the final recommendation")
     trust_region: TrustRegionConfig = TrustRegionConfig()
     gp: GPConfig = GPConfig()
+
+
+# ----- deep-RL baselines (SPEC section 6): every hyperparameter of every baseline lives here ---------------
+class ReinforceConfig(_Section):
+    """REINFORCE (Williams 1992): softmax policy, one hidden layer; one update per round."""
+
+    hidden_size: int = Field(128, ge=1, le=4096, description="units of the single hidden layer")
+    learning_rate: float = Field(6e-4, gt=0.0, le=1.0, description="Adam learning rate")
+    gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount of the return-to-go")
+    reward_scale: float = Field(0.01, gt=0.0, le=1.0, description="rewards are multiplied by this before learning")
+
+
+class DQNConfig(_Section):
+    """DQN (Mnih et al. 2015): epsilon-greedy, replay buffer, target network; one update per study day."""
+
+    hidden_sizes: tuple[int, ...] = Field((128, 128), min_length=1, description="units of each hidden layer")
+    batch_size: int = Field(64, ge=1, le=65_536, description="replay minibatch per episode running in the round")
+    learning_rate: float = Field(5e-4, gt=0.0, le=1.0, description="Adam learning rate")
+    gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount")
+    epsilon_start: float = Field(1.0, ge=0.0, le=1.0)
+    epsilon_end: float = Field(0.01, ge=0.0, le=1.0)
+    epsilon_decrement: float = Field(0.001, ge=0.0, le=1.0, description="linear decrease of epsilon per study day")
+    target_update_steps: int = Field(1000, ge=1, description="study days between target-network replacements")
+    buffer_size: int = Field(100_000, ge=1, description="replay capacity in transitions")
+    reward_scale: float = Field(0.01, gt=0.0, le=1.0, description="rewards are multiplied by this before learning")
+
+
+class PPOConfig(_Section):
+    """PPO (Schulman et al. 2017) with a clipped objective and GAE; one update every ``horizon`` days."""
+
+    actor_hidden_sizes: tuple[int, ...] = Field((256, 256), min_length=1, description="policy network hidden layers")
+    critic_hidden_sizes: tuple[int, ...] = Field((256, 256, 256), min_length=1, description="value network hidden layers")
+    minibatch_size: int = Field(64, ge=1, le=65_536)
+    learning_rate: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate (actor and critic)")
+    horizon: int = Field(20, ge=1, le=3650, description="days of rollout between updates")
+    epochs: int = Field(4, ge=1, le=100, description="passes over each rollout")
+    clip: float = Field(0.1, gt=0.0, le=1.0, description="policy-ratio clip")
+    gamma: float = Field(0.99, ge=0.0, le=1.0)
+    gae_lambda: float = Field(0.95, ge=0.0, le=1.0)
+    value_coef: float = Field(0.5, ge=0.0, description="weight of the critic loss")
+    reward_scale: float = Field(0.01, gt=0.0, le=1.0, description="rewards are multiplied by this before learning")
+
+
+class BaselinesConfig(_Section):
+    """Hyperparameters of the deep-RL baselines (the paper's, SPEC section 6)."""
+
+    reinforce: ReinforceConfig = ReinforceConfig()
+    dqn: DQNConfig = DQNConfig()
+    ppo: PPOConfig = PPOConfig()
 
 
 class StudyConfig(_Section):
@@ -260,6 +336,7 @@ class StudyConfig(_Section):
     schedule: ScheduleConfig = ScheduleConfig()
     policy: PolicyConfig = PolicyConfig()
     optimiser: OptimiserConfig = OptimiserConfig()
+    baselines: BaselinesConfig = BaselinesConfig()
 
     # ----- construction helpers -------------------------------------------------------------
     @classmethod

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 
 import pytest
+from pydantic import ValidationError
 
 from bots_engine.config import ConfigError, StudyConfig, load_config, parse_schedule
 
@@ -164,6 +165,6 @@ def test_file_errors(tmp_path):
 
 def test_config_is_frozen():
     cfg = StudyConfig()
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         cfg.seed = 3  # type: ignore[misc]
     assert cfg.seed == 0

@@ -109,7 +109,7 @@ def test_toy_env_episode_and_optimal_play():
     state, _ = env.reset(seed=0)
     assert state == 0
     total, trunc = 0.0, False
-    for t in range(EPISODE_LENGTH):
+    for _ in range(EPISODE_LENGTH):
         state, r, term, trunc, _ = env.step(1 - state)  # alternate: always 10
         total += r
         assert not term

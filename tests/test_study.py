@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bots_engine.config import METHODS
+from bots_engine.config import METHODS, RL_METHODS
 from bots_engine.environment.oracle import optimal_return
 from bots_engine.study.core import RoundOutcome, Study
 from bots_engine.study.runner import iterate_study, run_repetitions, run_study, simulate_round, summarise
@@ -184,7 +184,10 @@ def test_every_method_runs_on_tiny_config(tiny_config, method):
     cfg = tiny_config.with_overrides(optimiser={"method": method})
     res = run_study(cfg)
     phases = [r.phase for r in res.rounds]
-    if method.startswith("ts-"):
+    if method in RL_METHODS:
+        assert phases == ["rl"] * 4  # every round, the MRT and Sobol rounds included, is an ordinary RL round
+        assert res.recommendation is None and np.isfinite(res.recommended_return)
+    elif method.startswith("ts-"):
         assert phases == ["mrt", "ts", "ts", "ts"]
         for r in res.rounds[1:]:
             np.testing.assert_array_equal(r.proposal.beta, 0.0)

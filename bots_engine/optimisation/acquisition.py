@@ -19,7 +19,7 @@ import warnings
 import numpy as np
 import torch
 from botorch.acquisition import qLogNoisyExpectedImprovement
-from botorch.exceptions.warnings import BadInitialCandidatesWarning, NumericsWarning
+from botorch.exceptions.warnings import BadInitialCandidatesWarning, NumericsWarning, OptimizationWarning
 from botorch.generation import MaxPosteriorSampling
 from botorch.optim import optimize_acqf
 from botorch.sampling import SobolQMCNormalSampler
@@ -34,12 +34,25 @@ def sobol_points(n: int, dim: int, seed: int) -> np.ndarray:
     return SobolEngine(dim, scramble=True, seed=seed).draw(n).to(DTYPE).numpy()
 
 
+def no_signal(train_y: np.ndarray) -> bool:
+    """True when every observed return is the same: the GP then says nothing about where to go.
+
+    (It happens on deterministic problems where every point tried so far sits on one plateau, e.g.
+    the toy MDPs.) Callers continue the Sobol sequence instead of optimising a flat acquisition.
+    """
+    y = np.asarray(train_y, dtype=float)
+    return y.size == 0 or float(np.ptp(y)) <= 1e-9 * max(1.0, float(np.abs(y).max()))
+
+
 def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig) -> np.ndarray:
     bounds = torch.as_tensor(np.stack([lower, upper]), dtype=DTYPE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumericsWarning)
         # raised when the acquisition is 0 at every raw sample (a tiny region); BoTorch then starts at random points
         warnings.simplefilter("ignore", BadInitialCandidatesWarning)
+        # L-BFGS stopping "ABNORMAL" on a flat acquisition; BoTorch retries from new starts by itself
+        warnings.filterwarnings("ignore", message="Optimization failed", category=RuntimeWarning)
+        warnings.simplefilter("ignore", OptimizationWarning)
         cand, _ = optimize_acqf(acq, bounds=bounds, q=q, num_restarts=cfg.num_restarts, raw_samples=cfg.raw_samples,
                                 options={"batch_limit": cfg.num_restarts, "maxiter": cfg.max_iterations})
     return cand.detach().numpy()

@@ -66,7 +66,8 @@ def init_trust_region(dim: int, batch_size: int, best_value: float, cfg: TrustRe
     )
 
 
-def update_trust_region(state: TrustRegionState, round_returns: np.ndarray, next_batch_size: int | None = None) -> TrustRegionState:
+def update_trust_region(state: TrustRegionState, round_returns: np.ndarray,
+                        next_batch_size: int | None = None) -> TrustRegionState:
     """The state after a round whose returns are ``round_returns``."""
     y_best = float(np.max(round_returns))
     if y_best > state.best_value + state.improvement_threshold * abs(state.best_value):

@@ -29,14 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..config import NUM_ACTIONS, TS_METHODS, StudyConfig
-from ..optimisation.acquisition import propose_batch, sobol_points
+from ..config import NUM_ACTIONS, RL_METHODS, TS_METHODS, StudyConfig
+from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.space import ParameterSpace, make_space
 from ..optimisation.turbo import TrustRegionState, init_trust_region, trust_region_bounds, update_trust_region
 from ..policy.thompson import GaussianPrior, fit_linear_prior
 
 PHASE_MRT, PHASE_SOBOL, PHASE_BO, PHASE_TS = "mrt", "sobol", "bo", "ts"
+PHASE_RL = "rl"  # a round of a deep-RL baseline (bots_engine.baselines.rl_study)
 
 
 def round_seed(seed: int, repetition: int, round_index: int, stream: int) -> int:
@@ -69,7 +70,7 @@ class RoundProposal:
     phase: str
     size: int
     first_slot: int
-    prior: GaussianPrior
+    prior: GaussianPrior | None  # None for deep-RL baseline rounds
     beta: np.ndarray  # (B, 4)
     noise_sd: np.ndarray  # (B, 4)
     unit: np.ndarray | None = None  # (B, d) BO/Sobol points on the cube
@@ -168,6 +169,8 @@ class Study:
         return self.config.policy.prior_mode
 
     def phase_of(self, round_index: int) -> str:
+        if self.method in RL_METHODS:
+            return PHASE_RL
         if round_index == 0:
             return PHASE_MRT
         if self.is_ts_baseline:
@@ -192,6 +195,9 @@ class Study:
     def ask(self) -> RoundProposal:
         if self.done:
             raise RuntimeError("the study is complete; there is no next round")
+        if self.method in RL_METHODS:
+            raise ValueError(f"{self.method!r} is a simulated deep-RL baseline that learns within rounds; it has no "
+                             "ask/tell study - run it with bots_engine.study.runner.iterate_study")
         if self._pending is None:
             t0 = time.perf_counter()
             self._pending = self._propose()
@@ -216,8 +222,9 @@ class Study:
         seed = round_seed(self.config.seed, self.repetition, i, 0)
         torch.manual_seed(seed)
         gp_snap, region_view = None, None
-        if phase == PHASE_SOBOL or self.method == "sobol":
-            # the Sobol baseline continues round 1's scrambled sequence rather than restarting it
+        if phase == PHASE_SOBOL or self.method == "sobol" or no_signal(self.Y):
+            # the Sobol baseline continues round 1's scrambled sequence rather than restarting it; so does
+            # a BO round while every return so far is the same (a flat GP cannot say where to look)
             start = self.X.shape[0]
             unit = sobol_points(start + size, self.space.dim, round_seed(self.config.seed, self.repetition, 1, 0))[start:]
         else:
@@ -243,8 +250,19 @@ class Study:
                              gp=gp_snap)
 
     # ------------------------------------------------------------------ tell
-    def tell(self, outcome: RoundOutcome) -> None:
-        proposal = self.ask()
+    def tell(self, outcome: RoundOutcome, proposal: RoundProposal | None = None) -> None:
+        """Record the outcome of the pending round.
+
+        ``proposal`` is the proposal the cohort actually ran, when it was stored rather than kept in
+        memory (a real study resumed from its store); it must be for the pending round. By default
+        the pending proposal of :meth:`ask` is used.
+        """
+        if proposal is None:
+            proposal = self.ask()
+        elif proposal.round_index != self.round_index:
+            raise ValueError(f"the proposal is for round {proposal.round_index}, but round {self.round_index} is pending")
+        else:
+            self._pending = proposal
         returns = np.asarray(outcome.returns, dtype=float).reshape(-1)
         if returns.shape[0] != proposal.size:
             raise ValueError(f"round {proposal.round_index} has {proposal.size} participants, got {returns.shape[0]} returns")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import StudyConfig
+from ..config import RL_METHODS, StudyConfig
 from ..environment.oracle import optimal_return
 from .core import PHASE_MRT, Recommendation, RoundOutcome, RoundProposal, Study, round_seed
 from .episode import CohortTrajectory, run_cohort
@@ -62,7 +62,7 @@ class StudyResult:
     config: StudyConfig
     repetition: int
     rounds: list[RoundResult]
-    recommendation: Recommendation
+    recommendation: Recommendation | None  # None for the deep-RL baselines (their final policy is scored instead)
     recommended_return: float
     wall_seconds: float
     metrics: dict = field(default_factory=dict)
@@ -84,7 +84,12 @@ def simulate_round(config: StudyConfig, proposal: RoundProposal, repetition: int
 
 
 def iterate_study(config: StudyConfig, repetition: int = 0, study: Study | None = None) -> Iterator[RoundResult]:
-    """Run the study round by round, yielding each finished round."""
+    """Run the study round by round, yielding each finished round (any method, deep-RL baselines included)."""
+    if config.optimiser.method in RL_METHODS:
+        from ..baselines.rl_study import iterate_rl_study
+
+        yield from iterate_rl_study(config, repetition)
+        return
     study = Study(config, repetition) if study is None else study
     total, count = 0.0, 0
     while not study.done:
@@ -119,11 +124,14 @@ def study_metrics(rounds: list[RoundResult]) -> dict:
     returns = np.concatenate([r.returns for r in rounds])
     disengaged = np.concatenate([r.trajectory.disengaged for r in rounds])
     counts = sum(r.trajectory.action_counts() for r in rounds)
-    bots = [r.returns for r in rounds if r.phase != PHASE_MRT]
+    later = [r.returns for r in rounds if r.round_index > 0]
+    late = returns[-max(1, returns.size // 5):]
     return {
         "study_average_return": float(returns.mean()),
-        # the same average without the MRT round (for comparison with figures that leave it out)
-        "post_mrt_average_return": float(np.concatenate(bots).mean()) if bots else float("nan"),
+        # the same average without round 0 (the MRT of a BOTS study), for figures that leave it out
+        "post_mrt_average_return": float(np.concatenate(later).mean()) if later else float("nan"),
+        # the last 20% of participants: where a learning method has got to (unlimited-episode runs)
+        "late_average_return": float(late.mean()),
         "per_round_mean_return": [r.mean_return for r in rounds],
         "final_round_return": rounds[-1].mean_return,
         "disengagement_rate": float(disengaged.mean()),
@@ -134,6 +142,10 @@ def study_metrics(rounds: list[RoundResult]) -> dict:
 
 def run_study(config: StudyConfig, repetition: int = 0, on_round=None) -> StudyResult:
     """Run one repetition to the end; ``on_round(result)`` is called after every round."""
+    if config.optimiser.method in RL_METHODS:
+        from ..baselines.rl_study import run_rl_study
+
+        return run_rl_study(config, repetition, on_round)
     t0 = time.perf_counter()
     study = Study(config, repetition)
     rounds = []
@@ -163,6 +175,33 @@ def default_workers(repetitions: int) -> int:
     return max(1, min(repetitions, os.cpu_count() or 1))
 
 
+def map_in_processes(fn, items: list, workers: int | None = None, on_done=None) -> list:
+    """``[fn(item) for item in items]`` in worker processes (one torch thread each), in order.
+
+    ``fn`` must be a module-level function; ``workers=1`` (or one item) runs in this process.
+    ``on_done(result)`` is called as each item finishes.
+    """
+    workers = default_workers(len(items)) if workers is None else max(1, int(workers))
+    if workers == 1 or len(items) <= 1:
+        out = []
+        for item in items:
+            out.append(fn(item))
+            if on_done is not None:
+                on_done(out[-1])
+        return out
+    # fork keeps start-up cheap and works from any __main__
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    results: dict[int, object] = {}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = {pool.submit(fn, item): k for k, item in enumerate(items)}
+        for fut in as_completed(futures):
+            res = fut.result()
+            results[futures[fut]] = res
+            if on_done is not None:
+                on_done(res)
+    return [results[k] for k in range(len(items))]
+
+
 def run_repetitions(config: StudyConfig, repetitions: int | None = None, workers: int | None = None,
                     on_done=None) -> list[StudyResult]:
     """Run repetitions ``0..n-1`` in worker processes (``workers=1`` runs them in this process).
@@ -171,26 +210,8 @@ def run_repetitions(config: StudyConfig, repetitions: int | None = None, workers
     ``on_done(result)`` is called as each repetition finishes.
     """
     n = config.repetitions if repetitions is None else int(repetitions)
-    workers = default_workers(n) if workers is None else max(1, int(workers))
-    if workers == 1 or n == 1:
-        out = []
-        for r in range(n):
-            out.append(run_study(config, r))
-            if on_done is not None:
-                on_done(out[-1])
-        return out
-    # fork keeps start-up cheap and works from any __main__; each worker uses one torch thread
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    results: dict[int, StudyResult] = {}
     payload = config.to_json()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
-        futures = {pool.submit(_run_one, (payload, r)): r for r in range(n)}
-        for fut in as_completed(futures):
-            res = fut.result()
-            results[futures[fut]] = res
-            if on_done is not None:
-                on_done(res)
-    return [results[r] for r in range(n)]
+    return map_in_processes(_run_one, [(payload, r) for r in range(n)], workers, on_done)
 
 
 def _mean_se(values: list[float]) -> dict:
@@ -214,6 +235,7 @@ def summarise(config: StudyConfig, results: list[StudyResult], wall_seconds: flo
         "seed": config.seed,
         "study_average_return": {**_mean_se(avg), "per_rep": avg},
         "post_mrt_average_return": _mean_se([r.metrics["post_mrt_average_return"] for r in results]),
+        "late_average_return": _mean_se([r.metrics["late_average_return"] for r in results]),
         "final_round_return": _mean_se([r.metrics["final_round_return"] for r in results]),
         "recommended_return": _mean_se([r.recommended_return for r in results]),
         "disengagement_rate": _mean_se([r.metrics["disengagement_rate"] for r in results]),
