@@ -1,0 +1,151 @@
+"""``bots study ...``: run a real study round by round from a study store.
+
+    bots study new CONFIG.toml --db FILE [--name NAME]
+    bots study next --db FILE --out DIR
+    bots study record --db FILE LOG.csv [--replace] [--allow-missing]
+    bots study status --db FILE [--json]
+    bots study simulate-round --db FILE
+    bots study export --db FILE --out DIR
+
+Every subcommand handles its own errors: a store problem, an invalid configuration or a rejected
+decision log prints a clear message (a rejected log: a ``line / column / reason`` table of the
+first :data:`MAX_SHOWN_ERRORS` problems and a count of the rest) to stderr and returns 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+
+from ..config import ConfigError
+from . import service
+from .ingest import IngestReport
+from .store import StoreError
+
+MAX_SHOWN_ERRORS = 50
+
+
+def _err(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
+def _guarded(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Run a subcommand; StoreError / ConfigError / OSError become a message and exit status 2."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except StoreError as exc:
+            _err(f"error: {exc}")
+        except ConfigError as exc:
+            _err("error: invalid configuration")
+            for problem in exc.problems:
+                _err(f"  - {problem}")
+        except OSError as exc:
+            _err(f"error: {exc.filename or ''}: {exc.strerror or exc}")
+        return 2
+
+    run.__name__ = fn.__name__
+    return run
+
+
+def _print_report(report: IngestReport) -> int:
+    for w in report.warnings:
+        print(f"warning: {w}")
+    if report.ok:
+        print(report.message)
+        return 0
+    _err(f"error: {report.message}")
+    if report.errors and not (len(report.errors) == 1 and report.errors[0].reason == report.message):
+        _err(report.format_errors(MAX_SHOWN_ERRORS))
+    return 2
+
+
+def cmd_new(args: argparse.Namespace) -> int:
+    st = service.create_study(args.config, args.db, name=args.name)
+    print(f"created study {st['name']!r} in {args.db}: {st['schedule']}, {st['participants_budget']} participants, "
+          f"{st['rounds_total']} rounds, method {st['method']}, seed {st['seed']}")
+    print(f"next: {st['next_step']}")
+    return 0
+
+
+def cmd_next(args: argparse.Namespace) -> int:
+    files = service.next_round(args.db, args.out)
+    how = "already proposed; files rewritten from the stored proposal" if files.reused else "proposed"
+    print(f"round {files.round_index} ({files.phase}, participants {files.slots.start}..{files.slots.stop - 1}) "
+          f"{how}:")
+    for p in files.paths:
+        print(f"  {p}")
+    print(f"when the cohort's episodes end: bots study record --db {args.db} LOG.csv")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    return _print_report(service.record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing))
+
+
+def cmd_simulate_round(args: argparse.Namespace) -> int:
+    return _print_report(service.simulate_round(args.db))
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "n/a" if x is None else f"{x:,.{digits}f}"
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    st = service.status(args.db)
+    if args.json:
+        print(json.dumps(st, indent=2))
+        return 0
+    print(f"study {st['name']!r} ({st['db']}): {st['method']}, space {st['space']}, schedule {st['schedule']}, "
+          f"seed {st['seed']}")
+    print(f"rounds recorded {st['rounds_recorded']} of {st['rounds_total']}; participants used "
+          f"{st['participants_used']} of {st['participants_budget']}")
+    for r in st["rounds"]:
+        print(f"  round {r['round']:>3} {r['phase']:<5} {r['size']:>4} participants  {r['status']:<8} "
+              f"mean return {_fmt(r['mean_return'])}")
+    best = st["best"]
+    if best is not None:
+        values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
+        ci = best["gp_ci95"]
+        ci_text = f" [95% interval {_fmt(ci[0])} .. {_fmt(ci[1])}]" if ci else ""
+        print(f"best parameters so far: {values}; GP mean return {_fmt(best['gp_mean'])}{ci_text}")
+    print(f"next: {st['next_step']}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    paths = service.export(args.db, args.out)
+    print(f"wrote {len(paths)} files to {args.out}")
+    return 0
+
+
+def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``bots study {new,next,record,status,simulate-round,export}`` on the ``bots`` subparsers."""
+    st = subparsers.add_parser("study", help="run a real study round by round from a study store (SQLite file)",
+                               description="Run a real study round by round; all state lives in the --db file.")
+    sub = st.add_subparsers(dest="study_command", required=True, metavar="COMMAND")
+
+    def command(name: str, fn: Callable[[argparse.Namespace], int], help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--db", required=True, metavar="FILE", help="the study store (SQLite file)")
+        p.set_defaults(func=_guarded(fn))
+        return p
+
+    p = command("new", cmd_new, "create a study store from a study config")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--name", help="study name (default: the config's name)")
+    p = command("next", cmd_next, "propose the next round: write assignments.csv and prior.json")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for assignments.csv and prior.json")
+    p = command("record", cmd_record, "validate a round's decision log and record it")
+    p.add_argument("log", metavar="LOG.csv")
+    p.add_argument("--replace", action="store_true", help="replace the data of the last recorded round")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="record participants without any rows with return 0 (default: an error)")
+    p = command("status", cmd_status, "rounds done, participants used, best parameters so far, next step")
+    p.add_argument("--json", action="store_true", help="print the status as JSON")
+    command("simulate-round", cmd_simulate_round, "stand in simulated participants for the pending round")
+    p = command("export", cmd_export, "write all data and a reproducibility bundle")
+    p.add_argument("--out", required=True, metavar="DIR")

@@ -1,0 +1,622 @@
+"""The operations of a real study run from a store, shared by the ``bots study`` CLI and the dashboard.
+
+    create_study(config, "trial.db")              # once
+    next_round("trial.db", "round_files/")        # assignments.csv + prior.json for the phone app
+    record("trial.db", "round_0_log.csv")         # after the cohort's episode: the decision log
+    status("trial.db")                            # where the study stands, best parameters so far
+    simulate_round("trial.db")                    # or: simulated participants stand in for a round
+    export("trial.db", "export/")                 # all data and a reproducibility bundle
+
+Round protocol: ``next_round`` proposes round ``i`` (``Study.ask`` on the state after round
+``i-1``) and stores the proposal before any file is written; calling it again before the round is
+recorded rewrites the same files from the stored proposal (nothing is recomputed). ``record``
+validates a log against the pending round and ``tell`` s the study **with the stored proposal** -
+the parameters the cohort actually ran - then stores the observations, returns and the new state
+in one transaction. All randomness is seeded from the config's seed, so a study run through the
+store with :func:`simulate_round` reproduces ``study.runner.iterate_study`` exactly.
+
+Re-recording and replacing:
+
+* recording the identical file again (same sha256) is a no-op (status ``unchanged``);
+* a different file for an already-recorded round is refused unless ``replace=True``;
+* ``replace`` is allowed for the **last recorded round only** (its data are the last input of the
+  current study state). The state is rebuilt by replaying that round from the stored state before
+  it. If the next round has already been proposed, its proposal is **kept as issued** (its cohort
+  may already be running it; it will be told with exactly those parameters) and rounds after it
+  are proposed from the replaced data. The replaced file is kept in the store, marked inactive.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import platform
+import sqlite3
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import config as config_module
+from ..config import NUM_ACTIONS, ConfigError, StudyConfig, load_config
+from ..study.core import PHASE_MRT, RoundProposal, Study
+from .codec import dumps
+from .ingest import (
+    MAX_FILE_BYTES,
+    IngestReport,
+    LogError,
+    LogSpec,
+    read_table,
+    table_participants,
+    validate,
+    write_log_rows,
+)
+from .store import (
+    SCHEMA_VERSION,
+    STATUS_RECORDED,
+    RecordedRound,
+    RoundRow,
+    StoreError,
+    StudyRow,
+    StudyStore,
+    is_within,
+    safe_file_name,
+    utc_now,
+)
+
+ACTION_NAMES = ("none", "generic", "tailored_0", "tailored_1")
+ASSIGNMENT_BASE = ["slot", "round", "phase", "policy", "prior_id", *(f"beta_{a}" for a in range(NUM_ACTIONS)),
+                   *(f"sigma_{a}" for a in range(NUM_ACTIONS))]
+XTS_RULE = ("each day: x = [1, features]; for every action a draw theta_a ~ N(mean_a, cov_a) and compute "
+            "u_a = theta_a . x + beta_a; send argmax_a u_a; after observing reward r update only the chosen arm: "
+            "cov_a <- sigma_a^2 (x x^T + sigma_a^2 cov_a^-1)^-1, mean_a <- cov_a (x r / sigma_a^2 + cov_a^-1 mean_a) "
+            "(beta_a and sigma_a per participant from assignments.csv; each participant starts from this prior)")
+
+
+@dataclass(frozen=True)
+class RoundFiles:
+    """What :func:`next_round` wrote: the round, its files and whether it had been proposed before."""
+
+    round_index: int
+    phase: str
+    slots: range
+    assignments: Path
+    prior: Path
+    reused: bool
+
+    @property
+    def paths(self) -> list[Path]:
+        return [self.assignments, self.prior]
+
+
+# ---------------------------------------------------------------------- helpers
+def _open(db_path: str | Path, readonly: bool = False) -> StudyStore:
+    return StudyStore.open(db_path, readonly=readonly)
+
+
+def _study_at(store: StudyStore, info: StudyRow, round_index: int) -> Study:
+    """The study as it stood before round ``round_index``: resumed from the snapshot after ``round_index - 1``."""
+    if round_index == 0:
+        return Study(info.config, info.repetition)
+    state = store.state_after(round_index - 1)
+    if state is None:
+        raise StoreError(f"{store.path}: corrupt study store (no state snapshot after round {round_index - 1})")
+    study = _resume(store, state)
+    if study.round_index != round_index:
+        raise StoreError(f"{store.path}: corrupt study store (snapshot after round {round_index - 1} is at round "
+                         f"{study.round_index})")
+    return study
+
+
+def _resume(store: StudyStore, state: dict) -> Study:
+    """``Study.from_state_dict``, a stored config this bots-engine no longer accepts becoming a StoreError."""
+    try:
+        return Study.from_state_dict(state)
+    except ConfigError as exc:
+        raise StoreError(f"{store.path}: the stored study state does not validate with this bots-engine: "
+                         + "; ".join(exc.problems)) from None
+
+
+def _next_round_index(store: StudyStore) -> int:
+    last = store.last_recorded_round()
+    return 0 if last is None else last.round_index + 1
+
+
+def _fmt(value: Any) -> Any:
+    if value is None:
+        return ""
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    return value
+
+
+def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    """Write a CSV atomically (temp file + rename); floats exact (``repr``), None as empty."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        w.writerows([_fmt(v) for v in row] for row in rows)
+    os.replace(tmp, path)
+    return path
+
+
+def _write_text(path: Path, text: str | bytes) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8"))
+    os.replace(tmp, path)
+    return path
+
+
+def _inside(out: Path, *parts: str) -> Path:
+    """``out/parts...``, refusing anything that would resolve outside ``out``."""
+    path = out.joinpath(*parts)
+    if not is_within(path, out):
+        raise StoreError(f"refusing to write {path}: outside the output folder {out}")
+    return path
+
+
+def logs_dir(db_path: str | Path) -> Path:
+    """Folder for simulated logs of a store: ``<db>.logs`` next to the store file."""
+    db = Path(db_path)
+    return db.with_name(db.name + ".logs")
+
+
+# ---------------------------------------------------------------------- create
+def create_study(config: StudyConfig | str | Path, db_path: str | Path, name: str | None = None) -> dict:
+    """Create a store for ``config`` (a :class:`StudyConfig` or a TOML path) at ``db_path``; returns :func:`status`.
+
+    A TOML path's original text is kept in the store next to the resolved config. Raises
+    :class:`ConfigError` for an invalid config or a deep-RL baseline method (no ask/tell study) and
+    :class:`StoreError` when ``db_path`` already exists.
+    """
+    source = None
+    if not isinstance(config, StudyConfig):
+        source = Path(config).read_text(encoding="utf-8") if Path(config).is_file() else None
+        config = load_config(config)
+    if config.optimiser.method in getattr(config_module, "RL_METHODS", ()):
+        problem = (f"optimiser.method: {config.optimiser.method!r} is a simulated deep-RL baseline that learns "
+                   "within rounds; a real study runs a BOTS or TS method")
+        raise ConfigError([problem])
+    with StudyStore.create(db_path, config, name=name, source_toml=source):
+        pass
+    return status(db_path)
+
+
+# ---------------------------------------------------------------------- next
+def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
+    """Propose the next round (or reuse the pending one) and write ``assignments.csv`` and ``prior.json``.
+
+    ``assignments.csv``: one row per slot of the round - ``slot, round, phase, policy (mrt|xts),
+    prior_id, beta_0..beta_3, sigma_0..sigma_3``, the parameter values ``param_<name>`` and, for the
+    MRT round, the randomisation ``p_action_0..p_action_3``. ``prior.json``: the round's per-arm prior
+    (mean ``(F,)``, covariance ``(F, F)``), sigma, feature names, the MRT randomisation and the xTS
+    rule - everything the phone app needs to run the cohort. Raises :class:`StoreError` when the
+    study is complete.
+    """
+    out = Path(out_dir)
+    with _open(db_path) as store:
+        info = store.study()
+        pending = store.pending_round()
+        reused = pending is not None
+        if pending is None:
+            i = _next_round_index(store)
+            study = _study_at(store, info, i)
+            if study.done:
+                raise StoreError(f"{store.path}: the study is complete ({i} rounds recorded); nothing to propose")
+            pending = store.add_proposal(study.ask(), info.config)
+        proposal = store.proposal(pending.round_index)
+        out.mkdir(parents=True, exist_ok=True)
+        a = _write_csv(_inside(out, "assignments.csv"), *_assignment_table(store, info, pending.round_index))
+        p = _write_text(_inside(out, "prior.json"), json.dumps(_prior_document(info, proposal, pending), indent=2))
+    return RoundFiles(pending.round_index, pending.phase, pending.slots, a, p, reused)
+
+
+def _assignment_table(store: StudyStore, info: StudyRow, round_index: int | None = None) -> tuple[list, list]:
+    from ..optimisation.space import make_space
+
+    names = list(make_space(info.config.policy).names)
+    header = ASSIGNMENT_BASE + [f"param_{n}" for n in names] + [f"p_action_{a}" for a in range(NUM_ACTIONS)]
+    where, params = ("WHERE round_index = ?", (round_index,)) if round_index is not None else ("", ())
+    cols = ", ".join(["slot", "round_index", "phase", "prior_id"] + ASSIGNMENT_BASE[5:] + ["values_json"])
+    probs = _mrt_probabilities(info.config)
+    rows = []
+    for r in store.query(f"SELECT {cols} FROM assignments {where} ORDER BY slot", params):
+        slot, rnd, phase, pid, *numbers, values_json = r
+        values = json.loads(values_json) if values_json else {}
+        policy = "mrt" if phase == PHASE_MRT else "xts"
+        p = list(probs) if phase == PHASE_MRT else [None] * NUM_ACTIONS
+        rows.append([slot, rnd, phase, policy, pid, *numbers, *(values.get(n) for n in names), *p])
+    return header, rows
+
+
+def _mrt_probabilities(config: StudyConfig) -> list[float]:
+    probs = config.policy.mrt_action_probabilities
+    return [1.0 / NUM_ACTIONS] * NUM_ACTIONS if probs is None else [float(p) for p in probs]
+
+
+def _prior_document(info: StudyRow, proposal: RoundProposal, row: RoundRow) -> dict:
+    from ..export.tables import feature_columns, round_dates
+
+    start, end = round_dates(info.config, proposal.round_index)
+    mrt = proposal.phase == PHASE_MRT
+    arms = []
+    for a in range(NUM_ACTIONS):
+        sigma = np.unique(proposal.noise_sd[:, a])
+        arms.append({"action": a, "name": ACTION_NAMES[a], "mean": proposal.prior.mean[a].tolist(),
+                     "cov": proposal.prior.cov[a].tolist(),
+                     "sigma": float(sigma[0]) if sigma.size == 1 else None})
+    return {
+        "format": "bots-prior/1", "study": info.name, "seed": info.seed, "round": proposal.round_index,
+        "phase": proposal.phase, "policy": "mrt" if mrt else "xts", "prior_id": row.prior_id,
+        "slots": [row.first_slot, row.first_slot + row.size - 1], "episode_length": info.config.schedule.episode_length,
+        "planned_cohort_start": start.isoformat(), "planned_cohort_end": end.isoformat(),
+        "feature_names": ["intercept", *feature_columns(info.config)],
+        "arms": arms,
+        "sigma_note": "sigma is per participant: see sigma_0..sigma_3 in assignments.csv"
+        if any(arm["sigma"] is None for arm in arms) else "sigma is the same for every participant of the round",
+        "randomisation_probabilities": proposal.action_probabilities.tolist() if mrt else None,
+        "rule": ("draw each day's action at random with randomisation_probabilities" if mrt else XTS_RULE),
+        "decision_log_columns": ["participant", "day", *feature_columns(info.config), "action", "probability",
+                                 "reward", "disengaged"],
+    }
+
+
+# ---------------------------------------------------------------------- record
+def _read_source(log: str | Path | bytes, source_name: str | None) -> tuple[bytes, str]:
+    if isinstance(log, (bytes, bytearray)):
+        return bytes(log), source_name or "upload.csv"
+    path = Path(log)
+    if not path.is_file():
+        raise StoreError(f"{path}: no such decision-log file")
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise StoreError(f"{path}: file is {size:,} bytes; the limit for a decision log is {MAX_FILE_BYTES:,}")
+    return path.read_bytes(), source_name or path.name
+
+
+def _rejected(errors: list[LogError], message: str, name: str, sha: str, round_index: int | None = None,
+              error_count: int | None = None, warnings: list[str] | None = None) -> IngestReport:
+    return IngestReport("rejected", round_index=round_index, errors=errors,
+                        error_count=len(errors) if error_count is None else error_count, warnings=warnings or [],
+                        message=message, source_name=name, sha256=sha)
+
+
+def _round_of_slots(config: StudyConfig, slots: np.ndarray) -> np.ndarray:
+    """Round index of each slot under the schedule (``num_rounds`` for slots beyond the budget)."""
+    ends = np.cumsum(config.schedule.round_sizes)
+    return np.searchsorted(ends, slots, side="right")
+
+
+def _target_round(store: StudyStore, config: StudyConfig, participants: np.ndarray) -> RoundRow | None:
+    """The stored round most of the log's participants belong to, else the pending round."""
+    rounds = {r.round_index: r for r in store.rounds()}
+    if participants.size:
+        idx, counts = np.unique(_round_of_slots(config, participants), return_counts=True)
+        for k in np.argsort(-counts, kind="stable"):
+            if int(idx[k]) in rounds:
+                return rounds[int(idx[k])]
+    return store.pending_round()
+
+
+def _refusal(store: StudyStore, target: RoundRow | None, replace: bool) -> str | None:
+    """Why a log for ``target`` may not be recorded now (None when it may)."""
+    if target is None:
+        nxt = _next_round_index(store)
+        return (f"no round is awaiting data: propose round {nxt} first with `bots study next` (the log's "
+                "participants are not slots of any proposed round)")
+    if target.status != STATUS_RECORDED:
+        return None
+    src = store.active_source(target.round_index)
+    src_text = f"{src.file_name!r} (sha256 {src.sha256[:12]}..., recorded {src.recorded})" if src else "a log"
+    if not replace:
+        return (f"round {target.round_index} is already recorded from {src_text}; this file is different. To "
+                f"replace round {target.round_index}'s data use --replace (replace=True); only the last recorded "
+                "round can be replaced")
+    last = store.last_recorded_round()
+    if last is not None and last.round_index != target.round_index:
+        return (f"round {target.round_index} cannot be replaced: only the last recorded round (round "
+                f"{last.round_index}) can be, because later rounds were computed from its data")
+    return None
+
+
+def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, allow_missing: bool = False,
+           source_name: str | None = None) -> IngestReport:
+    """Validate a decision log and record it as the data of its round; one transaction.
+
+    ``log`` is a CSV path or the file's bytes (then ``source_name`` names it, e.g. an upload's
+    name; it is reduced to a safe base name). Rules: see :mod:`.ingest` (validation) and this
+    module's docstring (re-recording, ``replace``). Returns an :class:`IngestReport`; a rejected
+    log writes nothing. Raises :class:`StoreError` for a missing or unusable store or log file.
+    """
+    data, raw_name = _read_source(log, source_name)
+    name = safe_file_name(raw_name)
+    sha = hashlib.sha256(data).hexdigest()
+    with _open(db_path) as store:
+        info = store.study()
+        same = next((s for s in store.sources(active_only=True) if s.sha256 == sha), None)
+        if same is not None:
+            n = store.query("SELECT COUNT(*) FROM returns WHERE source_id = ?", (same.source_id,))[0][0]
+            return IngestReport("unchanged", round_index=same.round_index, rows=same.rows, participants=n,
+                                source_name=name,
+                                sha256=sha, message=f"this file (sha256 {sha[:12]}...) is already recorded as round "
+                                                    f"{same.round_index}'s data ({same.file_name!r}); nothing changed")
+        spec = LogSpec.from_config(info.config)
+        table, errors, warnings = read_table(data, spec)
+        if table is None:
+            return _rejected(errors, f"{name}: not a usable decision log", name, sha, warnings=warnings)
+        target = _target_round(store, info.config, table_participants(table))
+        refusal = _refusal(store, target, replace)
+        if refusal is not None:
+            return _rejected([LogError(None, None, refusal)], refusal, name, sha,
+                             None if target is None else target.round_index)
+        return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing)
+
+
+def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table, structure_errors: list[LogError],
+                      warnings: list[str], data: bytes, name: str, sha: str, allow_missing: bool) -> IngestReport:
+    spec = LogSpec.from_config(info.config)
+    i = target.round_index
+    log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}")
+    errors = sorted(structure_errors + errors, key=lambda e: (-1 if e.line is None else e.line, e.column or ""))
+    if errors or log is None:
+        return _rejected(errors, f"{name}: {len(errors):,} problem(s); nothing was recorded", name, sha, i,
+                         warnings=warnings)
+    replacing = target.status == STATUS_RECORDED
+    study = _study_at(store, info, i)
+    outcome = log.outcome(target.slots, spec.episode_length)
+    study.tell(outcome, proposal=store.proposal(i))  # the parameters the cohort actually ran, never a recomputation
+    store.record_round(_recorded_round(i, target, log, outcome.returns, study.state_dict(), data, name, sha),
+                       replace=replacing)
+    report = IngestReport("replaced" if replacing else "recorded", round_index=i, rows=log.num_rows,
+                          participants=int(np.unique(log.slot).size), warnings=warnings + more, source_name=name,
+                          sha256=sha, mean_return=float(outcome.returns.mean()))
+    report.message = _recorded_message(store, report, target)
+    return report
+
+
+def _recorded_round(i: int, target: RoundRow, log, returns: np.ndarray, state: dict, data: bytes, name: str,
+                    sha: str) -> RecordedRound:
+    probs = [None if np.isnan(p) else p for p in log.probability.tolist()]
+    # a JSON array per row; the floats are validated finite, so repr is exactly what json.dumps writes
+    obs = ["[" + ",".join(map(repr, row)) + "]" for row in log.obs.tolist()]
+    observations = list(zip(log.slot.tolist(), log.day.tolist(), obs, log.action.tolist(), probs,
+                            log.reward.tolist(), log.disengaged.astype(int).tolist(), log.line.tolist()))
+    days = log.days_logged(target.slots)
+    gone = log.disengaged_participants(target.slots)
+    ret_rows = [(slot, float(returns[b]), int(days[b]), int(gone[b])) for b, slot in enumerate(target.slots)]
+    return RecordedRound(i, name, sha, data, observations, ret_rows, state)
+
+
+def _recorded_message(store: StudyStore, report: IngestReport, target: RoundRow) -> str:
+    verb = "replaced the data of" if report.status == "replaced" else "recorded"
+    text = (f"{verb} round {target.round_index} ({target.phase}): {report.rows:,} rows from "
+            f"{report.participants} participant(s), mean return {report.mean_return:.1f}")
+    pending = store.pending_round()
+    if report.status == "replaced" and pending is not None:
+        text += (f"; round {pending.round_index} was already proposed from the earlier data and is kept as issued "
+                 "(later rounds use the replaced data)")
+    return text
+
+
+# ---------------------------------------------------------------------- simulate
+def simulate_round(db_path: str | Path) -> IngestReport:
+    """Simulated participants stand in for the pending round.
+
+    Runs ``study.runner.simulate_round`` on the stored proposal, writes the decision log to
+    ``<db>.logs/round_<i>.csv`` (floats exact) and records it through :func:`record`.
+    Raises :class:`StoreError` when no round is pending.
+    """
+    from ..study.runner import simulate_round as simulate
+
+    with _open(db_path, readonly=True) as store:
+        info = store.study()
+        pending = store.pending_round()
+        if pending is None:
+            raise StoreError(f"{store.path}: no round is awaiting data; propose one with `bots study next` first")
+        proposal = store.proposal(pending.round_index)
+    traj = simulate(info.config, proposal, info.repetition)
+    folder = logs_dir(db_path)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = _inside(folder, f"round_{pending.round_index}.csv")
+    p_idx, d_idx = np.nonzero(traj.present)
+    spec = LogSpec.from_config(info.config)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        write_log_rows(fh, spec, proposal.slots[p_idx], d_idx, traj.features[p_idx, d_idx, 1:],
+                       traj.actions[p_idx, d_idx], traj.probabilities[p_idx, d_idx], traj.rewards[p_idx, d_idx],
+                       (~traj.learn[p_idx, d_idx]).astype(int))
+    os.replace(tmp, path)
+    return record(db_path, path)
+
+
+# ---------------------------------------------------------------------- status
+def status(db_path: str | Path) -> dict:
+    """Where the study stands.
+
+    Keys: ``name, db, seed, method, space, schedule, rounds_total, rounds_recorded, rounds`` (one
+    dict per proposed round), ``participants_used, participants_budget, pending_round, complete,
+    best`` (``Study.recommend()``: parameter ``values``, ``gp_mean``, ``gp_sd``, ``gp_ci95``;
+    None before any BO data), ``best_observed`` (highest single return) and ``next_step`` (words).
+    """
+    with _open(db_path, readonly=True) as store:
+        info = store.study()
+        rounds = _round_summaries(store)
+        state = store.latest_state()
+        pending = store.pending_round()
+        best_observed = _best_observed(store)
+        study = _resume(store, state) if state is not None else Study(info.config, info.repetition)
+    cfg = info.config
+    return {
+        "name": info.name, "db": str(db_path), "seed": info.seed, "method": cfg.optimiser.method,
+        "space": cfg.policy.space, "schedule": cfg.schedule.label, "rounds_total": cfg.schedule.num_rounds,
+        "rounds_recorded": sum(r["status"] == STATUS_RECORDED for r in rounds), "rounds": rounds,
+        "participants_used": study.participants_used, "participants_budget": cfg.schedule.total_participants,
+        "pending_round": None if pending is None else pending.round_index, "complete": study.done,
+        "best": _best(study), "best_observed": best_observed, "next_step": _next_step(db_path, study, pending),
+    }
+
+
+def _round_summaries(store: StudyStore) -> list[dict]:
+    means = dict(store.query("SELECT round_index, AVG(return_value) FROM returns GROUP BY round_index"))
+    sources = {s.round_index: s for s in store.sources(active_only=True)}
+    out = []
+    for r in store.rounds():
+        src = sources.get(r.round_index)
+        out.append({"round": r.round_index, "phase": r.phase, "size": r.size,
+                    "slots": [r.first_slot, r.first_slot + r.size - 1], "status": r.status, "proposed": r.created,
+                    "recorded": r.recorded, "mean_return": means.get(r.round_index),
+                    "source": None if src is None else src.file_name})
+    return out
+
+
+def _best(study: Study) -> dict | None:
+    if study.X.shape[0] == 0:
+        return None
+    rec = study.recommend()
+    names = list(study.space.names)
+    best = {"values": dict(zip(names, map(float, rec.values))), "beta": rec.beta.tolist(),
+            "sigma": rec.noise_sd.tolist(), "gp_mean": rec.gp_mean, "gp_sd": rec.gp_sd, "gp_ci95": None}
+    if rec.gp_mean is not None and rec.gp_sd is not None:
+        best["gp_ci95"] = [rec.gp_mean - 1.96 * rec.gp_sd, rec.gp_mean + 1.96 * rec.gp_sd]
+    return best
+
+
+def _best_observed(store: StudyStore) -> dict | None:
+    """The participant with the highest return among BO/Sobol/TS rounds (round > 0)."""
+    rows = store.query("SELECT r.slot, r.round_index, r.return_value, a.values_json FROM returns r "
+                       "JOIN assignments a USING (slot) WHERE r.round_index > 0 ORDER BY r.return_value DESC, r.slot "
+                       "LIMIT 1")
+    if not rows:
+        return None
+    slot, rnd, value, values_json = rows[0]
+    return {"slot": slot, "round": rnd, "return": value, "values": json.loads(values_json) if values_json else None}
+
+
+def _next_step(db_path: str | Path, study: Study, pending: RoundRow | None) -> str:
+    db = str(db_path)
+    if pending is not None:
+        return (f"round {pending.round_index} ({pending.phase}) is running with participants "
+                f"{pending.first_slot}..{pending.first_slot + pending.size - 1}: when their episodes end, record "
+                f"the decision log with `bots study record --db {db} LOG.csv` (or stand in simulated participants "
+                f"with `bots study simulate-round --db {db}`)")
+    if study.done:
+        return f"the study is complete: export its data with `bots study export --db {db} --out DIR`"
+    return (f"propose round {study.round_index} ({study.phase_of(study.round_index)}, "
+            f"{study.config.schedule.round_sizes[study.round_index]} participants) with "
+            f"`bots study next --db {db} --out DIR`")
+
+
+# ---------------------------------------------------------------------- export
+def versions() -> dict[str, str]:
+    """Versions of the packages that determine a study's numbers."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version(), "sqlite": sqlite3.sqlite_version}
+    for pkg in ("bots-engine", "torch", "botorch", "gpytorch", "numpy", "scipy", "pandas"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def export(db_path: str | Path, out_dir: str | Path) -> list[Path]:
+    """Write every table and a reproducibility bundle into ``out_dir``; returns the files written.
+
+    Tables: ``rounds.csv``, ``assignments.csv``, ``observations.csv`` (one row per logged
+    participant-day, features as columns), ``returns.csv`` (one row per participant). Bundle:
+    ``bundle/config.toml``, ``bundle/manifest.json`` (name, seed, schema version, package versions,
+    timestamps), ``bundle/proposals/round_<i>.json``, ``bundle/state.json`` (the latest study
+    state; ``Study.from_state_dict`` resumes it) and ``logs/`` (every ingested file as received;
+    replaced ones under ``logs/replaced/``). Stored file names are re-sanitised; nothing is written
+    outside ``out_dir``.
+    """
+    out = Path(out_dir)
+    (out / "bundle" / "proposals").mkdir(parents=True, exist_ok=True)
+    (out / "logs" / "replaced").mkdir(parents=True, exist_ok=True)
+    with _open(db_path, readonly=True) as store:
+        info = store.study()
+        paths = [_write_csv(_inside(out, "rounds.csv"), *_rounds_table(store)),
+                 _write_csv(_inside(out, "assignments.csv"), *_assignment_table(store, info)),
+                 _write_csv(_inside(out, "observations.csv"), *_observations_table(store, info)),
+                 _write_csv(_inside(out, "returns.csv"), *_returns_table(store, info))]
+        paths += _write_bundle(store, info, out)
+        paths += _write_logs(store, out)
+    return paths
+
+
+def _rounds_table(store: StudyStore) -> tuple[list, list]:
+    header = ["round", "phase", "size", "first_slot", "last_slot", "status", "prior_id", "proposed", "recorded",
+              "mean_return", "source_file", "source_sha256", "trust_region_length", "gp_noise_variance"]
+    means = dict(store.query("SELECT round_index, AVG(return_value) FROM returns GROUP BY round_index"))
+    sources = {s.round_index: s for s in store.sources(active_only=True)}
+    rows = []
+    for r in store.rounds():
+        prop = json.loads(store.proposal_json(r.round_index))
+        src = sources.get(r.round_index)
+        tr, gp = prop.get("trust_region"), prop.get("gp")
+        rows.append([r.round_index, r.phase, r.size, r.first_slot, r.first_slot + r.size - 1, r.status, r.prior_id,
+                     r.created, r.recorded, means.get(r.round_index), src and src.file_name, src and src.sha256,
+                     tr["state"]["length"] if tr else None, gp["noise_variance"] if gp else None])
+    return header, rows
+
+
+def _observations_table(store: StudyStore, info: StudyRow) -> tuple[list, list]:
+    from ..export.tables import feature_columns
+
+    feats = feature_columns(info.config)
+    header = ["round", "participant", "day", *feats, "action", "probability", "reward", "disengaged", "source_file",
+              "line"]
+    rows = []
+    for r in store.query("SELECT o.round_index, o.slot, o.day, o.features_json, o.action, o.probability, o.reward, "
+                         "o.disengaged, s.file_name, o.line FROM observations o JOIN sources s USING (source_id) "
+                         "ORDER BY o.slot, o.day"):
+        rows.append([*r[:3], *json.loads(r[3]), *r[4:]])
+    return header, rows
+
+
+def _returns_table(store: StudyStore, info: StudyRow) -> tuple[list, list]:
+    from ..optimisation.space import make_space
+
+    names = list(make_space(info.config.policy).names)
+    header = ["participant", "round", "phase", "return", "days_logged", "disengaged", *names]
+    rows = []
+    for slot, rnd, phase, value, days, gone, values_json in store.query(
+            "SELECT r.slot, r.round_index, a.phase, r.return_value, r.days_logged, r.disengaged, a.values_json "
+            "FROM returns r JOIN assignments a USING (slot) ORDER BY r.slot"):
+        values = json.loads(values_json) if values_json else {}
+        rows.append([slot, rnd, phase, value, days, gone, *(values.get(n) for n in names)])
+    return header, rows
+
+
+def _write_bundle(store: StudyStore, info: StudyRow, out: Path) -> list[Path]:
+    manifest = {"name": info.name, "seed": info.seed, "repetition": info.repetition, "created": info.created,
+                "created_with_bots_engine": info.package_version, "exported": utc_now(),
+                "store_schema_version": SCHEMA_VERSION, "versions": versions(),
+                "rounds": [{"round": r.round_index, "phase": r.phase, "status": r.status} for r in store.rounds()]}
+    paths = [_write_text(_inside(out, "bundle", "config.toml"), info.config_toml),
+             _write_text(_inside(out, "bundle", "manifest.json"), json.dumps(manifest, indent=2))]
+    if info.source_toml is not None:
+        paths.append(_write_text(_inside(out, "bundle", "config.source.toml"), info.source_toml))
+    for r in store.rounds():
+        paths.append(_write_text(_inside(out, "bundle", "proposals", f"round_{r.round_index}.json"),
+                                 store.proposal_json(r.round_index)))
+    state = store.latest_state()
+    if state is not None:
+        paths.append(_write_text(_inside(out, "bundle", "state.json"), dumps(state)))
+    return paths
+
+
+def _write_logs(store: StudyStore, out: Path) -> list[Path]:
+    paths = []
+    for s in store.sources():
+        folder = ("logs",) if s.active else ("logs", "replaced")
+        name = f"round_{s.round_index}_source_{s.source_id}_{safe_file_name(s.file_name)}"
+        paths.append(_write_text(_inside(out, *folder, name), store.source_content(s.source_id)))
+    return paths
+

@@ -1,0 +1,494 @@
+"""The durable study store: one SQLite file per real study (stdlib :mod:`sqlite3`).
+
+Between rounds of a real study weeks pass, so everything the engine knows about a study lives in
+this file: the configuration, every round's proposal, the per-slot assignments, every decision-log
+row with the file it came from (the original bytes too), per-participant returns and the
+:meth:`Study.state_dict` snapshot after each ``tell`` (so :meth:`Study.from_state_dict` resumes a
+study exactly), plus an append-only event log.
+
+Rules:
+
+* **Schema** ``SCHEMA_VERSION = 1``, kept in the ``meta`` table (``schema_version``,
+  ``application``) and in ``PRAGMA user_version``; ``PRAGMA application_id`` is
+  :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, or a
+  store written with a newer schema raises :class:`StoreError` naming the file and the problem.
+* **One transaction per write.** Every public write method runs inside one
+  ``BEGIN IMMEDIATE ... COMMIT`` (:meth:`StudyStore.transaction`); any exception rolls it back, so
+  a crash or error mid-write leaves the store exactly as it was. ``BEGIN IMMEDIATE`` also
+  serialises two processes writing at once (the second waits up to ``busy_timeout``).
+* **Journaling:** SQLite's default rollback journal (``journal_mode=DELETE``) with
+  ``synchronous=FULL``: the store stays a single self-contained file (no ``-wal``/``-shm``
+  side files to lose when it is copied or mailed), and a committed write survives power loss.
+* **Tables** (one row per ...): ``study`` (the study: config JSON + TOML, seed, name, created,
+  package version), ``rounds`` (round: phase, status ``proposed|recorded``, proposal JSON with
+  values / beta / sigma / prior / trust region / GP snapshot, timestamps), ``priors`` (distinct
+  prior, content-addressed id), ``assignments`` (participant slot: round, phase, beta and sigma per
+  action, parameter values, prior id), ``sources`` (ingested log file: name, sha256, bytes,
+  ``active`` = 0 once replaced), ``observations`` (decision-log row: slot, day, features JSON,
+  action, probability, reward, disengaged flag, source, CSV line), ``returns`` (participant: return,
+  days logged), ``snapshots`` (round: study state after its ``tell``), ``events`` (audit log).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import sqlite3
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..config import ConfigError, StudyConfig
+from ..study.core import RoundProposal
+from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
+
+SCHEMA_VERSION = 1
+APPLICATION = "bots-study-store"
+APPLICATION_ID = 0x424F5453  # "BOTS"
+STATUS_PROPOSED, STATUS_RECORDED = "proposed", "recorded"
+
+_SCHEMA = f"""
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE study (
+    id INTEGER PRIMARY KEY CHECK (id = 1), name TEXT NOT NULL, seed INTEGER NOT NULL,
+    repetition INTEGER NOT NULL, config_json TEXT NOT NULL, config_toml TEXT NOT NULL, source_toml TEXT,
+    created TEXT NOT NULL, package_version TEXT NOT NULL);
+CREATE TABLE priors (prior_id TEXT PRIMARY KEY, prior_json TEXT NOT NULL);
+CREATE TABLE rounds (
+    round_index INTEGER PRIMARY KEY, phase TEXT NOT NULL, size INTEGER NOT NULL, first_slot INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('{STATUS_PROPOSED}', '{STATUS_RECORDED}')),
+    prior_id TEXT NOT NULL REFERENCES priors (prior_id), proposal_json TEXT NOT NULL,
+    created TEXT NOT NULL, recorded TEXT);
+CREATE TABLE assignments (
+    slot INTEGER PRIMARY KEY, round_index INTEGER NOT NULL REFERENCES rounds (round_index), phase TEXT NOT NULL,
+    beta_0 REAL NOT NULL, beta_1 REAL NOT NULL, beta_2 REAL NOT NULL, beta_3 REAL NOT NULL,
+    sigma_0 REAL NOT NULL, sigma_1 REAL NOT NULL, sigma_2 REAL NOT NULL, sigma_3 REAL NOT NULL,
+    values_json TEXT, prior_id TEXT NOT NULL REFERENCES priors (prior_id));
+CREATE TABLE sources (
+    source_id INTEGER PRIMARY KEY, round_index INTEGER NOT NULL REFERENCES rounds (round_index),
+    file_name TEXT NOT NULL, sha256 TEXT NOT NULL, size_bytes INTEGER NOT NULL, rows INTEGER NOT NULL,
+    content BLOB NOT NULL, recorded TEXT NOT NULL, active INTEGER NOT NULL CHECK (active IN (0, 1)));
+CREATE TABLE observations (
+    slot INTEGER NOT NULL, day INTEGER NOT NULL, round_index INTEGER NOT NULL REFERENCES rounds (round_index),
+    features_json TEXT NOT NULL, action INTEGER NOT NULL, probability REAL, reward REAL NOT NULL,
+    disengaged INTEGER NOT NULL CHECK (disengaged IN (0, 1)),
+    source_id INTEGER NOT NULL REFERENCES sources (source_id), line INTEGER NOT NULL,
+    PRIMARY KEY (slot, day));
+CREATE INDEX observations_round ON observations (round_index);
+CREATE TABLE returns (
+    slot INTEGER PRIMARY KEY, round_index INTEGER NOT NULL REFERENCES rounds (round_index),
+    return_value REAL NOT NULL, days_logged INTEGER NOT NULL, disengaged INTEGER NOT NULL,
+    source_id INTEGER NOT NULL REFERENCES sources (source_id));
+CREATE TABLE snapshots (
+    round_index INTEGER PRIMARY KEY REFERENCES rounds (round_index), state_json TEXT NOT NULL, created TEXT NOT NULL);
+CREATE TABLE events (
+    event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL);
+"""
+
+TABLES = ("meta", "study", "priors", "rounds", "assignments", "sources", "observations", "returns", "snapshots",
+          "events")
+
+
+class StoreError(Exception):
+    """A study store cannot be opened or used; the message names the file and the problem."""
+
+
+def utc_now() -> str:
+    """The current UTC time, ISO 8601 with a ``Z`` suffix (second resolution)."""
+    return dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def package_version() -> str:
+    """The installed bots-engine version (``"unknown"`` when run from a source tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("bots-engine")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    """The ``study`` table's one row."""
+
+    name: str
+    seed: int
+    repetition: int
+    config: StudyConfig
+    config_toml: str
+    source_toml: str | None
+    created: str
+    package_version: str
+
+
+@dataclass(frozen=True)
+class RoundRow:
+    """One ``rounds`` row (the proposal itself is loaded on demand by :meth:`StudyStore.proposal`)."""
+
+    round_index: int
+    phase: str
+    size: int
+    first_slot: int
+    status: str
+    prior_id: str
+    created: str
+    recorded: str | None
+
+    @property
+    def slots(self) -> range:
+        return range(self.first_slot, self.first_slot + self.size)
+
+
+@dataclass(frozen=True)
+class SourceRow:
+    """One ingested log file (``sources`` row, without its bytes)."""
+
+    source_id: int
+    round_index: int
+    file_name: str
+    sha256: str
+    size_bytes: int
+    rows: int
+    recorded: str
+    active: bool
+
+
+@dataclass(frozen=True)
+class RecordedRound:
+    """Everything :meth:`StudyStore.record_round` writes for one round, ready for SQL.
+
+    ``observations``: tuples ``(slot, day, features_json, action, probability|None, reward,
+    disengaged, line)``; ``returns``: tuples ``(slot, return, days_logged, disengaged)``;
+    ``state``: the study state after this round's ``tell``.
+    """
+
+    round_index: int
+    file_name: str
+    sha256: str
+    content: bytes
+    observations: Sequence[tuple]
+    returns: Sequence[tuple]
+    state: dict
+
+
+def _connect(path: Path, mode: str) -> sqlite3.Connection:
+    uri = path.resolve().as_uri() + f"?mode={mode}"
+    conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
+    conn.execute("PRAGMA foreign_keys = ON")
+    conn.execute("PRAGMA busy_timeout = 30000")
+    if mode != "ro":
+        conn.execute("PRAGMA synchronous = FULL")
+    return conn
+
+
+class StudyStore:
+    """An open study store. Use :meth:`create` or :meth:`open`; close it (or use ``with``) when done."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection):
+        self.path = path
+        self.conn = conn
+
+    # ------------------------------------------------------------------ open / create
+    @classmethod
+    def create(cls, path: str | Path, config: StudyConfig, name: str | None = None, repetition: int = 0,
+               source_toml: str | None = None) -> StudyStore:
+        """Create a new store at ``path`` (which must not exist) for ``config``; one transaction.
+
+        The file is created exclusively; if writing the schema fails it is removed again.
+        """
+        path = Path(path)
+        if path.exists():
+            raise StoreError(f"{path}: already exists; choose another --db file or move the old one away")
+        if not path.parent.is_dir():
+            raise StoreError(f"{path}: folder {str(path.parent)!r} does not exist")
+        try:
+            with open(path, "xb"):
+                pass
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot create the store ({exc.strerror or exc})") from None
+        conn = None
+        try:
+            conn = _connect(path, "rw")
+            store = cls(path, conn)
+            store._write_schema(config, name or config.name, repetition, source_toml)
+        except BaseException:
+            if conn is not None:
+                conn.close()
+            path.unlink(missing_ok=True)
+            raise
+        return store
+
+    @classmethod
+    def open(cls, path: str | Path, readonly: bool = False) -> StudyStore:
+        """Open an existing store; :class:`StoreError` if it is missing, not a store or too new."""
+        path = Path(path)
+        if not path.exists():
+            raise StoreError(f"{path}: no study store there (file does not exist); create one with `bots study new`")
+        if not path.is_file():
+            raise StoreError(f"{path}: not a study store (not a regular file)")
+        try:
+            conn = _connect(path, "ro" if readonly else "rw")
+        except sqlite3.OperationalError as exc:
+            raise StoreError(f"{path}: cannot open the store ({exc})") from None
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{path}: not a BOTS study store (not an SQLite database: {exc})") from None
+        store = cls(path, conn)
+        try:
+            store._check_schema()
+        except BaseException:
+            conn.close()
+            raise
+        return store
+
+    def _check_schema(self) -> None:
+        try:
+            app_id = self.conn.execute("PRAGMA application_id").fetchone()[0]
+            tables = {r[0] for r in self.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path}: not a BOTS study store (not an SQLite database: {exc})") from None
+        if app_id != APPLICATION_ID or "meta" not in tables:
+            what = "an empty file" if self.path.stat().st_size == 0 else "an SQLite database of another application"
+            raise StoreError(f"{self.path}: not a BOTS study store ({what}; no BOTS application id / meta table)")
+        meta = dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
+        if meta.get("application") != APPLICATION or "schema_version" not in meta:
+            raise StoreError(f"{self.path}: not a BOTS study store (its meta table lacks the BOTS markers)")
+        try:
+            version = int(meta["schema_version"])
+        except ValueError:
+            raise StoreError(f"{self.path}: corrupt study store (schema_version {meta['schema_version']!r})") from None
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: written with store schema version {version} by a newer bots-engine "
+                             f"(version {meta.get('written_by', '?')}); this bots-engine {package_version()} reads "
+                             f"schema version {SCHEMA_VERSION} or older - upgrade bots-engine to open it")
+        if version < 1:
+            raise StoreError(f"{self.path}: unsupported store schema version {version}")
+        missing = [t for t in TABLES if t not in tables]
+        if missing:
+            raise StoreError(f"{self.path}: corrupt study store (missing tables: {', '.join(missing)})")
+
+    def _write_schema(self, config: StudyConfig, name: str, repetition: int, source_toml: str | None) -> None:
+        with self.transaction() as c:
+            c.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            for stmt in _SCHEMA.split(";"):
+                if stmt.strip():
+                    c.execute(stmt)
+            meta = {"schema_version": str(SCHEMA_VERSION), "application": APPLICATION, "written_by": package_version()}
+            c.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", sorted(meta.items()))
+            c.execute("INSERT INTO study VALUES (1, ?, ?, ?, ?, ?, ?, ?, ?)",
+                      (name, int(config.seed), int(repetition), config.to_json(), config.to_toml(), source_toml,
+                       utc_now(), package_version()))
+            self._event(c, "create", None, f"study {name!r} created (seed {config.seed}, schedule "
+                                           f"{config.schedule.label}, method {config.optimiser.method})")
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> StudyStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ transactions
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """``BEGIN IMMEDIATE`` ... ``COMMIT``; any exception (``KeyboardInterrupt`` too) rolls back."""
+        try:
+            self.conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            raise StoreError(f"{self.path}: cannot write to the store ({exc})") from None
+        try:
+            yield self.conn
+            self.conn.execute("COMMIT")
+        except BaseException:
+            if self.conn.in_transaction:  # SQLite may already have rolled back (e.g. disk full)
+                self.conn.execute("ROLLBACK")
+            raise
+
+    @staticmethod
+    def _event(c: sqlite3.Connection, kind: str, round_index: int | None, message: str) -> None:
+        c.execute("INSERT INTO events (time, kind, round_index, message) VALUES (?, ?, ?, ?)",
+                  (utc_now(), kind, round_index, message))
+
+    # ------------------------------------------------------------------ reads
+    def study(self) -> StudyRow:
+        """The study row, its config validated by this bots-engine (StoreError if it no longer validates)."""
+        row = self.conn.execute("SELECT name, seed, repetition, config_json, config_toml, source_toml, created, "
+                                "package_version FROM study WHERE id = 1").fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: corrupt study store (no study row)")
+        try:
+            config = StudyConfig.from_json(row[3])
+        except ConfigError as exc:
+            raise StoreError(f"{self.path}: the stored configuration does not validate with this bots-engine "
+                             f"{package_version()}: " + "; ".join(exc.problems)) from None
+        return StudyRow(row[0], int(row[1]), int(row[2]), config, row[4], row[5], row[6], row[7])
+
+    def rounds(self) -> list[RoundRow]:
+        """All proposed rounds, by round index."""
+        rows = self.conn.execute("SELECT round_index, phase, size, first_slot, status, prior_id, created, recorded "
+                                 "FROM rounds ORDER BY round_index").fetchall()
+        return [RoundRow(*r) for r in rows]
+
+    def round(self, round_index: int) -> RoundRow | None:
+        return next((r for r in self.rounds() if r.round_index == round_index), None)
+
+    def pending_round(self) -> RoundRow | None:
+        """The proposed round whose data have not been recorded yet (at most one)."""
+        return next((r for r in self.rounds() if r.status == STATUS_PROPOSED), None)
+
+    def last_recorded_round(self) -> RoundRow | None:
+        done = [r for r in self.rounds() if r.status == STATUS_RECORDED]
+        return done[-1] if done else None
+
+    def proposal(self, round_index: int) -> RoundProposal:
+        row = self.conn.execute("SELECT proposal_json FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: round {round_index} has not been proposed")
+        return proposal_from_dict(json.loads(row[0]))
+
+    def proposal_json(self, round_index: int) -> str:
+        row = self.conn.execute("SELECT proposal_json FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: round {round_index} has not been proposed")
+        return row[0]
+
+    def state_after(self, round_index: int) -> dict | None:
+        """The study state snapshot taken after round ``round_index``'s ``tell`` (None if none)."""
+        if round_index < 0:
+            return None
+        row = self.conn.execute("SELECT state_json FROM snapshots WHERE round_index = ?", (round_index,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def latest_state(self) -> dict | None:
+        """The snapshot after the highest recorded round (None before the first ``tell``)."""
+        row = self.conn.execute("SELECT state_json FROM snapshots ORDER BY round_index DESC LIMIT 1").fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def sources(self, active_only: bool = False) -> list[SourceRow]:
+        sql = ("SELECT source_id, round_index, file_name, sha256, size_bytes, rows, recorded, active FROM sources"
+               + (" WHERE active = 1" if active_only else "") + " ORDER BY source_id")
+        return [SourceRow(*r[:7], bool(r[7])) for r in self.conn.execute(sql)]
+
+    def active_source(self, round_index: int) -> SourceRow | None:
+        return next((s for s in self.sources(True) if s.round_index == round_index), None)
+
+    def source_content(self, source_id: int) -> bytes:
+        row = self.conn.execute("SELECT content FROM sources WHERE source_id = ?", (source_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no source file with id {source_id}")
+        return bytes(row[0])
+
+    def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
+        """Rows of a read-only query (used by the exports)."""
+        return self.conn.execute(sql, params).fetchall()
+
+    def dump(self) -> str:
+        """Every table's content as SQL text, in a stable order (for audits and tests)."""
+        return "\n".join(self.conn.iterdump())
+
+    # ------------------------------------------------------------------ writes
+    def add_proposal(self, proposal: RoundProposal, config: StudyConfig) -> RoundRow:
+        """Store a proposed round, its prior and its slot assignments; one transaction.
+
+        If the round is already stored (another process proposed it first) nothing is written and
+        the stored round is returned.
+        """
+        from ..optimisation.space import make_space
+
+        names = make_space(config.policy).names
+        pid = prior_id(proposal.prior)
+        with self.transaction() as c:
+            if c.execute("SELECT 1 FROM rounds WHERE round_index = ?", (proposal.round_index,)).fetchone():
+                return self.round(proposal.round_index)  # type: ignore[return-value]
+            c.execute("INSERT OR IGNORE INTO priors VALUES (?, ?)", (pid, dumps(proposal.prior.to_dict())))
+            c.execute("INSERT INTO rounds VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL)",
+                      (proposal.round_index, proposal.phase, proposal.size, proposal.first_slot, STATUS_PROPOSED, pid,
+                       dumps(proposal_to_dict(proposal)), utc_now()))
+            c.executemany("INSERT INTO assignments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                          _assignment_rows(proposal, names, pid))
+            self._event(c, "propose", proposal.round_index,
+                        f"round {proposal.round_index} ({proposal.phase}) proposed: slots {proposal.first_slot}.."
+                        f"{proposal.first_slot + proposal.size - 1}")
+        return self.round(proposal.round_index)  # type: ignore[return-value]
+
+    def record_round(self, rec: RecordedRound, replace: bool) -> None:
+        """Store one round's observations, returns and state snapshot; one transaction.
+
+        Without ``replace`` the round must be ``proposed``; with it the round must be ``recorded``
+        and its previous observations and returns are deleted (its source file is kept, inactive).
+        """
+        with self.transaction() as c:
+            self._check_status(c, rec.round_index, STATUS_RECORDED if replace else STATUS_PROPOSED)
+            if replace:
+                c.execute("UPDATE sources SET active = 0 WHERE round_index = ? AND active = 1", (rec.round_index,))
+                c.execute("DELETE FROM observations WHERE round_index = ?", (rec.round_index,))
+                c.execute("DELETE FROM returns WHERE round_index = ?", (rec.round_index,))
+            now = utc_now()
+            cur = c.execute("INSERT INTO sources (round_index, file_name, sha256, size_bytes, rows, content, recorded, "
+                            "active) VALUES (?, ?, ?, ?, ?, ?, ?, 1)",
+                            (rec.round_index, rec.file_name, rec.sha256, len(rec.content), len(rec.observations),
+                             rec.content, now))
+            sid = cur.lastrowid
+            self._write_observations(c, rec, sid)
+            c.executemany("INSERT INTO returns VALUES (?, ?, ?, ?, ?, ?)",
+                          [(s, rec.round_index, r, n, d, sid) for s, r, n, d in rec.returns])
+            self._write_snapshot(c, rec.round_index, rec.state, now)
+            c.execute("UPDATE rounds SET status = ?, recorded = ? WHERE round_index = ?",
+                      (STATUS_RECORDED, now, rec.round_index))
+            verb = "replaced" if replace else "recorded"
+            self._event(c, "replace" if replace else "record", rec.round_index,
+                        f"round {rec.round_index} {verb} from {rec.file_name!r} (sha256 {rec.sha256}, "
+                        f"{len(rec.observations)} rows, {len(rec.returns)} participants)")
+
+    def _check_status(self, c: sqlite3.Connection, round_index: int, expected: str) -> None:
+        row = c.execute("SELECT status FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
+        if row is None or row[0] != expected:
+            raise StoreError(f"{self.path}: round {round_index} changed while the log was being recorded "
+                             f"(expected status {expected!r}, found {None if row is None else row[0]!r}); "
+                             "nothing was written - check `bots study status` and try again")
+
+    @staticmethod
+    def _write_observations(c: sqlite3.Connection, rec: RecordedRound, source_id: int) -> None:
+        r = rec.round_index
+        c.executemany("INSERT INTO observations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                      ((s, d, r, f, a, p, w, g, source_id, line) for s, d, f, a, p, w, g, line in rec.observations))
+
+    @staticmethod
+    def _write_snapshot(c: sqlite3.Connection, round_index: int, state: dict, now: str) -> None:
+        c.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?, ?)", (round_index, dumps(state), now))
+
+
+def _assignment_rows(proposal: RoundProposal, names: Sequence[str], pid: str) -> list[tuple]:
+    rows = []
+    for b, slot in enumerate(proposal.slots):
+        values = None if proposal.values is None else dumps(dict(zip(names, map(float, proposal.values[b]))))
+        rows.append((int(slot), proposal.round_index, proposal.phase, *map(float, proposal.beta[b]),
+                     *map(float, proposal.noise_sd[b]), values, pid))
+    return rows
+
+
+def is_within(path: Path, folder: Path) -> bool:
+    """Whether ``path`` resolves to a location inside ``folder``."""
+    try:
+        path.resolve().relative_to(folder.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def safe_file_name(name: str, default: str = "log.csv", max_length: int = 120) -> str:
+    """A user-supplied file name reduced to a harmless base name.
+
+    Drops any folder part (``/`` and ``\\``), replaces characters other than letters, digits,
+    ``.``, ``-`` and ``_`` by ``_``, strips leading dots (no hidden files, no ``..``) and caps the
+    length; an empty result becomes ``default``.
+    """
+    base = str(name).replace("\\", "/").split("/")[-1]
+    cleaned = "".join(ch if (ch.isascii() and ch.isalnum()) or ch in "._-" else "_" for ch in base)
+    cleaned = cleaned.lstrip(".")[:max_length]
+    return cleaned if cleaned.strip("_") else default
