@@ -23,7 +23,7 @@ import numpy as np
 from ..config import NUM_ACTIONS, RL_METHODS, StudyConfig
 from ..study.core import PHASE_RL, RoundProposal, round_seed
 from ..study.episode import run_policy
-from ..study.runner import RECOMMENDATION_ROUND, RoundResult, StudyResult, study_metrics
+from ..study.runner import RECOMMENDATION_ROUND, RoundResult, StudyResult, finish_study
 from .dqn import DQNAgent
 from .ppo import PPOAgent
 from .reinforce import ReinforceAgent
@@ -89,7 +89,4 @@ def run_rl_study(config: StudyConfig, repetition: int = 0, on_round=None) -> Stu
         rounds.append(res)
         if on_round is not None:
             on_round(res)
-    rec_return = score_agent(config, agent, repetition)
-    metrics = study_metrics(rounds)
-    metrics["recommended_return"] = rec_return
-    return StudyResult(config, repetition, rounds, None, rec_return, time.perf_counter() - t0, metrics)
+    return finish_study(config, repetition, rounds, None, score_agent(config, agent, repetition), t0)

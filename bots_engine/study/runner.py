@@ -154,10 +154,16 @@ def run_study(config: StudyConfig, repetition: int = 0, on_round=None) -> StudyR
         if on_round is not None:
             on_round(res)
     rec = study.recommend()
-    rec_return = score_recommendation(config, rec, repetition)
+    return finish_study(config, repetition, rounds, rec, score_recommendation(config, rec, repetition), t0)
+
+
+def finish_study(config: StudyConfig, repetition: int, rounds: list[RoundResult], recommendation: Recommendation | None,
+                 recommended_return: float, started: float) -> StudyResult:
+    """The :class:`StudyResult` of finished rounds, with their metrics (``started``: ``time.perf_counter()``)."""
     metrics = study_metrics(rounds)
-    metrics["recommended_return"] = rec_return
-    return StudyResult(config, repetition, rounds, rec, rec_return, time.perf_counter() - t0, metrics)
+    metrics["recommended_return"] = recommended_return
+    return StudyResult(config, repetition, rounds, recommendation, recommended_return, time.perf_counter() - started,
+                       metrics)
 
 
 def _worker_init() -> None:
