@@ -69,7 +69,8 @@ def test_posterior_mean_tracks_training_data(fitted):
     snap = snapshot(model, X, Y)
     assert snap.lengthscales.shape == (3,)
     assert snap.y_mean == pytest.approx(Y.mean())
-    assert set(snap.to_dict()) == {"train_x", "train_y", "lengthscales", "outputscale", "noise_variance", "y_mean", "y_std"}
+    assert set(snap.to_dict()) == {"train_x", "train_y", "lengthscales", "outputscale", "noise_variance", "y_mean", "y_std",
+                                   "mean_constant"}
 
 
 def test_cached_posterior_equals_botorch_posterior(fitted):

@@ -39,15 +39,21 @@ class GPSnapshot:
     noise_variance: float  # standardised units
     y_mean: float
     y_std: float
+    # the fitted constant of the GP's mean function (standardised units); None in snapshots written before it was
+    # kept - :func:`gp_from_snapshot` then uses its generalised-least-squares value given the other hyperparameters
+    mean_constant: float | None = None
 
     def to_dict(self) -> dict:
-        return {"train_x": self.train_x.tolist(), "train_y": self.train_y.tolist(),
-                "lengthscales": self.lengthscales.tolist(), "outputscale": self.outputscale,
-                "noise_variance": self.noise_variance, "y_mean": self.y_mean, "y_std": self.y_std}
+        out = {"train_x": self.train_x.tolist(), "train_y": self.train_y.tolist(),
+               "lengthscales": self.lengthscales.tolist(), "outputscale": self.outputscale,
+               "noise_variance": self.noise_variance, "y_mean": self.y_mean, "y_std": self.y_std}
+        if self.mean_constant is not None:
+            out["mean_constant"] = self.mean_constant
+        return out
 
 
-def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig) -> SingleTaskGP:
-    """Fit the paper's GP to unit-cube inputs ``(n, d)`` and raw returns ``(n,)``."""
+def _build_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig) -> SingleTaskGP:
+    """The paper's (unfitted) GP on unit-cube inputs ``(n, d)`` and raw returns ``(n,)``."""
     X = torch.as_tensor(train_x, dtype=DTYPE)
     Y = torch.as_tensor(np.asarray(train_y, dtype=float).reshape(-1, 1), dtype=DTYPE)
     d = X.shape[-1]
@@ -57,7 +63,12 @@ def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig) -> SingleTask
         MaternKernel(nu=2.5, ard_num_dims=d, lengthscale_prior=GammaPrior(*gp.lengthscale_prior)),
         outputscale_prior=GammaPrior(*gp.outputscale_prior),
     )
-    model = SingleTaskGP(X, Y, likelihood=likelihood, covar_module=covar, outcome_transform=Standardize(m=1))
+    return SingleTaskGP(X, Y, likelihood=likelihood, covar_module=covar, outcome_transform=Standardize(m=1))
+
+
+def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig) -> SingleTaskGP:
+    """Fit the paper's GP to unit-cube inputs ``(n, d)`` and raw returns ``(n,)``."""
+    model = _build_gp(train_x, train_y, gp)
     mll = ExactMarginalLogLikelihood(model.likelihood, model)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -75,7 +86,38 @@ def snapshot(model: SingleTaskGP, train_x: np.ndarray, train_y: np.ndarray) -> G
         outputscale=float(kernel.outputscale.detach()),
         noise_variance=float(model.likelihood.noise.detach().reshape(-1)[0]),
         y_mean=float(tf.means.detach().reshape(-1)[0]), y_std=float(tf.stdvs.detach().reshape(-1)[0]),
+        mean_constant=float(model.mean_module.constant.detach().reshape(-1)[0]),
     )
+
+
+def gp_from_snapshot(snap: GPSnapshot, gp: GPConfig | None = None) -> SingleTaskGP:
+    """The GP of a :class:`GPSnapshot` with its fitted hyperparameters, without refitting (eval mode).
+
+    Built exactly as :func:`fit_gp` builds the model - same kernel, likelihood and ``Standardize``
+    outcome transform, whose mean and sd are recomputed from the same ``train_y`` - and then given
+    the snapshot's lengthscales, output scale, noise and mean constant, so its posterior equals the
+    posterior of the model the snapshot was taken from (to floating-point rounding). The
+    hyper-priors (``gp``, default the paper's) do not enter the posterior. For a snapshot without
+    ``mean_constant`` the constant is set to its generalised-least-squares value given the other
+    hyperparameters - where the marginal-likelihood fit puts it at convergence.
+    """
+    model = _build_gp(snap.train_x, snap.train_y, GPConfig() if gp is None else gp)
+    d = snap.train_x.shape[-1]
+    with torch.no_grad():
+        model.covar_module.base_kernel.lengthscale = torch.as_tensor(snap.lengthscales, dtype=DTYPE).reshape(1, d)
+        model.covar_module.outputscale = torch.as_tensor(float(snap.outputscale), dtype=DTYPE)
+        model.likelihood.noise = torch.as_tensor([float(snap.noise_variance)], dtype=DTYPE)
+        constant = snap.mean_constant
+        if constant is None:
+            X = torch.as_tensor(snap.train_x, dtype=DTYPE)
+            y = model.train_targets.reshape(-1, 1)  # standardised returns
+            K = model.covar_module(X).to_dense() + float(snap.noise_variance) * torch.eye(X.shape[0], dtype=DTYPE)
+            ones = torch.ones_like(y)
+            k_inv = torch.linalg.solve(K, torch.cat([ones, y], dim=1))
+            constant = float((ones.T @ k_inv[:, 1:]) / (ones.T @ k_inv[:, :1]))
+        model.mean_module.constant = torch.as_tensor(float(constant), dtype=DTYPE)
+    model.eval()
+    return model
 
 
 def posterior_mean_sd(model: SingleTaskGP, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,356 @@
+"""The design form: one widget for every field of a ``StudyConfig``, read back into a config dict.
+
+Widget keys are ``cfg.<section>.<field>`` (``cfg.schedule.mrt_size``,
+``cfg.optimiser.trust_region.length_init``, ...); a pair ``(lo, hi)`` uses ``.0`` / ``.1``. The
+form never checks values itself: :func:`form_dict` hands everything to
+``StudyConfig.from_dict``, whose ``ConfigError.problems`` the page shows next to the form, so
+what the dashboard accepts is exactly what ``bots run`` accepts.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import types
+import typing
+from typing import Any, Literal, get_args, get_origin
+
+import pandas as pd
+import streamlit as st
+from pydantic import BaseModel
+
+from app.charts import METHOD_LABELS
+from bots_engine.config import (
+    FEATURE_NAMES,
+    METHODS,
+    SPACES,
+    BaselinesConfig,
+    DynamicsConfig,
+    GPConfig,
+    OptimiserConfig,
+    PolicyConfig,
+    ScheduleConfig,
+    StudyConfig,
+    TrustRegionConfig,
+)
+
+SCHED_BASE = "sched_base"  # DataFrame of BO rounds the table editor starts from
+SCHED_VERSION = "sched_version"  # bumped whenever the base changes, so the editor starts afresh
+SCHED_ROWS = "sched_rows"  # the batch sizes as last edited (kept across page switches)
+MODE_SHORTHAND, MODE_TABLE = "Shorthand (e.g. R14B10)", "Round by round (table)"
+
+FEATURE_HELP = {"C": "true context", "P": "probability of context 1", "L": "inferred context", "H": "habituation",
+                "D": "disengagement risk", "S": "step count (last reward)", "T": "day parity"}
+SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃ and one shared σ_Y (4)",
+              "beta+sigma_a": "β₁..β₃ and σ_Y0..σ_Y3 per action (7)"}
+METHOD_HELP = ("BOTS: sobol (quasi-random search), bo-qei (global BO), turbo-qei (the paper's TuRBO), turbo-ts, "
+               "turbo-qlognei (modern noise-aware variant). Baselines: ts-fixed / ts-update (standard Thompson "
+               "sampling with the MRT prior fixed or refitted), reinforce, ppo, dqn (deep RL, same participants).")
+
+LABELS = {
+    "name": "Study name", "seed": "Seed", "repetitions": "Repetitions",
+    "habituation_decay": "Habituation decay δh", "habituation_increment": "Habituation increment εh",
+    "disengagement_decay": "Disengagement decay δd", "disengagement_increment": "Disengagement increment εd",
+    "baseline_steps": "Baseline steps μs (context 0, 1)", "generic_reward": "Generic-message gain ρ1",
+    "tailored_reward": "Tailored-message gain ρ2", "wrong_tailored_reward": "Wrongly tailored gain ρ3",
+    "disengagement_threshold": "Disengagement threshold", "context_noise": "Context noise σ",
+    "day_one_hot": "Append a one-hot day-of-study vector", "variant": "Dynamics variant",
+    "stochastic_kind": "Noise on h' and d'", "stochastic_width": "Uniform relative half-width a",
+    "stochastic_concentration": "Beta concentration κ", "step_noise_sd": "Step-count noise sd σs",
+    "mrt_size": "MRT participants (round 0)", "sobol_size": "Sobol participants (round 1)",
+    "episode_length": "Episode length L (days)", "days_between_rounds": "Days between rounds",
+    "start_date": "Start date of round 0", "space": "Parameter space", "beta_bounds": "Bounds of each β",
+    "sigma_bounds": "Bounds of each σ_Y", "prior_mean": "Broad prior mean", "prior_variance": "Broad prior variance",
+    "reward_noise_sd": "Reward-noise sd σ_Y", "prior_mode": "Prior mode", "probability_nodes": "Gauss-Hermite nodes",
+    "mc_samples": "Quasi-MC samples", "num_restarts": "Acquisition restarts", "raw_samples": "Raw samples",
+    "max_iterations": "L-BFGS iterations", "best_f": "qEI incumbent", "ts_candidates": "TuRBO(TS) candidates",
+    "first_bo_round_global": "First BO round global", "recommendation_participants": "Participants to score the recommendation",
+}
+PRIOR_MODE_HELP = "fixed = TS(Fixed): the MRT prior for every later round; update = TS(Update): refit before each round"
+
+
+def _label(name: str) -> str:
+    return LABELS.get(name, name.replace("_", " ").capitalize())
+
+
+def _is_model(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return tp, False
+
+
+# ----------------------------------------------------------------------------- config -> widget state
+def _flatten(model: BaseModel, path: str, out: dict[str, Any]) -> None:
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        key = f"{path}.{name}"
+        tp, _ = _unwrap_optional(info.annotation)
+        if _is_model(tp):
+            _flatten(value, key, out)
+        elif key == "cfg.schedule.batch_sizes":
+            continue
+        elif key == "cfg.dynamics.observed_features":
+            out[key] = list(value)
+        elif key == "cfg.schedule.budget":
+            out[key + ".on"] = value is not None
+            out[key] = int(value) if value is not None else 140
+        elif key == "cfg.policy.mrt_action_probabilities":
+            out[key + ".on"] = value is not None
+            for a, p in enumerate(value or (0.25,) * 4):
+                out[f"{key}.{a}"] = float(p)
+        elif get_origin(tp) is tuple and get_args(tp)[-1] is Ellipsis:
+            out[key] = ", ".join(str(v) for v in value)
+        elif get_origin(tp) is tuple:
+            for k, v in enumerate(value):
+                out[f"{key}.{k}"] = v
+        else:
+            out[key] = value
+
+
+def load_config_into_form(config: StudyConfig) -> None:
+    """Fill every widget of the form from ``config`` (call from a callback or before the form is drawn)."""
+    values: dict[str, Any] = {}
+    _flatten(config, "cfg", values)
+    for k, v in values.items():
+        st.session_state[k] = v
+    sizes = list(config.schedule.batch_sizes)
+    uniform = len(set(sizes)) == 1
+    st.session_state["cfg.schedule.mode"] = MODE_SHORTHAND if uniform else MODE_TABLE
+    st.session_state["cfg.schedule.shorthand"] = config.schedule.label if uniform else f"R{2 + len(sizes)}B{sizes[0]}"
+    set_schedule_table(sizes)
+
+
+def set_schedule_table(sizes: list) -> None:
+    st.session_state[SCHED_BASE] = pd.DataFrame({"participants": [int(s) for s in sizes]},
+                                                index=pd.RangeIndex(2, 2 + len(sizes), name="round"))
+    st.session_state[SCHED_ROWS] = list(sizes)
+    st.session_state[SCHED_VERSION] = st.session_state.get(SCHED_VERSION, 0) + 1
+
+
+def ensure_form_state(default: StudyConfig) -> None:
+    if "cfg.name" not in st.session_state:
+        load_config_into_form(default)
+
+
+def refresh_schedule_table() -> None:
+    """Restart the table editor from the last edited rows (after the design page was left)."""
+    if SCHED_ROWS in st.session_state:
+        set_schedule_table(st.session_state[SCHED_ROWS])
+
+
+# ----------------------------------------------------------------------------- widgets
+def _widget(key: str, name: str, info, disabled: bool = False) -> None:
+    tp, optional = _unwrap_optional(info.annotation)
+    help_text = info.description
+    label = _label(name)
+    if tp is bool:
+        st.checkbox(label, key=key, help=help_text, disabled=disabled)
+    elif tp is int:
+        st.number_input(label, key=key, step=1, help=help_text, disabled=disabled)
+    elif tp is float:
+        st.number_input(label, key=key, format="%g", help=help_text, disabled=disabled)
+    elif tp is str:
+        st.text_input(label, key=key, help=help_text, disabled=disabled)
+    elif tp is dt.date:
+        st.date_input(label, key=key, help=help_text, disabled=disabled, min_value=dt.date(2000, 1, 1),
+                      max_value=dt.date(2100, 12, 31))
+    elif get_origin(tp) is Literal:
+        st.selectbox(label, list(get_args(tp)), key=key, help=help_text, disabled=disabled)
+    elif get_origin(tp) is tuple and get_args(tp)[-1] is Ellipsis:
+        st.text_input(label, key=key, help=(help_text or "") + " (comma-separated integers)", disabled=disabled)
+    elif get_origin(tp) is tuple:
+        st.markdown(f"**{label}**", help=help_text)
+        cols = st.columns(len(get_args(tp)))
+        for k, col in enumerate(cols):
+            with col:
+                st.number_input(f"{label} [{k}]", key=f"{key}.{k}", format="%g", label_visibility="collapsed",
+                                disabled=disabled)
+    else:  # pragma: no cover - every StudyConfig field type is handled above
+        raise TypeError(f"no widget for field {key} of type {tp}")
+
+
+def _fields(model_cls: type[BaseModel], path: str, skip: tuple[str, ...] = (), columns: int = 3,
+            disabled: dict[str, bool] | None = None) -> None:
+    """Widgets for the plain fields of a section, laid out in ``columns`` columns."""
+    items = [(n, i) for n, i in model_cls.model_fields.items()
+             if n not in skip and not _is_model(_unwrap_optional(i.annotation)[0])]
+    cols = st.columns(columns)
+    for k, (name, info) in enumerate(items):
+        with cols[k % columns]:
+            _widget(f"{path}.{name}", name, info, disabled=(disabled or {}).get(name, False))
+
+
+def _value(path: str, model_cls: type[BaseModel]) -> dict[str, Any]:
+    """Read the widgets of a section (recursively) back into a dict for ``StudyConfig.from_dict``."""
+    out: dict[str, Any] = {}
+    for name, info in model_cls.model_fields.items():
+        key = f"{path}.{name}"
+        tp, _ = _unwrap_optional(info.annotation)
+        if _is_model(tp):
+            out[name] = _value(key, tp)
+        elif key == "cfg.schedule.batch_sizes":
+            continue
+        elif key == "cfg.schedule.budget":
+            out[name] = st.session_state.get(key) if st.session_state.get(key + ".on") else None
+        elif key == "cfg.policy.mrt_action_probabilities":
+            out[name] = ([st.session_state.get(f"{key}.{a}") for a in range(4)]
+                         if st.session_state.get(key + ".on") else None)
+        elif key == "cfg.dynamics.observed_features":
+            out[name] = list(st.session_state.get(key, []))
+        elif get_origin(tp) is tuple and get_args(tp)[-1] is Ellipsis:
+            text = str(st.session_state.get(key, ""))
+            parts = [p.strip() for p in text.replace(";", ",").split(",") if p.strip()]
+            try:
+                out[name] = [int(p) for p in parts]
+            except ValueError:
+                out[name] = text  # the engine names the field and shows what was given
+        elif get_origin(tp) is tuple:
+            out[name] = [st.session_state.get(f"{key}.{k}") for k in range(len(get_args(tp)))]
+        elif tp is dt.date:
+            v = st.session_state.get(key)
+            out[name] = v.isoformat() if isinstance(v, dt.date) else v
+        else:
+            out[name] = st.session_state.get(key)
+    return out
+
+
+def form_dict() -> dict[str, Any]:
+    """The whole form as a config dict (unvalidated)."""
+    data = _value("cfg", StudyConfig)
+    if st.session_state.get("cfg.schedule.mode", MODE_SHORTHAND) == MODE_SHORTHAND:
+        data["schedule"]["batch_sizes"] = str(st.session_state.get("cfg.schedule.shorthand", ""))
+    else:
+        data["schedule"]["batch_sizes"] = list(st.session_state.get(SCHED_ROWS, []))
+    return data
+
+
+def build_config() -> tuple[StudyConfig | None, list[str]]:
+    """``StudyConfig.from_dict(form_dict())`` and its problems (empty when valid)."""
+    from bots_engine.config import ConfigError
+
+    try:
+        return StudyConfig.from_dict(form_dict()), []
+    except ConfigError as exc:
+        return None, exc.problems
+
+
+# ----------------------------------------------------------------------------- the tabs
+def _apply_shorthand() -> None:
+    from bots_engine.config import parse_schedule
+
+    try:
+        set_schedule_table(list(parse_schedule(str(st.session_state.get("cfg.schedule.shorthand", "")))))
+    except ValueError as exc:
+        st.session_state["sched_shorthand_problem"] = str(exc)
+    else:
+        st.session_state.pop("sched_shorthand_problem", None)
+
+
+def _schedule_tab() -> None:
+    S = ScheduleConfig.model_fields
+    c1, c2, c3 = st.columns(3)
+    with c1:
+        _widget("cfg.schedule.mrt_size", "mrt_size", S["mrt_size"])
+        _widget("cfg.schedule.episode_length", "episode_length", S["episode_length"])
+    with c2:
+        _widget("cfg.schedule.sobol_size", "sobol_size", S["sobol_size"])
+        _widget("cfg.schedule.days_between_rounds", "days_between_rounds", S["days_between_rounds"])
+    with c3:
+        _widget("cfg.schedule.start_date", "start_date", S["start_date"])
+        st.checkbox("Check a participant budget", key="cfg.schedule.budget.on",
+                    help="if on, the schedule must use exactly this many participants in all")
+        st.number_input("Participant budget", key="cfg.schedule.budget", step=1,
+                        disabled=not st.session_state.get("cfg.schedule.budget.on"), help=S["budget"].description)
+    st.markdown("**BO rounds** (round 2 onwards)")
+    st.radio("How to enter the BO rounds", [MODE_SHORTHAND, MODE_TABLE], key="cfg.schedule.mode", horizontal=True,
+             help="RxBy = x rounds in all (MRT and Sobol included), the BO rounds of y participants each; "
+                  "the table lets every round have its own size")
+    if st.session_state.get("cfg.schedule.mode") == MODE_SHORTHAND:
+        a, b = st.columns([2, 1])
+        with a:
+            st.text_input("Schedule shorthand", key="cfg.schedule.shorthand",
+                          help="e.g. R14B10: 14 rounds in all = MRT + Sobol + 12 BO rounds of 10")
+        with b:
+            st.write("")
+            st.button("Copy into the table", key="sched_copy", on_click=_apply_shorthand,
+                      help="start the round-by-round table from this shorthand")
+        if st.session_state.get("sched_shorthand_problem"):
+            st.error(st.session_state["sched_shorthand_problem"])
+    else:
+        base = st.session_state.get(SCHED_BASE)
+        if base is None:
+            set_schedule_table([10] * 12)
+            base = st.session_state[SCHED_BASE]
+        edited = st.data_editor(
+            base, key=f"sched_editor_{st.session_state.get(SCHED_VERSION, 0)}", num_rows="dynamic",
+            column_config={"participants": st.column_config.NumberColumn(
+                "participants", help="participants of this BO round (one parameter vector each)", step=1)},
+            hide_index=True)
+        sizes = [None if pd.isna(v) else int(v) for v in edited["participants"].tolist()]
+        st.session_state[SCHED_ROWS] = sizes
+        st.caption(f"{len(sizes)} BO rounds; add or delete rows to change their number.")
+
+
+def render_form() -> None:
+    """Draw the form (the preset picker is drawn by the page)."""
+    tabs = st.tabs(["Method & parameters", "Schedule", "Dynamics", "Prior & sampler", "Optimiser",
+                    "Deep-RL baselines"])
+    P = PolicyConfig.model_fields
+    with tabs[0]:
+        c1, c2, c3 = st.columns(3)
+        with c1:
+            st.selectbox("Method", list(METHODS), key="cfg.optimiser.method", help=METHOD_HELP,
+                         format_func=lambda m: f"{METHOD_LABELS.get(m, m)}  ({m})")
+            _widget("cfg.name", "name", StudyConfig.model_fields["name"])
+        with c2:
+            st.selectbox("Parameter space", list(SPACES), key="cfg.policy.space",
+                         format_func=lambda s: f"{s}: {SPACE_HELP[s]}", help="the xTS parameters BO searches")
+            st.selectbox("Prior mode", ["fixed", "update"], key="cfg.policy.prior_mode", help=PRIOR_MODE_HELP)
+        with c3:
+            _widget("cfg.seed", "seed", StudyConfig.model_fields["seed"])
+            st.number_input("Repetitions", key="cfg.repetitions", step=1,
+                            help="independent simulated studies; repetition 0 runs round by round for the charts")
+        c1, c2 = st.columns(2)
+        with c1:
+            _widget("cfg.policy.beta_bounds", "beta_bounds", P["beta_bounds"])
+        with c2:
+            _widget("cfg.policy.sigma_bounds", "sigma_bounds", P["sigma_bounds"],
+                    disabled=st.session_state.get("cfg.policy.space") == "beta")
+    with tabs[1]:
+        _schedule_tab()
+    with tabs[2]:
+        st.multiselect("Observed features (in this order)", list(FEATURE_NAMES), key="cfg.dynamics.observed_features",
+                       format_func=lambda f: f"{f} - {FEATURE_HELP[f]}",
+                       help="what the policy sees each day; the order is the feature order. The paper uses C, H, D")
+        stochastic = st.session_state.get("cfg.dynamics.variant") == "stochastic"
+        _fields(DynamicsConfig, "cfg.dynamics", skip=("observed_features",),
+                disabled={k: not stochastic for k in ("stochastic_kind", "stochastic_width",
+                                                      "stochastic_concentration", "step_noise_sd")})
+    with tabs[3]:
+        _fields(PolicyConfig, "cfg.policy", skip=("space", "beta_bounds", "sigma_bounds", "prior_mode",
+                                                 "mrt_action_probabilities"))
+        key = "cfg.policy.mrt_action_probabilities"
+        st.checkbox("Custom MRT randomisation", key=key + ".on",
+                    help="probabilities of the 4 actions in the MRT round (else uniform 0.25 each)")
+        cols = st.columns(4)
+        for a, col in enumerate(cols):
+            with col:
+                st.number_input(f"P(action {a})", key=f"{key}.{a}", format="%g",
+                                disabled=not st.session_state.get(key + ".on"))
+    with tabs[4]:
+        st.caption("Acquisition and GP settings of the BO methods (ignored by the TS and deep-RL baselines).")
+        _fields(OptimiserConfig, "cfg.optimiser", skip=("method",))
+        st.markdown("**TuRBO trust region**")
+        _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
+        st.markdown("**GP hyper-priors**")
+        _fields(GPConfig, "cfg.optimiser.gp")
+    with tabs[5]:
+        st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")
+        for name, info in BaselinesConfig.model_fields.items():
+            st.markdown(f"**{name.upper() if name != 'reinforce' else 'REINFORCE'}**")
+            _fields(info.annotation, f"cfg.baselines.{name}")

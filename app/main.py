@@ -1,0 +1,55 @@
+"""BOTS study designer - the dashboard. Run from the repository root: ``streamlit run app/main.py``.
+
+The entry script sets up the page, keeps form values across page switches and hands over to the
+selected page (``st.navigation``). Nothing is computed at import: every page only draws widgets,
+and the heavy work runs behind its buttons.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # `streamlit run app/main.py` puts app/ on the path, not the repository root
+    sys.path.insert(0, str(ROOT))
+
+import streamlit as st  # noqa: E402
+
+from app import form, state  # noqa: E402
+
+PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
+
+st.set_page_config(page_title="BOTS study designer", page_icon=":material/science:", layout="wide")
+
+state.keep_widget_state()
+
+design = st.Page(PAGES / "design.py", title="Design & simulate", icon=":material/tune:", url_path="design",
+                 default=True)
+pages = {
+    "Plan a study": [
+        design,
+        st.Page(PAGES / "compare.py", title="Compare", icon=":material/compare_arrows:", url_path="compare"),
+        st.Page(PAGES / "plan.py", title="Study plan", icon=":material/calendar_month:", url_path="plan"),
+        st.Page(PAGES / "method.py", title="Method", icon=":material/menu_book:", url_path="method"),
+    ],
+    "Run a real study": [
+        st.Page(PAGES / "real_study.py", title="Run a study", icon=":material/play_circle:", url_path="run"),
+    ],
+}
+page = st.navigation(pages)
+
+if page.title != design.title:
+    form.refresh_schedule_table()  # the table editor restarts from the last edited rows on the next visit
+
+page.run()
+state.remember_widget_state()
+
+with st.sidebar:
+    st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
+               "studies run in rounds under a participant budget.")
+    run = state.current_run()
+    if run is not None:
+        st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
+        if run.status == "running" and page.title != design.title:
+            st.caption("It continues when you return to Design & simulate.")

@@ -1,0 +1,186 @@
+"""Result panels shared by the simulated run (Design & simulate) and the real study (Run a study).
+
+Both hand over a list of ``bots_engine.export.views.RoundView``; the numbers come from the engine
+(``views.posterior_slices`` / ``posterior_surface`` rebuild the GP from its snapshot), the figures
+from :mod:`app.charts`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import streamlit as st
+
+from app import charts, state
+from bots_engine.config import RL_METHODS, TS_METHODS, StudyConfig
+from bots_engine.export import views as V
+
+NO_GP_REASON = {
+    "ts": "TS baselines run plain Thompson sampling with all biases 0: there is no GP and no trust region.",
+    "rl": "Deep-RL baselines learn a neural-network policy: there is no GP and no trust region.",
+}
+
+
+def no_gp_reason(config: StudyConfig, views: list[V.RoundView], final_gp) -> str | None:
+    """Why there is no GP chart yet (None when there is one)."""
+    method = config.optimiser.method
+    if method in RL_METHODS:
+        return NO_GP_REASON["rl"]
+    if method in TS_METHODS:
+        return NO_GP_REASON["ts"]
+    if any(v.gp is not None for v in views) or final_gp is not None:
+        return None
+    if method == "sobol":
+        return ("Sobol search proposes without a GP; the GP fitted to all its data appears here when the study "
+                "has finished.")
+    return ("The GP is first fitted to propose round 2 (after the MRT and Sobol rounds); it appears here once "
+            "round 2 has been proposed.")
+
+
+def _fmt(x) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:,.1f}"
+
+
+# ----------------------------------------------------------------------------- returns
+def returns_chart(views: list[V.RoundView], references: dict | None, optimal: float | None, key: str,
+                  title: str = "Mean return per round") -> None:
+    done = [v for v in views if v.has_data]
+    if not done:
+        st.info("No round has data yet.")
+        return
+    mean = [v.mean_return for v in done]
+    se = [float(np.std(v.returns, ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0 for v in done]
+    fig = charts.returns_by_round([v.round_index for v in done], mean, se, V.cumulative_average(done),
+                                  [v.phase for v in done], references, optimal, title=title)
+    st.plotly_chart(fig, key=f"chart.{key}.returns")
+    text = ("Dots: the round's mean return (± 1 SE over its participants), coloured by phase. Orange: the "
+            "study-average return over every participant so far - the primary metric.")
+    if references:
+        text += " Dotted: the study-average return of the TS baselines, simulated with the same schedule and dynamics."
+    if optimal is not None:
+        text += " Dashed green: the optimal ceiling of these dynamics."
+    elif references is not None:
+        text += " (No optimal ceiling: the engine computes it for deterministic dynamics with C observed.)"
+    st.caption(text)
+
+
+def distributions_chart(views: list[V.RoundView], key: str) -> None:
+    done = [v for v in views if v.has_data]
+    if not done:
+        st.info("No round has data yet.")
+        return
+    fig = charts.return_distributions([v.round_index for v in done], [v.returns for v in done],
+                                      [float(np.mean(v.disengaged)) for v in done], [v.phase for v in done])
+    st.plotly_chart(fig, key=f"chart.{key}.distributions")
+
+
+def proposals_chart(config: StudyConfig, views: list[V.RoundView], key: str) -> None:
+    space = V.space_of(config)
+    values, rounds, returns = V.evaluated_points(views)
+    if not len(rounds):
+        st.info("No parameter values yet: the MRT, TS and deep-RL rounds run without xTS parameters; BOTS proposes "
+                "parameters from round 1 (Sobol) on.")
+        return
+    best = V.best_so_far(views)
+    fig = charts.proposals_over_rounds(rounds, values, space.names, returns, best)
+    st.plotly_chart(fig, key=f"chart.{key}.proposals")
+    st.caption("Each dot is one participant's parameter vector, coloured by that participant's return; the red step "
+               "line is the best observed point so far.")
+
+
+# ----------------------------------------------------------------------------- GP and trust region
+def gp_section(config: StudyConfig, views: list[V.RoundView], key: str, final_gp=None) -> None:
+    reason = no_gp_reason(config, views, final_gp)
+    if reason is not None:
+        st.info(reason)
+        return
+    space = V.space_of(config)
+    options: list[tuple[str, object, V.RoundView | None]] = [
+        (f"round {v.round_index}", v.gp, v) for v in views if v.gp is not None]
+    if final_gp is not None:
+        options.append(("after the last round", final_gp, None))
+    labels = [o[0] for o in options]
+    if len(labels) > 1:
+        state.valid_choice(f"{key}.gp_round", labels, labels[-1])
+        choice = st.select_slider("GP of round", labels, key=f"{key}.gp_round",
+                                  help="'round i': the GP fitted to the data before round i, which proposed round i "
+                                       "(with that round's trust region); 'after the last round': the GP the "
+                                       "recommendation is read from")
+    else:
+        choice = labels[0]
+        st.caption(f"GP of {choice}.")
+    _, snap, view = options[labels.index(choice)]
+    slices = V.posterior_slices(snap, space)
+    train_values = space.from_unit(snap.train_x)
+    points = [(train_values[:, j], snap.train_y) for j in range(space.dim)]
+    st.plotly_chart(charts.gp_slices(slices, points, title=f"GP posterior mean ± 2 sd through the best point ({choice})"),
+                    key=f"chart.{key}.gp_slices")
+    st.caption("Each panel varies one parameter with the others held at the best point (the evaluated point with the "
+               "highest posterior mean, the engine's recommendation rule). Grey: the participants the GP was fitted "
+               "to (they differ in the other parameters too).")
+    c1, c2 = st.columns(2)
+    names = list(space.names)
+    state.valid_choice(f"{key}.gp_x", names)
+    with c1:
+        xname = st.selectbox("x parameter", names, key=f"{key}.gp_x")
+    with c2:
+        rest = [n for n in names if n != xname]
+        state.valid_choice(f"{key}.gp_y", rest)
+        yname = st.selectbox("y parameter", rest, key=f"{key}.gp_y")
+    i, j = names.index(xname), names.index(yname)
+    surface = V.posterior_surface(snap, space, i, j)
+    upto = (view.round_index - 1) if view is not None else None
+    values, rounds, returns = V.evaluated_points(views, up_to_round=upto)
+    if len(rounds) != snap.train_x.shape[0]:  # fall back to the GP's own data
+        values, rounds, returns = train_values, np.zeros(snap.train_x.shape[0], dtype=int), snap.train_y
+    region = center = proposed = None
+    if view is not None and view.trust_region is not None:
+        tr = view.trust_region
+        region = ((tr.lower[i], tr.lower[j]), (tr.upper[i], tr.upper[j]))
+        center = (tr.center[i], tr.center[j])
+    if view is not None and view.values is not None:
+        proposed = view.values[:, [i, j]]
+    st.plotly_chart(charts.gp_contour(surface, values[:, [i, j]], rounds, returns, region, center, proposed,
+                                      title=f"GP posterior mean over {xname} and {yname} ({choice})"),
+                    key=f"chart.{key}.gp_contour")
+    other = [n for n in names if n not in (xname, yname)]
+    note = f"Other parameters ({', '.join(other)}) held at the best point. " if other else ""
+    if view is not None and view.trust_region is None and config.optimiser.method.startswith("turbo"):
+        note += "This round was proposed globally (no trust region yet). "
+    st.caption(note + "Dots: evaluated participants, coloured by round; crosses: the batch proposed in this round; red "
+                      "box: the TuRBO trust region the batch was drawn from.")
+
+
+def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str) -> None:
+    with_tr = [v for v in views if v.trust_region is not None]
+    if not with_tr:
+        if not config.optimiser.method.startswith("turbo"):
+            st.info(f"{charts.METHOD_LABELS.get(config.optimiser.method, config.optimiser.method)} uses no trust "
+                    "region (only the TuRBO methods do).")
+        else:
+            st.info("The trust region is set up after the Sobol round; it appears once a TuRBO round has been proposed.")
+        return
+    space = V.space_of(config)
+    states = [v.trust_region.state for v in with_tr]
+    fig = charts.trust_region_lengths([v.round_index for v in with_tr], [s.length for s in states],
+                                      [s.last_outcome for s in states], states[0].length_min, states[0].length_max)
+    st.plotly_chart(fig, key=f"chart.{key}.tr_lengths")
+    rows = []
+    for v in with_tr:
+        s = v.trust_region.state
+        row = {"round": v.round_index, "side length": s.length, "last update": s.last_outcome,
+               "successes": s.success_counter, "failures": s.failure_counter,
+               "failure tolerance": s.failure_tolerance, "restarts": s.restarts, "best value": s.best_value}
+        for n, lo, hi in zip(space.names, v.trust_region.lower, v.trust_region.upper):
+            row[n] = f"[{lo:.3g}, {hi:.3g}]"
+        rows.append(row)
+    st.dataframe(pd.DataFrame(rows), hide_index=True, key=f"df.{key}.trust_region")
+    st.caption("The box each TuRBO round was proposed in (parameter units) and the state that set it: a success "
+               "beats the best so far by more than the threshold; enough successes double the side, enough failures "
+               "halve it, and below the minimum the region restarts. The GP tab draws the box on the posterior.")
+
+
+def summary_metrics(cols, items: list[tuple[str, str, str | None]]) -> None:
+    for col, (label, value, help_text) in zip(cols, items):
+        with col:
+            st.metric(label, value, help=help_text)

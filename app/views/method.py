@@ -1,0 +1,101 @@
+"""Method: what a BOTS study does, for the people who approve a study design."""
+
+from __future__ import annotations
+
+import streamlit as st
+
+st.title("Method")
+st.caption("What the simulated and real studies compute (the engine's specification, sections 2-5). The equations "
+           "are the ones the engine implements.")
+
+st.header("1. The participant model")
+st.markdown(
+    "Each participant is followed for an **episode** of $L$ days (default 50). Once a day the policy chooses an action "
+    "$a$: **0** no message, **1** a generic message, **2** a message tailored to context 0, **3** one tailored to "
+    "context 1. The participant's state holds the true context $c \\in \\{0, 1\\}$, habituation $h$ and "
+    "disengagement risk $d$. A message is *correct* when $a = 1$ or $a = c + 2$. The reward is the day's step count:")
+st.latex(r"""h' = \begin{cases}(1-\delta_h)\,h & a = 0\\ \min(1,\ h + \varepsilon_h) & a \neq 0\end{cases}\qquad
+d' = \begin{cases} d & a = 0\\ (1-\delta_d)\,d & \text{correct message}\\
+\min(1,\ d + \varepsilon_d) & \text{wrong message}\end{cases}""")
+st.latex(r"""s' = \mu_s[c] + (1-h')\,\rho_a,\qquad \rho_0 = 0,\ \rho_1 = \text{generic},\ \rho_{c+2} = \text{tailored},\
+\rho_{\text{wrong}} = \rho_3""")
+st.markdown("A participant whose risk reaches the threshold ($d' \\ge D_{\\text{threshold}}$) **disengages**: the "
+            "episode ends and that day earns nothing. A participant's **return** is the total reward of the episode.")
+
+st.header("2. Extended Thompson sampling (xTS)")
+st.markdown("Every participant runs their own Thompson sampler over the four actions. The features are "
+            "$x_t = [1, \\text{observed features}]$ (the paper observes C, H, D). Each arm has a Gaussian posterior "
+            "$\\mathcal{N}(\\mu_a, \\Sigma_a)$ over linear reward weights. Each day:")
+st.latex(r"\tilde\theta_a \sim \mathcal{N}(\mu_a, \Sigma_a),\qquad u_a = \tilde\theta_a^{\top} x_t + \beta_a,\qquad "
+         r"a_t = \arg\max_a u_a")
+st.markdown("After the reward $r$ is observed, only the chosen arm is updated, with reward-noise sd $\\sigma_a$:")
+st.latex(r"\Sigma_a \leftarrow \sigma_a^2\left(x x^{\top} + \sigma_a^2 \Sigma_a^{-1}\right)^{-1},\qquad "
+         r"\mu_a \leftarrow \Sigma_a\left(\frac{x\, r}{\sigma_a^2} + \Sigma_a^{-1}\mu_a\right)")
+st.markdown(
+    "The **action biases** $\\beta_1, \\beta_2, \\beta_3$ (with $\\beta_0 = 0$) shift the sampler towards or away from "
+    "each message *before* it has learned anything - e.g. a negative bias on messages protects participants from "
+    "habituation and disengagement, which a myopic sampler cannot foresee. Standard TS is xTS with every "
+    "$\\beta = 0$. Each participant starts the episode from the round's prior and learns within their episode.")
+
+st.header("3. Priors from a micro-randomised trial")
+st.markdown(
+    "Round 0 is a **micro-randomised trial (MRT)**: $N_{\\text{MRT}}$ participants (default 10) receive uniformly random "
+    "actions for the whole episode. A Bayesian linear regression of reward on $x$, per arm, from the broad prior "
+    "$\\mathcal{N}(0, 100\\,I)$ with $\\sigma_Y = 25$, gives the xTS prior of later rounds:")
+st.latex(r"\Sigma_a^{\text{MRT}} = \left(\Sigma_0^{-1} + \sigma_Y^{-2} X_a^{\top} X_a\right)^{-1},\qquad "
+         r"\mu_a^{\text{MRT}} = \Sigma_a^{\text{MRT}}\left(\Sigma_0^{-1}\mu_0 + \sigma_Y^{-2} X_a^{\top} r_a\right)")
+st.markdown(
+    "- **TS(Fixed)**: that MRT prior for every later round, all biases 0.\n"
+    "- **TS(Update)**: before each later round the prior is refitted by the same regression on *all* data so far "
+    "(MRT and every completed round), all biases 0.\n\n"
+    "Both are the standard-TS baselines a BOTS design is compared with, on the same participants and rounds.")
+
+st.header("4. BOTS: batch Bayesian optimisation of the xTS parameters")
+st.markdown(
+    "BOTS treats a participant's return as a noisy function $f(\\theta)$ of the xTS parameters "
+    "$\\theta = (\\beta_1, \\beta_2, \\beta_3)$ - optionally with one shared $\\sigma_Y$ or per-action $\\sigma_{Ya}$ - "
+    "each mapped linearly onto the unit cube. Round 1 evaluates a scrambled **Sobol** batch of $N_{\\text{init}}$ "
+    "parameter vectors (default 10); every later round $i$ proposes a batch of $B_i$ vectors, runs one participant "
+    "per vector in parallel, and adds the $B_i$ (vector, return) pairs to the data.")
+st.subheader("Gaussian-process surrogate")
+st.markdown("Returns are standardised; the GP has a Matérn 5/2 kernel with one lengthscale per parameter (ARD) and "
+            "learns a noise variance, because returns are noisy (every xTS run samples):")
+st.latex(r"f \sim \mathcal{GP}\big(m,\ k\big),\quad k(\theta, \theta') = s^2\left(1 + \sqrt5\, r + \tfrac53 r^2\right)"
+         r"e^{-\sqrt5\, r},\quad r^2 = \sum_j \frac{(\theta_j - \theta'_j)^2}{\ell_j^2},\qquad y = f(\theta) + "
+         r"\varepsilon,\ \varepsilon \sim \mathcal{N}(0, \sigma_n^2)")
+st.markdown("Hyper-priors (the paper's): $\\ell_j \\sim \\text{Gamma}(3, 6)$, $s^2 \\sim \\text{Gamma}(2, 0.15)$, "
+            "noise initialised at sd 0.7; refitted by maximising the marginal likelihood every round.")
+st.subheader("Batch acquisition: q-expected improvement")
+st.latex(r"\text{qEI}(\theta_1, \dots, \theta_q) = \mathbb{E}\left[\max_{k \le q}\ \max\big(f(\theta_k) - f^{*},\ 0\big)\right]")
+st.markdown("estimated by quasi-Monte-Carlo over the joint posterior of the $q$ points and maximised jointly, so the "
+            "batch spreads out instead of repeating one point; $f^{*}$ is the best return so far.")
+st.subheader("TuRBO: a trust region")
+st.markdown(
+    "TuRBO searches inside a box centred on the best point, with side $L$ (start 0.8 of the cube, min $0.5^7$, max "
+    "1.6) stretched per parameter by the normalised lengthscales:")
+st.latex(r"\text{box}_j = \theta^{\text{best}}_j \pm \frac{L\, w_j}{2},\qquad w_j = "
+         r"\frac{\ell_j}{\left(\prod_k \ell_k\right)^{1/d}}")
+st.markdown(
+    "A round that beats the best by more than $10^{-3}\\,|f^*|$ is a success, any other a failure. Three successes in "
+    "a row double $L$; $\\lceil\\max(4/B,\\ d/B)\\rceil$ failures in a row halve it; below the minimum the region "
+    "restarts (the data are kept). **TuRBO(qEI)** picks the batch by qEI inside the box; **TuRBO(TS)** by Thompson "
+    "sampling from the GP on candidates inside it; **BO(qEI)** uses the whole cube; **Sobol** is quasi-random search.")
+
+st.header("5. What is reported")
+st.markdown(
+    "The primary metric is the **study-average return**: the mean return over *all* participants of the study, MRT "
+    "and Sobol included, because every participant's treatment counts. Repeated simulated studies give its mean and "
+    "standard error. Also reported: the mean return per round, the return of the final **recommended parameters** "
+    "(the evaluated point with the highest GP posterior mean) on fresh simulated participants, the disengagement "
+    "rate, the action mix, and - for deterministic dynamics with C observed - the exact **optimal ceiling** "
+    "computed by dynamic programming.\n\n"
+    "The paper's budget is 140 participants: MRT 10 + Sobol 10 + 120 split into $R$ rounds of $B$ (R4 B60 ... R122 "
+    "B1). A round takes a whole episode, so a study lasts rounds $\\times L$ days: beyond about 15 rounds of 50 days "
+    "a real study exceeds two years.")
+st.header("6. Deep-RL baselines")
+st.markdown("REINFORCE, DQN and PPO spend the same participants in the same rounds (the MRT and Sobol rounds are "
+            "ordinary rounds for them) and learn between or within rounds; their frozen final policy is scored on "
+            "fresh participants. Under a 140-participant budget the study-average return stays below BOTS at "
+            "every schedule: REINFORCE (one update per round) barely leaves its random start, DQN needs many short "
+            "rounds, and PPO comes closest when there are many small rounds. Without a budget DQN and PPO reach "
+            "about 3000, but only after 100-150 *sequential* episodes, i.e. years of study time.")

@@ -1,0 +1,347 @@
+"""Run a study: a real study round by round through the durable study store (``bots_engine.storage``)."""
+
+from __future__ import annotations
+
+import io
+import tempfile
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pandas as pd
+import streamlit as st
+
+from app import charts, panels, state
+from bots_engine.config import ConfigError, StudyConfig
+from bots_engine.export import views as V
+from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
+from bots_engine.storage.ingest import MAX_FILE_BYTES
+from bots_engine.storage.store import is_within, safe_file_name
+
+MSG_KEY = "real_message"  # (kind, text) shown once after an action
+REPORT_KEY = "real_report"  # the IngestReport of the last record / simulate
+EXPORT_KEY = "real_export"  # (db, bytes) of the last export
+SRC_DESIGN, SRC_PRESET, SRC_UPLOAD = "Current design", "Preset", "Upload a TOML file"
+
+st.title("Run a study")
+st.caption("A real study, one round at a time: create a study file from a design, hand each round's assignments and "
+           "prior to the study app, then record the cohort's decision log - the next round is proposed from it. The "
+           "study file (SQLite) keeps everything; `bots study` on the command line works on the same file.")
+
+state.init_defaults({"study.folder": state.studies_folder_default(), "study.source": SRC_DESIGN,
+                     "study.new_name": "", "study.replace": False, "study.allow_missing": False})
+
+
+def _folder() -> Path:
+    return Path(str(st.session_state.get("study.folder") or "studies")).expanduser()
+
+
+def _say(kind: str, text: str) -> None:
+    st.session_state[MSG_KEY] = (kind, text)
+
+
+def _db_path() -> Path | None:
+    name = st.session_state.get("study.open")
+    return None if not name else _folder() / name
+
+
+def _stamp(path: Path) -> tuple[str, int, int]:
+    s = path.stat()
+    return str(path.resolve()), s.st_mtime_ns, s.st_size
+
+
+# ----------------------------------------------------------------------------- cached reads (keyed on the file's mtime)
+@st.cache_data(show_spinner=False, max_entries=16)
+def _status(path: str, mtime: int, size: int) -> dict:
+    return status(path)
+
+
+@st.cache_data(show_spinner=False, max_entries=16)
+def _views(path: str, mtime: int, size: int):
+    return V.store_round_views(path)
+
+
+@st.cache_data(show_spinner=False, max_entries=16)
+def _final_gp(path: str, mtime: int, size: int):
+    return V.store_final_gp(path)
+
+
+@st.cache_data(show_spinner=False, max_entries=16)
+def _round_files(path: str, mtime: int, size: int) -> tuple[int, str, bytes, bytes]:
+    """The pending round's files (``next_round`` on a pending round rewrites them from the stored proposal)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        files = next_round(path, tmp)
+        return files.round_index, files.phase, files.assignments.read_bytes(), files.prior.read_bytes()
+
+
+# ----------------------------------------------------------------------------- create
+def _create() -> None:
+    folder = _folder()
+    raw = str(st.session_state.get("study.new_name") or "").strip()
+    if not raw:
+        _say("error", "Give the new study file a name.")
+        return
+    name = safe_file_name(raw, default="study.db")
+    if not name.endswith(".db"):
+        name += ".db"
+    path = folder / name
+    if not is_within(path, folder):  # safe_file_name keeps base names only; this is a second lock
+        _say("error", f"Refusing {raw!r}: the study file must be inside {folder}.")
+        return
+    source = st.session_state.get("study.source")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if source == SRC_UPLOAD:
+            up = st.session_state.get("upload.toml")
+            if up is None:
+                _say("error", "Choose a TOML file to upload first.")
+                return
+            text = up.getvalue().decode("utf-8")
+            try:
+                StudyConfig.from_dict(tomllib.loads(text))
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError([f"{up.name}: not valid TOML ({exc})"]) from None
+            with tempfile.TemporaryDirectory() as tmp:
+                src = Path(tmp) / "config.toml"
+                src.write_text(text, encoding="utf-8")
+                create_study(src, path)  # keeps the uploaded text in the store
+        else:
+            cfg = state.design_config() if source == SRC_DESIGN else state.preset_config(st.session_state["study.preset"])
+            create_study(cfg, path)
+    except (ConfigError, StoreError, OSError, UnicodeDecodeError) as exc:
+        _say("error", f"Could not create {name}: {state.one_line(exc)}")
+        return
+    st.session_state["study.open"] = name
+    _say("ok", f"Created {path}" + (f" (the name was made safe: {raw!r} -> {name!r})" if name != raw else "") + ".")
+
+
+# ----------------------------------------------------------------------------- round actions
+def _propose(db: Path) -> None:
+    st.session_state.pop(REPORT_KEY, None)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            files = next_round(db, tmp)
+        _say("ok", f"Round {files.round_index} ({files.phase}) proposed for participants {files.slots.start}.."
+                   f"{files.slots.stop - 1}: download its files below.")
+    except (StoreError, ConfigError, OSError) as exc:
+        _say("error", state.one_line(exc))
+
+
+def _simulate(db: Path, pending: int | None) -> None:
+    try:
+        if pending is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                next_round(db, tmp)
+        st.session_state[REPORT_KEY] = simulate_round(db)
+    except (StoreError, ConfigError, OSError) as exc:
+        _say("error", state.one_line(exc))
+
+
+def _record(db: Path) -> None:
+    up = st.session_state.get("upload.log")
+    if up is None:
+        _say("error", "Choose the decision-log CSV file first.")
+        return
+    if up.size > MAX_FILE_BYTES:
+        _say("error", f"{up.name} is {up.size:,} bytes; the limit for a decision log is {MAX_FILE_BYTES:,}.")
+        return
+    try:
+        st.session_state[REPORT_KEY] = record(db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
+                                              allow_missing=bool(st.session_state.get("study.allow_missing")),
+                                              source_name=up.name)
+    except (StoreError, OSError) as exc:
+        _say("error", state.one_line(exc))
+
+
+def _export(db: Path) -> None:
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            paths = export(db, tmp)
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+                for p in paths:
+                    zf.write(p, Path(p).relative_to(tmp).as_posix())
+        st.session_state[EXPORT_KEY] = (str(db), buf.getvalue())
+    except (StoreError, OSError) as exc:
+        _say("error", state.one_line(exc))
+
+
+def _show_report() -> None:
+    rep = st.session_state.get(REPORT_KEY)
+    if rep is None:
+        return
+    if rep.ok:
+        st.success(rep.message)
+        for w in rep.warnings[:20]:
+            st.warning(w)
+        if len(rep.warnings) > 20:
+            st.caption(f"... and {len(rep.warnings) - 20:,} more warning(s)")
+    else:
+        st.error(rep.message or "The decision log was rejected; nothing was recorded.")
+        if rep.errors:
+            df = pd.DataFrame([{"line": "-" if e.line is None else str(e.line), "column": e.column or "-",
+                                "reason": e.reason} for e in rep.errors[:1000]])
+            st.dataframe(df, hide_index=True, key="df.study.errors")
+            rest = max(rep.error_count, len(rep.errors)) - len(df)
+            if rest > 0:
+                st.caption(f"... and {rest:,} more error(s)")
+        for w in rep.warnings[:20]:
+            st.warning(w)
+
+
+# ----------------------------------------------------------------------------- page
+st.text_input("Study folder", key="study.folder",
+              help="where study files (*.db) are kept; new files are created here and never outside it "
+                   f"(default from ${state.STUDIES_ENV}, else ./studies)")
+folder = _folder()
+files = sorted(p.name for p in folder.glob("*.db")) if folder.is_dir() else []
+
+msg = st.session_state.pop(MSG_KEY, None)
+if msg:
+    (st.success if msg[0] == "ok" else st.error)(msg[1])
+
+c_open, c_new = st.columns(2)
+with c_open:
+    st.subheader("Open a study")
+    if files:
+        if st.session_state.get("study.open") not in files:
+            st.session_state["study.open"] = files[0]
+        st.selectbox("Study file", files, key="study.open", help=f"the *.db files in {folder}")
+    else:
+        st.session_state.pop("study.open", None)
+        st.info(f"No study file in {folder} yet: create one on the right.")
+with c_new:
+    st.subheader("Create a study")
+    st.radio("From", [SRC_DESIGN, SRC_PRESET, SRC_UPLOAD], key="study.source", horizontal=True,
+             help="the design of the Design & simulate page, a preset, or a study TOML file (as `bots run` takes)")
+    src = st.session_state.get("study.source")
+    if src == SRC_PRESET:
+        st.selectbox("Preset", state.preset_names(), key="study.preset")
+    elif src == SRC_UPLOAD:
+        st.file_uploader("Study TOML", type=["toml"], key="upload.toml")
+    else:
+        cfg = state.design_config()
+        st.caption(f"Current design: {cfg.name}, {cfg.optimiser.method}, {cfg.schedule.label}, "
+                   f"{cfg.schedule.total_participants} participants.")
+    st.text_input("New study file name", key="study.new_name", placeholder="e.g. pilot-2027",
+                  help="letters, digits, '.', '-' and '_'; anything else becomes '_', folders are dropped; .db is added")
+    st.button("Create study file", key="btn.study_create", on_click=_create, type="primary")
+
+db = _db_path()
+if db is not None and db.is_file():
+    stamp = _stamp(db)
+    try:
+        info = _status(*stamp)
+    except (StoreError, ConfigError) as exc:
+        st.error(state.one_line(exc))
+        st.stop()
+    st.divider()
+    st.header(f"Study: {info['name']}")
+    st.caption(f"{db} - {info['method']}, {info['space']}, schedule {info['schedule']}, seed {info['seed']}")
+    m = st.columns(4)
+    m[0].metric("Rounds recorded", f"{info['rounds_recorded']} of {info['rounds_total']}")
+    m[1].metric("Participants used", f"{info['participants_used']} of {info['participants_budget']}")
+    m[2].metric("Round awaiting data", "none" if info["pending_round"] is None else f"round {info['pending_round']}")
+    m[3].metric("Best observed return", "n/a" if info["best_observed"] is None
+                else f"{info['best_observed']['return']:,.1f}",
+                help="the highest single participant's return in the Sobol / BO / TS rounds")
+    best = info["best"]
+    if best is not None:
+        lo, hi = best["gp_ci95"] if best["gp_ci95"] else (None, None)
+        st.markdown("**Best parameters so far** (the evaluated point with the highest GP posterior mean)")
+        st.dataframe(pd.DataFrame([{**{k: round(v, 4) for k, v in best["values"].items()},
+                                    "GP mean return": round(best["gp_mean"], 1),
+                                    "95% interval": f"[{lo:,.1f}, {hi:,.1f}]" if lo is not None else "n/a"}]),
+                     hide_index=True, key="df.study.best")
+    st.info(f"Next step: {info['next_step']}")
+    if info["rounds"]:
+        st.dataframe(pd.DataFrame([{"round": r["round"], "phase": charts.PHASE_LABELS.get(r["phase"], r["phase"]),
+                                    "participants": f"{r['slots'][0]}..{r['slots'][1]}", "status": r["status"],
+                                    "mean return": r["mean_return"], "log file": r["source"],
+                                    "proposed": r["proposed"], "recorded": r["recorded"]} for r in info["rounds"]]),
+                     hide_index=True, key="df.study.rounds")
+
+    st.subheader("This round")
+    if info["complete"]:
+        st.success("The study is complete: every round is recorded. Export its data below.")
+    else:
+        pending = info["pending_round"]
+        nxt = info["rounds_recorded"] if pending is None else pending
+        a1, a2 = st.columns(2)
+        with a1:
+            if pending is None:
+                if st.button(f"Propose round {nxt}", key="btn.study_propose", type="primary",
+                             help="fit the GP to the data so far and propose the next cohort's parameters"):
+                    with st.spinner(f"Proposing round {nxt} ..."):
+                        _propose(db)
+                    st.rerun()
+            else:
+                try:
+                    r_i, phase, assign, prior = _round_files(*stamp)
+                    st.markdown(f"Round {r_i} ({charts.PHASE_LABELS.get(phase, phase)}) is running: give the study app "
+                                "its two files.")
+                    d1, d2 = st.columns(2)
+                    d1.download_button("assignments.csv", assign, file_name=f"round_{r_i}_assignments.csv",
+                                       mime="text/csv", key="dl.study.assign",
+                                       help="one row per participant slot: the beta and sigma per action to run")
+                    d2.download_button("prior.json", prior, file_name=f"round_{r_i}_prior.json",
+                                       mime="application/json", key="dl.study.prior",
+                                       help="the round's per-action prior, feature names and the xTS rule")
+                except (StoreError, OSError) as exc:
+                    st.error(state.one_line(exc))
+        with a2:
+            label = f"Simulate round {nxt} (rehearsal)"
+            if st.button(label, key="btn.study_simulate",
+                         help="simulated participants stand in for the round - for rehearsing a study, not for real "
+                              "data (the log is kept next to the study file)"):
+                with st.spinner(f"Simulating round {nxt} ..."):
+                    _simulate(db, pending)
+                st.rerun()
+        st.markdown("**Record the round's decision log**")
+        st.file_uploader("Decision log (CSV)", type=["csv"], key="upload.log",
+                         help=f"one row per participant-day: participant, day, the feature columns, action, reward "
+                              f"(probability and disengaged optional); at most {MAX_FILE_BYTES // 2**20} MB")
+        o1, o2 = st.columns(2)
+        o1.checkbox("Replace the last recorded round", key="study.replace",
+                    help="record a corrected log for the last recorded round instead of the pending one")
+        o2.checkbox("Allow participants without rows", key="study.allow_missing",
+                    help="a participant who never started is recorded with return 0")
+        if st.button("Record this log", key="btn.study_record", type="primary"):
+            with st.spinner("Checking and recording the log ..."):
+                _record(db)
+            st.rerun()
+    _show_report()
+
+    st.subheader("Results so far")
+    try:
+        config, views = _views(*stamp)
+        final_gp = _final_gp(*stamp)
+    except (StoreError, ConfigError) as exc:
+        st.error(state.one_line(exc))
+        st.stop()
+    if not any(v.has_data for v in views):
+        st.info("No round has been recorded yet.")
+    else:
+        tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Distributions"])
+        with tabs[0]:
+            panels.returns_chart(views, None, None, "study", title="Mean return per round (recorded data)")
+        with tabs[1]:
+            panels.gp_section(config, views, "study", final_gp)
+        with tabs[2]:
+            panels.trust_region_section(config, views, "study")
+        with tabs[3]:
+            panels.proposals_chart(config, views, "study")
+        with tabs[4]:
+            panels.distributions_chart(views, "study")
+
+    st.subheader("Export")
+    if st.button("Prepare an export (zip)", key="btn.study_export",
+                 help="every table, the logs as received and a reproducibility bundle"):
+        with st.spinner("Exporting ..."):
+            _export(db)
+    exp = st.session_state.get(EXPORT_KEY)
+    if exp and exp[0] == str(db):
+        st.download_button("Download the export", exp[1], file_name=f"{db.stem}-export.zip", mime="application/zip",
+                           key="dl.study.export")
+elif db is not None:
+    st.warning(f"{db} no longer exists.")

@@ -1,0 +1,86 @@
+"""A disk cache of study summaries, so that comparisons are never recomputed.
+
+A summary (:func:`bots_engine.study.runner.summarise` of ``run_repetitions(config, reps)``) is
+stored as JSON under ``cache_dir / "<key>.json"``, where ``key`` is a sha256 of the config's JSON
+and the number of repetitions. Simulated studies are reproducible bit for bit from their config, so
+a stored summary is exactly what a rerun would give - as long as the engine's code has not
+changed: delete the folder (or point ``BOTS_CACHE_DIR`` elsewhere) after upgrading bots-engine.
+
+The folder is ``$BOTS_CACHE_DIR`` when set, else ``~/.cache/bots-study-designer``. Files are
+written atomically (temporary file + rename); an unreadable or mismatching file is ignored and
+recomputed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+from ..config import StudyConfig
+
+ENV_VAR = "BOTS_CACHE_DIR"
+CACHE_FORMAT = 1
+
+
+def default_cache_dir() -> Path:
+    """``$BOTS_CACHE_DIR`` if set, else ``~/.cache/bots-study-designer``."""
+    env = os.environ.get(ENV_VAR)
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "bots-study-designer"
+
+
+def cache_key(config: StudyConfig, reps: int) -> str:
+    """sha256 (hex) of the config's JSON (keys sorted) and the number of repetitions."""
+    text = json.dumps({"format": CACHE_FORMAT, "config": config.to_dict(), "reps": int(reps)}, sort_keys=True,
+                      separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def cache_path(config: StudyConfig, reps: int, cache_dir: str | Path | None = None) -> Path:
+    folder = default_cache_dir() if cache_dir is None else Path(cache_dir)
+    return folder / f"{cache_key(config, reps)}.json"
+
+
+def load_cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None = None) -> dict | None:
+    """The stored summary for ``(config, reps)``, or None when there is none (or it is unreadable)."""
+    path = cache_path(config, reps, cache_dir)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("key") != path.stem or not isinstance(doc.get("summary"), dict):
+        return None
+    return doc["summary"]
+
+
+def store_summary(config: StudyConfig, reps: int, summary: dict, cache_dir: str | Path | None = None) -> Path:
+    """Write ``summary`` for ``(config, reps)`` into the cache (atomically); returns the file."""
+    path = cache_path(config, reps, cache_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"key": path.stem, "format": CACHE_FORMAT, "reps": int(reps), "config": config.to_dict(),
+           "stored": time.strftime("%Y-%m-%dT%H:%M:%S"), "summary": summary}
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None = None, workers: int | None = None,
+                   on_done=None) -> dict:
+    """``summarise(config, run_repetitions(config, reps))``, read from the cache when stored there before.
+
+    ``workers`` and ``on_done(StudyResult)`` go to :func:`run_repetitions` when it has to run; the
+    result does not depend on ``workers``.
+    """
+    from ..study.runner import run_repetitions, summarise
+
+    found = load_cached_summary(config, reps, cache_dir)
+    if found is not None:
+        return found
+    t0 = time.perf_counter()
+    results = run_repetitions(config, reps, workers=workers, on_done=on_done)
+    summary = summarise(config, results, time.perf_counter() - t0)
+    store_summary(config, reps, summary, cache_dir)
+    return summary

@@ -1,0 +1,222 @@
+"""The dashboard in a real browser: ``streamlit run app/main.py`` driven by headless Chromium (Playwright).
+
+Sets up the tiny study through the UI (the tiny-demo preset), runs it, checks that the results appear
+without an exception or error element, measures the time to first render and the study's wall time
+through the UI, and saves a full-page screenshot of every page to ``tests/artifacts/`` (and, with
+``BOTS_UPDATE_SCREENSHOTS=1``, to the committed ``docs/screenshots/``). Skipped where Debian's
+Chromium (``/usr/bin/chromium``) or Playwright is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = ROOT / "tests" / "artifacts"
+SCREENSHOTS = ROOT / "docs" / "screenshots"
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium (apt-get install "
+                                                              "chromium) - the browser test needs it")
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("browser")
+    port = _free_port()
+    env = {**os.environ, "BOTS_CACHE_DIR": str(tmp / "cache"), "BOTS_STUDIES_DIR": str(tmp / "studies")}
+    log = open(tmp / "streamlit.log", "w")
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
+                             "--server.port", str(port), "--server.address", "127.0.0.1",
+                             "--browser.gatherUsageStats", "false"], cwd=ROOT, env=env, stdout=log,
+                            stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
+                    if r.read().strip() == b"ok":
+                        break
+            except OSError:
+                pass
+            if proc.poll() is not None or time.time() > deadline:
+                log.flush()
+                pytest.fail("streamlit did not start:\n" + (tmp / "streamlit.log").read_text()[-3000:])
+            time.sleep(0.2)
+        yield {"url": url, "server_start_s": time.perf_counter() - t0, "log": tmp / "streamlit.log"}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+def _idle(page, timeout_ms: int = 120_000) -> None:
+    """Wait until the app has finished its run (the 'running' status widget is gone)."""
+    page.wait_for_timeout(300)
+    page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"] "
+                           "[data-testid=\"stStatusWidgetRunningIcon\"]') && "
+                           "!document.querySelector('[data-testid=\"stAppRunning\"]')", timeout=timeout_ms)
+    page.wait_for_timeout(300)
+
+
+def _no_errors(page) -> None:
+    assert page.locator('[data-testid="stException"]').count() == 0, page.locator(
+        '[data-testid="stException"]').first.inner_text()
+    assert page.locator('[data-testid="stAlertContentError"]').count() == 0, page.locator(
+        '[data-testid="stAlertContentError"]').first.inner_text()
+
+
+def _screenshot(page, name: str) -> None:
+    height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
+                           " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
+    page.set_viewport_size({"width": 1400, "height": int(min(max(height + 40, 900), 16000))})
+    page.wait_for_timeout(600)  # charts re-layout to the new size
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    if os.environ.get("BOTS_UPDATE_SCREENSHOTS") == "1":  # refresh the README's screenshots only when asked
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, SCREENSHOTS / f"{name}.png")
+    page.set_viewport_size({"width": 1400, "height": 900})
+
+
+def _go(page, title: str, heading: str) -> None:
+    page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
+    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
+    _idle(page)
+
+
+def _widget(page, key: str):
+    """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
+    return page.locator(".st-key-" + key.replace(".", "-")).first
+
+
+def _pick(page, key: str, option: str) -> None:
+    """Choose ``option`` in the select box or multiselect with this key."""
+    _widget(page, key).get_by_role("combobox").first.click()
+    page.get_by_role("option", name=option).first.click()
+    _idle(page)
+
+
+def _fill(page, label: str, value: str) -> None:
+    field = page.get_by_label(label, exact=True).first
+    field.fill(value)
+    field.press("Enter")
+    _idle(page)
+
+
+def test_dashboard_in_browser(server):
+    timings = {"server_start_s": round(server["server_start_s"], 2)}
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                    args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        try:
+            t0 = time.perf_counter()
+            page.goto(server["url"])
+            page.get_by_role("heading", name="Design & simulate a study").wait_for(timeout=60_000)
+            page.get_by_role("button", name="Run simulated study").wait_for(timeout=60_000)
+            timings["first_render_s"] = round(time.perf_counter() - t0, 2)
+            _idle(page)
+            _no_errors(page)
+
+            # the tiny study through the UI: pick the preset, load it, run
+            _pick(page, "design.preset", "tiny-demo.toml")
+            page.get_by_role("button", name="Load preset").click()
+            page.get_by_text("Loaded preset tiny-demo.toml").wait_for(timeout=30_000)
+            page.get_by_text("Valid design: TuRBO(qEI), 4 rounds (R4B3)").wait_for(timeout=30_000)
+            t1 = time.perf_counter()
+            page.get_by_role("button", name="Run simulated study").click()
+            page.get_by_text("Simulated study finished: 4 rounds").wait_for(timeout=120_000)
+            timings["tiny_study_ui_s"] = round(time.perf_counter() - t1, 2)
+            _idle(page)
+            _no_errors(page)
+            assert page.locator('[data-testid="stMetric"]', has_text="Study-average return").count() == 1
+            assert page.locator('[data-testid="stPlotlyChart"]').count() >= 1
+            _screenshot(page, "01-design-results")
+            page.get_by_role("tab", name="GP posterior").click()
+            page.wait_for_timeout(800)
+            slider = page.get_by_role("slider").first  # from 'after the last round' to 'round 3': its trust region
+            slider.focus()
+            slider.press("ArrowLeft")
+            page.get_by_text("GP posterior mean over beta_1 and beta_2 (round 3)").first.wait_for(timeout=30_000)
+            _idle(page)
+            _no_errors(page)
+            _screenshot(page, "02-design-gp-posterior")
+            page.get_by_role("tab", name="Participants").click()
+            page.wait_for_timeout(800)
+            _screenshot(page, "03-design-participants")
+
+            _go(page, "Study plan", "Study plan")
+            _no_errors(page)
+            assert page.get_by_role("button", name="Decisions (CSV)").count() == 1
+            _screenshot(page, "04-study-plan")
+
+            _go(page, "Compare", "Compare methods and schedules")
+            _widget(page, "cmp.presets").get_by_role("button", name="Remove default.toml").click()
+            _idle(page)
+            _pick(page, "cmp.presets", "tiny-demo.toml")
+            page.keyboard.press("Escape")
+            t2 = time.perf_counter()
+            page.get_by_role("button", name="Run comparison").click()
+            page.get_by_text("computed now").wait_for(timeout=120_000)
+            timings["tiny_compare_ui_s"] = round(time.perf_counter() - t2, 2)
+            _idle(page)
+            _no_errors(page)
+            _screenshot(page, "05-compare")
+            page.get_by_role("tab", name="Toy MDPs").click()
+            _fill(page, "Episodes", "20")
+            page.get_by_role("button", name="Run toy MDP").click()
+            page.get_by_text("Optimal return").first.wait_for(timeout=120_000)
+            _idle(page)
+            _no_errors(page)
+            _screenshot(page, "06-compare-toy-mdps")
+
+            _go(page, "Method", "Method")
+            _no_errors(page)
+            _screenshot(page, "07-method")
+
+            _go(page, "Run a study", "Run a study")
+            _fill(page, "New study file name", "rehearsal")
+            page.get_by_role("button", name="Create study file").click()
+            page.get_by_text("Created ").first.wait_for(timeout=30_000)
+            _idle(page)
+            for i in range(3):
+                page.get_by_role("button", name=f"Simulate round {i} (rehearsal)").click()
+                page.get_by_text(f"recorded round {i}").first.wait_for(timeout=60_000)
+                _idle(page)
+            _no_errors(page)
+            assert page.get_by_role("button", name="assignments.csv").count() == 0  # round 3 not yet proposed
+            page.get_by_role("button", name="Propose round 3").click()
+            page.get_by_role("button", name="assignments.csv").wait_for(timeout=60_000)
+            _idle(page)
+            _no_errors(page)
+            _screenshot(page, "08-run-a-study")
+        finally:
+            browser.close()
+    (ARTIFACTS / "browser_timings.json").write_text(json.dumps(timings, indent=2))
+    print("\nbrowser timings:", timings)
+    assert timings["first_render_s"] < 60
+    assert timings["tiny_study_ui_s"] < 120

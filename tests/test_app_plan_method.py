@@ -1,0 +1,83 @@
+"""Study plan and Method pages under AppTest: the calendar, the two-year warning, the downloads, the equations."""
+
+from __future__ import annotations
+
+import io
+
+import pandas as pd
+import pytest
+from app_testing import chart_titled, load_tiny, metric, new_app, table_with, texts, tiny_config
+
+from bots_engine.config import StudyConfig
+from bots_engine.export.tables import decisions_table, plan_duration_days, rounds_table, study_plan
+from bots_engine.study.runner import run_study
+
+
+@pytest.fixture
+def downloads(monkeypatch):
+    """Every file handed to a download button: ``{file name: bytes}``."""
+    from streamlit.runtime.memory_media_file_storage import MemoryMediaFileStorage
+
+    got: dict[str, bytes] = {}
+    original = MemoryMediaFileStorage.load_and_get_id
+
+    def spy(self, path_or_data, mimetype, kind, filename=None):
+        if filename is not None and isinstance(path_or_data, (bytes, str)):
+            got[filename] = path_or_data if isinstance(path_or_data, bytes) else path_or_data.encode("utf-8")
+        return original(self, path_or_data, mimetype, kind, filename)
+
+    monkeypatch.setattr(MemoryMediaFileStorage, "load_and_get_id", spy)
+    return got
+
+
+def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/plan.py")
+    cfg = StudyConfig.from_toml("presets/default.toml")
+    assert metric(at, "Total duration") == f"{plan_duration_days(cfg):,} days" == "700 days"
+    assert not at.warning  # 14 rounds of 50 days: 700 days, under two years
+    at.switch_page("views/design.py").run()
+    at.text_input(key="cfg.schedule.shorthand").set_value("R26B5").run()
+    at.switch_page("views/plan.py").run()
+    assert not at.exception
+    assert metric(at, "Total duration") == "1,300 days"
+    assert any("more than two years" in w for w in texts(at.warning))
+    calendar = table_with(at, "participants")
+    assert len(calendar) == 26 and calendar["participants"].sum() == 140
+
+
+def test_plan_downloads_after_a_tiny_run(monkeypatch, tmp_path, downloads):
+    at = new_app(monkeypatch, tmp_path)
+    load_tiny(at)
+    at.button(key="btn.run").click().run()
+    at.switch_page("views/plan.py").run()
+    assert not at.exception and not at.error
+    cfg = tiny_config()
+    assert metric(at, "Total duration") == f"{plan_duration_days(cfg)} days"
+    assert chart_titled(at, "Study timeline")
+    keys = {b.key for b in at.download_button}
+    assert keys == {"dl.plan.plan", "dl.plan.config", "dl.plan.rounds", "dl.plan.participants", "dl.plan.decisions"}
+    # the TOML is what `bots run` reads back as the same config
+    toml_path = tmp_path / "downloaded.toml"
+    toml_path.write_bytes(downloads["tiny-demo.toml"])
+    assert StudyConfig.from_toml(toml_path) == cfg
+    # the plan carries the run's parameter values; the result tables are the engine's
+    res = run_study(cfg)
+    plan = pd.read_csv(io.BytesIO(downloads["tiny-demo-plan.csv"]))
+    want = study_plan(cfg, [r.proposal for r in res.rounds])
+    pd.testing.assert_frame_equal(plan, pd.read_csv(io.StringIO(want.to_csv(index=False))))
+    assert plan["beta_1"].notna().sum() == 10  # Sobol and BO slots
+    rounds = pd.read_csv(io.BytesIO(downloads["tiny-demo-rounds.csv"]))
+    assert rounds["mean_return"].tolist() == pytest.approx(rounds_table([res])["mean_return"].tolist())
+    decisions = pd.read_csv(io.BytesIO(downloads["tiny-demo-decisions.csv"]))
+    assert len(decisions) == len(decisions_table([res]))
+
+
+def test_method_page(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/method.py")
+    assert not at.exception
+    assert len(at.latex) >= 8
+    headers = texts(at.header)
+    for h in ("2. Extended Thompson sampling (xTS)", "3. Priors from a micro-randomised trial",
+              "4. BOTS: batch Bayesian optimisation of the xTS parameters"):
+        assert h in headers
+    assert any("TuRBO" in s for s in texts(at.subheader))

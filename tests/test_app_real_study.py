@@ -1,0 +1,127 @@
+"""Run-a-study page under AppTest: create a store in tmp_path, simulate rounds, propose, upload logs."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from app_testing import TINY_PRESET, chart_titled, metric, new_app, table_with, texts, trace_names
+
+from bots_engine.storage import record, simulate_round, status
+
+
+def _create(at, name: str) -> None:
+    at.radio(key="study.source").set_value("Preset").run()
+    at.selectbox(key="study.preset").set_value(TINY_PRESET)
+    at.text_input(key="study.new_name").set_value(name)
+    at.button(key="btn.study_create").click().run()
+    assert not at.exception
+
+
+def _simulate(at) -> None:
+    at.button(key="btn.study_simulate").click().run()
+    assert not at.exception, at.exception
+
+
+def _bad_log_for_pending_round(db, tmp_path) -> bytes:
+    """A decision log for the pending round with one bad row (action 7 on line 5), made on a copy of the store."""
+    copy = tmp_path / "copy" / db.name
+    copy.parent.mkdir()
+    shutil.copyfile(db, copy)
+    rep = simulate_round(copy)
+    assert rep.ok
+    lines = (copy.parent / f"{copy.name}.logs" / f"round_{rep.round_index}.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[4].split(",")
+    cells[header.index("action")] = "7"
+    lines[4] = ",".join(cells)
+    return ("\n".join(lines) + "\n").encode("utf-8")
+
+
+def test_create_simulate_and_record(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/real_study.py")
+    studies = tmp_path / "studies"
+    assert at.text_input(key="study.folder").value == str(studies)
+    _create(at, "../escape/pilot 2027")  # a hostile name: reduced to a base name inside the folder
+    db = studies / "pilot_2027.db"
+    assert db.is_file() and not (tmp_path / "escape").exists()
+    assert any("made safe" in s for s in texts(at.success))
+    assert at.selectbox(key="study.open").value == "pilot_2027.db"
+    assert metric(at, "Rounds recorded") == "0 of 4"
+    assert any("round 0" in i.lower() for i in texts(at.info))
+
+    _simulate(at)  # round 0 (MRT): proposed and simulated
+    assert any(s.startswith("recorded round 0 (mrt)") for s in texts(at.success))
+    _simulate(at)  # round 1 (Sobol)
+    info = status(db)
+    assert metric(at, "Rounds recorded") == f"{info['rounds_recorded']} of {info['rounds_total']}" == "2 of 4"
+    assert metric(at, "Participants used") == "8 of 14"
+    best = table_with(at, "GP mean return")
+    assert best["GP mean return"][0] == round(info["best"]["gp_mean"], 1)
+    lo, hi = info["best"]["gp_ci95"]
+    assert best["95% interval"][0] == f"[{lo:,.1f}, {hi:,.1f}]"
+    # the charts rebuilt from the store
+    names = trace_names(chart_titled(at, "Mean return per round (recorded data)"))
+    assert names == ["mean return of the round", "study-average return so far"]
+    assert chart_titled(at, "GP posterior mean ± 2 sd through the best point")
+    assert chart_titled(at, "Participant returns and disengagement by round")
+
+    # propose round 2: its files can be downloaded
+    at.button(key="btn.study_propose").click().run()
+    assert not at.exception
+    assert {b.key for b in at.download_button} >= {"dl.study.assign", "dl.study.prior"}
+    assert metric(at, "Round awaiting data") == "round 2"
+
+    # a log with one bad row is rejected row by row; nothing is recorded
+    bad = _bad_log_for_pending_round(db, tmp_path)
+    probe = tmp_path / "probe" / db.name
+    probe.parent.mkdir()
+    shutil.copyfile(db, probe)
+    want = record(probe, bad, source_name="round2.csv")
+    assert not want.ok and want.errors
+    at.file_uploader(key="upload.log").set_value(("round2.csv", bad, "text/csv"))
+    at.button(key="btn.study_record").click().run()
+    assert not at.exception
+    assert want.message in texts(at.error)
+    errors = table_with(at, "reason")
+    assert errors.to_dict("records") == [{"line": str(e.line), "column": e.column, "reason": e.reason}
+                                         for e in want.errors]
+    assert metric(at, "Rounds recorded") == "2 of 4"
+
+    # nothing was recorded, so the round can still be simulated (rehearsal) and recorded
+    _simulate(at)
+    assert any(s.startswith("recorded round 2 (bo)") for s in texts(at.success))
+    assert metric(at, "Rounds recorded") == "3 of 4"
+    at.select_slider(key="study.gp_round").set_value("round 2").run()
+    contour = trace_names(chart_titled(at, "GP posterior mean over beta_1 and beta_2 (round 2)"))
+    assert "trust region" in contour
+
+
+def test_upload_toml_and_errors(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/real_study.py")
+    at.radio(key="study.source").set_value("Upload a TOML file").run()
+    at.file_uploader(key="upload.toml").set_value(("bad.toml", b'name = "x"\n[schedule]\nmrt_size = 0\n',
+                                                    "application/toml"))
+    at.text_input(key="study.new_name").set_value("bad")
+    at.button(key="btn.study_create").click().run()
+    assert not at.exception
+    assert any("schedule.mrt_size: Input should be greater than or equal to 1" in e for e in texts(at.error))
+    assert not (tmp_path / "studies" / "bad.db").exists()
+
+    tiny = (Path(__file__).resolve().parent.parent / "presets" / TINY_PRESET).read_bytes()
+    at.file_uploader(key="upload.toml").set_value(("ok.toml", tiny, "application/toml"))
+    at.text_input(key="study.new_name").set_value("from-upload")
+    at.button(key="btn.study_create").click().run()
+    assert (tmp_path / "studies" / "from-upload.db").is_file()
+    # creating it again is refused by the store, with its message
+    at.button(key="btn.study_create").click().run()
+    assert any("already exists" in e for e in texts(at.error))
+
+    # a deep-RL method cannot run a real study: the engine's message
+    at.file_uploader(key="upload.toml").set_value(("rl.toml", b'[optimiser]\nmethod = "dqn"\n', "application/toml"))
+    at.text_input(key="study.new_name").set_value("rl")
+    at.button(key="btn.study_create").click().run()
+    assert any("deep-RL baseline" in e for e in texts(at.error))
+    assert sorted(p.name for p in (tmp_path / "studies").glob("*.db")) == ["from-upload.db"]
+    info = status(tmp_path / "studies" / "from-upload.db")
+    assert info["name"] == "tiny-demo" and info["rounds_recorded"] == 0
