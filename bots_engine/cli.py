@@ -140,8 +140,6 @@ def cmd_mdp(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     q = QLearningConfig() if args.q_epsilon_decay is None else replace(QLearningConfig(), epsilon_decay_rate=args.q_epsilon_decay)
-    if not 0 < q.epsilon_decay_rate <= 10:
-        raise ConfigError([f"--q-epsilon-decay: must be in (0, 10], got {q.epsilon_decay_rate}"])
     settings = ToyDemoSettings(episodes=args.episodes, repetitions=args.reps, seed=args.seed, q_learning=q)
     print(f"toy MDP {args.mdp}: {settings.episodes} episodes x {settings.repetitions} repetition(s); score = mean return "
           "over the last 20% of episodes of the policy learned so far", flush=True)

@@ -6,6 +6,7 @@ import json
 
 from app_testing import TINY_PRESET, chart_titled, new_app, table_with, texts, tiny_config, trace_names
 
+from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.export.cache import cache_path
 from bots_engine.study.runner import run_repetitions, summarise
 from bots_engine.study.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
@@ -59,10 +60,14 @@ def test_toy_mdp_tab_matches_engine(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/compare.py")
     at.selectbox(key="toy.mdp").set_value(1)
     at.number_input(key="toy.episodes").set_value(6)
+    at.number_input(key="toy.q_decay").set_value(0.1)  # the paper's rate, passed through to the engine
     at.number_input(key="toy.reps").set_value(1).run()
     at.button(key="btn.toy_run").click().run()
     assert not at.exception and not at.error
-    want = toy_mdp_demo(1, ToyDemoSettings(episodes=6, repetitions=1, seed=0), workers=1).summary()
+    settings = ToyDemoSettings(episodes=6, repetitions=1, seed=0, q_learning=QLearningConfig(epsilon_decay_rate=0.1))
+    want = toy_mdp_demo(1, settings, workers=1).summary()
+    assert want["methods"]["q_learning"] != toy_mdp_demo(1, ToyDemoSettings(episodes=6, repetitions=1, seed=0),
+                                                         workers=1).summary()["methods"]["q_learning"]
     table = table_with(at, "score (mean ± SE)")
     assert table["method"].tolist() == ["TS", "BOTS", "Q-learning"]
     for k, name in enumerate(["ts", "bots", "q_learning"]):
@@ -78,3 +83,7 @@ def test_toy_mdp_invalid_settings_show_the_engine_message(monkeypatch, tmp_path)
     at.button(key="btn.toy_run").click().run()
     assert not at.exception
     assert "episodes: must be in 5..100000, got 2" in texts(at.error)
+    at.number_input(key="toy.episodes").set_value(10)
+    at.number_input(key="toy.q_decay").set_value(0.0).run()
+    at.button(key="btn.toy_run").click().run()
+    assert "q_epsilon_decay: must be in (0, 10], got 0.0" in texts(at.error)

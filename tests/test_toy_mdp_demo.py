@@ -97,7 +97,7 @@ def test_cli_mdp_writes_json(tmp_path, capsys):
 @pytest.mark.parametrize("argv, message", [
     (["--episodes", "2"], "episodes: must be in 5..100000"),
     (["--reps", "0"], "reps: must be in 1..1000"),
-    (["--q-epsilon-decay", "-1"], "--q-epsilon-decay: must be in (0, 10]"),
+    (["--q-epsilon-decay", "-1"], "q_epsilon_decay: must be in (0, 10]"),
 ])
 def test_cli_mdp_rejects_bad_arguments(argv, message, capsys):
     assert main(["mdp", "1", *argv]) == 2

@@ -8,6 +8,7 @@ import pandas as pd
 import streamlit as st
 
 from app import charts, state
+from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import METHODS, ConfigError
 from bots_engine.export.cache import cache_path, cached_summary, default_cache_dir, load_cached_summary
 
@@ -20,7 +21,8 @@ st.caption("Run several designs and methods under the same participants and roun
            "Every result is stored on disk, so nothing is ever computed twice.")
 
 state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["turbo-qei", "ts-fixed"], "cmp.reps": 3,
-                     "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0})
+                     "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0,
+                     "toy.q_decay": QLearningConfig().epsilon_decay_rate})
 tab_cmp, tab_toy = st.tabs(["Methods & schedules", "Toy MDPs"])
 
 
@@ -173,10 +175,12 @@ with tab_cmp:
 
 # ----------------------------------------------------------------------------- toy MDPs
 @st.cache_data(show_spinner=False, max_entries=32)
-def _toy(number: int, episodes: int, reps: int, seed: int):
+def _toy(number: int, episodes: int, reps: int, seed: int, q_decay: float):
     from bots_engine.study.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
-    return toy_mdp_demo(number, ToyDemoSettings(episodes=episodes, repetitions=reps, seed=seed), workers=1)
+    settings = ToyDemoSettings(episodes=episodes, repetitions=reps, seed=seed,
+                               q_learning=QLearningConfig(epsilon_decay_rate=q_decay))
+    return toy_mdp_demo(number, settings, workers=1)
 
 
 TOY_TEXT = {
@@ -189,7 +193,7 @@ TOY_TEXT = {
 with tab_toy:
     st.markdown("Three deterministic two-action MDPs (episode length 100) show where TS, BOTS and tabular Q-learning "
                 "can and cannot find the optimum (specification section 7).")
-    c1, c2, c3, c4 = st.columns(4)
+    c1, c2, c3, c4, c5 = st.columns(5)
     with c1:
         st.selectbox("MDP", [1, 2, 3], key="toy.mdp", format_func=lambda n: f"MDP {n}")
     with c2:
@@ -198,13 +202,17 @@ with tab_toy:
         st.number_input("Repetitions", key="toy.reps", step=1)
     with c4:
         st.number_input("Seed", key="toy.seed", step=1)
+    with c5:
+        st.number_input("Q-learning ε decay", key="toy.q_decay", step=0.01, format="%.3f",
+                        help="per episode: ε = 0.01 + 0.99·exp(-rate·episode). Default 0.02; the paper's 0.1 "
+                             "often locks MDP 3 into the myopic policy before its value has propagated.")
     st.caption(TOY_TEXT[st.session_state["toy.mdp"]])
     if st.button("Run toy MDP", key="btn.toy_run", type="primary"):
-        n, e, r, s = (st.session_state[k] for k in ("toy.mdp", "toy.episodes", "toy.reps", "toy.seed"))
+        n, e, r, s, q = (st.session_state[k] for k in ("toy.mdp", "toy.episodes", "toy.reps", "toy.seed", "toy.q_decay"))
         with st.spinner(f"Running MDP {n}: {e} episodes x {r} repetition(s) of TS, BOTS and Q-learning ..."):
             try:
                 t0 = time.perf_counter()
-                st.session_state[TOY_KEY] = {"result": _toy(int(n), int(e), int(r), int(s)),
+                st.session_state[TOY_KEY] = {"result": _toy(int(n), int(e), int(r), int(s), float(q)),
                                              "seconds": time.perf_counter() - t0}
             except ConfigError as exc:
                 st.session_state[TOY_KEY] = {"error": "; ".join(exc.problems)}

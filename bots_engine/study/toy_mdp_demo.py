@@ -67,6 +67,9 @@ class ToyDemoSettings:
             problems.append(f"reps: must be in 1..1000, got {self.repetitions}")
         if self.seed < 0:
             problems.append(f"seed: must be >= 0, got {self.seed}")
+        rate = self.q_learning.epsilon_decay_rate
+        if not 0 < rate <= 10:
+            problems.append(f"q_epsilon_decay: must be in (0, 10], got {rate}")
         if problems:
             from ..config import ConfigError
 
