@@ -126,7 +126,9 @@ def load_config_into_form(config: StudyConfig) -> None:
 
 
 def set_schedule_table(sizes: list) -> None:
-    st.session_state[SCHED_BASE] = pd.DataFrame({"participants": [int(s) for s in sizes]},
+    # a row just added in the editor is still empty (None): keep it empty; the config check reports it
+    column = pd.array([None if s is None or pd.isna(s) else int(s) for s in sizes], dtype="Int64")
+    st.session_state[SCHED_BASE] = pd.DataFrame({"participants": column},
                                                 index=pd.RangeIndex(2, 2 + len(sizes), name="round"))
     st.session_state[SCHED_ROWS] = list(sizes)
     st.session_state[SCHED_VERSION] = st.session_state.get(SCHED_VERSION, 0) + 1

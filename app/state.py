@@ -71,19 +71,26 @@ def valid_choice(key: str, options: list, default=None) -> None:
 
 
 # ----------------------------------------------------------------------------- presets
-@st.cache_data(show_spinner=False)
+@st.cache_data(show_spinner=False, ttl=30)  # presets added on disk appear within half a minute
 def preset_names() -> list[str]:
     """The ``*.toml`` files in ``presets/``, the default first."""
     names = sorted(p.name for p in PRESETS_DIR.glob("*.toml"))
     return sorted(names, key=lambda n: (n != DEFAULT_PRESET, n))
 
 
-@st.cache_data(show_spinner=False)
 def preset_config_json(name: str) -> str:
     """The preset's validated config as JSON (``ConfigError`` for a broken preset file)."""
     path = (PRESETS_DIR / name).resolve()
     if path.parent != PRESETS_DIR.resolve():
         raise ConfigError([f"preset {name!r} is not a file in {PRESETS_DIR}"])
+    if not path.is_file():
+        raise ConfigError([f"preset {name!r} does not exist in {PRESETS_DIR}"])
+    return _preset_json(str(path), path.stat().st_mtime_ns)
+
+
+@st.cache_data(show_spinner=False, max_entries=64)
+def _preset_json(path: str, mtime_ns: int) -> str:
+    """Keyed on the file's modification time, so an edited preset is read again."""
     return StudyConfig.from_toml(path).to_json()
 
 

@@ -193,3 +193,19 @@ def test_schedule_table_editor(monkeypatch, tmp_path):
     assert not at.exception
     assert at.session_state["design_config"].schedule.batch_sizes == (3, 5, 2)
     assert any("5 rounds (R5[3,5,2]), 18 participants" in s for s in texts(at.success)), texts(at.success)
+
+
+def test_empty_table_row_is_reported_and_survives_a_page_switch(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path)
+    load_tiny(at)
+    at.radio(key="cfg.schedule.mode").set_value("Round by round (table)").run()
+    version = at.session_state["sched_version"]
+    at.session_state[f"sched_editor_{version}"] = {"edited_rows": {}, "added_rows": [{}], "deleted_rows": []}
+    at.run()
+    assert not at.exception
+    assert at.session_state["sched_rows"] == [3, 3, None]
+    assert at.button(key="btn.run").disabled  # the empty round is a problem of the design, not a crash
+    for page in ("views/method.py", "views/plan.py", "views/compare.py", "views/design.py"):
+        at.switch_page(page).run()
+        assert not at.exception, (page, at.exception)
+    assert at.data_editor[0].value["participants"].isna().tolist() == [False, False, True]

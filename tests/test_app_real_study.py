@@ -125,3 +125,18 @@ def test_upload_toml_and_errors(monkeypatch, tmp_path):
     assert sorted(p.name for p in (tmp_path / "studies").glob("*.db")) == ["from-upload.db"]
     info = status(tmp_path / "studies" / "from-upload.db")
     assert info["name"] == "tiny-demo" and info["rounds_recorded"] == 0
+
+
+def test_export_and_report_follow_their_study(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/real_study.py")
+    _create(at, "first")
+    _simulate(at)
+    assert any(s.startswith("recorded round 0 (mrt)") for s in texts(at.success))
+    at.button(key="btn.study_export").click().run()
+    assert "dl.study.export" in {b.key for b in at.download_button}
+    _simulate(at)  # the store changes: the zip made before no longer describes it
+    assert "dl.study.export" not in {b.key for b in at.download_button}
+    assert any(s.startswith("recorded round 1 (sobol)") for s in texts(at.success))
+    _create(at, "second")  # another study: the first one's report is not shown under it
+    assert at.selectbox(key="study.open").value == "second.db"
+    assert not any(s.startswith("recorded round") for s in texts(at.success))

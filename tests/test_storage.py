@@ -180,6 +180,9 @@ BAD_INPUTS = {
     "inf reward": (lambda r: _edit(r, 9, "reward", "-inf"), 11, "reward", "NaN/inf is not allowed"),
     "overflowing reward": (lambda r: _edit(r, 9, "reward", "1e999"), 11, "reward", "not a finite number"),
     "non-numeric reward": (lambda r: _edit(r, 9, "reward", "12_5"), 11, "reward", "not a number (got '12_5')"),
+    # finite, but the sums and regressions of such numbers overflow
+    "huge reward": (lambda r: _edit(r, 9, "reward", "1e308"), 11, "reward", "the magnitude must be at most 1e+09"),
+    "huge feature": (lambda r: _edit(r, 8, "H", "-2e9"), 10, "H", "the magnitude must be at most 1e+09"),
     "missing reward": (lambda r: _edit(r, 9, "reward", " "), 11, "reward", "missing value"),
     "probability outside [0, 1]": (lambda r: _edit(r, 2, "probability", "1.5"), 4, "probability",
                                    "probability 1.5 outside [0, 1]"),
@@ -292,6 +295,29 @@ def test_exception_inside_the_propose_transaction_leaves_the_store_unchanged(db,
     assert calls == ["propose"] and _fingerprint(db) == before
     monkeypatch.undo()
     assert service.next_round(db, tmp_path / "r1").round_index == 1
+
+
+def test_unusable_numbers_found_by_the_study_are_a_rejection_not_a_crash(db, monkeypatch):
+    def refuse(self, outcome, proposal=None):
+        raise ValueError("returns must be finite numbers")
+
+    monkeypatch.setattr(Study, "tell", refuse)
+    before = _fingerprint(db)
+    report = _record_rows(db, _rows(range(4)))
+    assert report.status == "rejected" and "returns must be finite numbers" in report.message
+    assert _fingerprint(db) == before
+
+
+def test_replace_refused_when_a_later_round_was_recorded_meanwhile(db, tmp_path):
+    assert _record_rows(db, _rows(range(4))).status == "recorded"
+    service.next_round(db, tmp_path / "r1")
+    assert _record_rows(db, _rows(range(4, 8))).status == "recorded"
+    before = _fingerprint(db)
+    with StudyStore.open(db) as store:  # a replace of round 0 checked before round 1 was recorded
+        rec = RecordedRound(0, "late.csv", "0" * 64, b"", [], [], {})
+        with pytest.raises(StoreError, match="round 1 was recorded while round 0 was being replaced"):
+            store.record_round(rec, replace=True)
+    assert _fingerprint(db) == before
 
 
 def test_a_round_changed_by_another_writer_is_not_overwritten(db):

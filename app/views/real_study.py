@@ -19,8 +19,8 @@ from bots_engine.storage.ingest import MAX_FILE_BYTES
 from bots_engine.storage.store import is_within, safe_file_name
 
 MSG_KEY = "real_message"  # (kind, text) shown once after an action
-REPORT_KEY = "real_report"  # the IngestReport of the last record / simulate
-EXPORT_KEY = "real_export"  # (db, bytes) of the last export
+REPORT_KEY = "real_report"  # (db path, IngestReport) of the last record / simulate
+EXPORT_KEY = "real_export"  # (file stamp of the db when exported, zip bytes) of the last export
 SRC_DESIGN, SRC_PRESET, SRC_UPLOAD = "Current design", "Preset", "Upload a TOML file"
 
 st.title("Run a study")
@@ -132,7 +132,7 @@ def _simulate(db: Path, pending: int | None) -> None:
         if pending is None:
             with tempfile.TemporaryDirectory() as tmp:
                 next_round(db, tmp)
-        st.session_state[REPORT_KEY] = simulate_round(db)
+        st.session_state[REPORT_KEY] = (str(db), simulate_round(db))
     except (StoreError, ConfigError, OSError) as exc:
         _say("error", state.one_line(exc))
 
@@ -146,9 +146,9 @@ def _record(db: Path) -> None:
         _say("error", f"{up.name} is {up.size:,} bytes; the limit for a decision log is {MAX_FILE_BYTES:,}.")
         return
     try:
-        st.session_state[REPORT_KEY] = record(db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
-                                              allow_missing=bool(st.session_state.get("study.allow_missing")),
-                                              source_name=up.name)
+        report = record(db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
+                        allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name)
+        st.session_state[REPORT_KEY] = (str(db), report)
     except (StoreError, OSError) as exc:
         _say("error", state.one_line(exc))
 
@@ -161,15 +161,16 @@ def _export(db: Path) -> None:
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
                 for p in paths:
                     zf.write(p, Path(p).relative_to(tmp).as_posix())
-        st.session_state[EXPORT_KEY] = (str(db), buf.getvalue())
+        st.session_state[EXPORT_KEY] = (_stamp(db), buf.getvalue())  # stale as soon as the store changes
     except (StoreError, OSError) as exc:
         _say("error", state.one_line(exc))
 
 
-def _show_report() -> None:
-    rep = st.session_state.get(REPORT_KEY)
-    if rep is None:
+def _show_report(db: Path) -> None:
+    entry = st.session_state.get(REPORT_KEY)
+    if entry is None or entry[0] != str(db):  # a report belongs to the study it was made for
         return
+    rep = entry[1]
     if rep.ok:
         st.success(rep.message)
         for w in rep.warnings[:20]:
@@ -310,7 +311,7 @@ if db is not None and db.is_file():
             with st.spinner("Checking and recording the log ..."):
                 _record(db)
             st.rerun()
-    _show_report()
+    _show_report(db)
 
     st.subheader("Results so far")
     try:
@@ -340,7 +341,7 @@ if db is not None and db.is_file():
         with st.spinner("Exporting ..."):
             _export(db)
     exp = st.session_state.get(EXPORT_KEY)
-    if exp and exp[0] == str(db):
+    if exp and exp[0] == _stamp(db):
         st.download_button("Download the export", exp[1], file_name=f"{db.stem}-export.zip", mime="application/zip",
                            key="dl.study.export")
 elif db is not None:

@@ -11,8 +11,9 @@ transitions ``(s, a, r, s', done)`` enter the replay buffer, and the agent takes
 on the loss averaged over one minibatch of 64 per participant acting that day (the gradient
 "averaged across the round's episodes"). Epsilon decreases and the target-network counter
 advances once per step, so a schedule with many short rounds gives DQN many more steps than one
-with a few large rounds. ``done`` is set on disengagement and on the last day of the episode (no
-reward follows either). The agent learns during rounds as well as across them; in a real study
+with a few large rounds. ``done`` is set on disengagement only: the end of the episode is a time
+limit that the observation does not show, so the last day bootstraps from the state after it, as
+in PPO (Pardo et al. 2018). The agent learns during rounds as well as across them; in a real study
 that would need the phones to sync with a server daily, which is exactly what the paper's batch
 DQN assumes.
 """

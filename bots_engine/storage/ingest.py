@@ -22,7 +22,8 @@ error ingests nothing; a report keeps the first :data:`MAX_ERRORS` errors and co
 
 * The file is UTF-8 (a BOM is allowed), comma-separated, at most :data:`MAX_FILE_BYTES` bytes and
   :data:`MAX_ROWS` data rows. Numbers are plain decimal / scientific notation; ``nan``, ``inf``,
-  empty cells and anything else are rejected. Integers may be written ``3`` or ``3.0``. Cells are
+  empty cells and anything else are rejected, and so is any number whose magnitude exceeds
+  :data:`MAX_MAGNITUDE` (1e9). Integers may be written ``3`` or ``3.0``. Cells are
   read as text and converted with Python's exact float parser - never with ``eval`` or pickle - so
   a log written with ``repr`` floats reads back bit for bit.
 * Each ``(participant, day)`` appears at most once; rows of one participant may come in any order.
@@ -59,6 +60,7 @@ from ..study.core import RoundOutcome
 MAX_FILE_BYTES = 50 * 1024 * 1024
 MAX_ROWS = 2_000_000
 MAX_ERRORS = 100_000  # errors kept in a report; the count of the rest is kept too
+MAX_MAGNITUDE = 1e9  # |feature| and |reward| above this are typos or unit errors, and would overflow the regressions
 
 PARTICIPANT, DAY, ACTION, REWARD, PROBABILITY, DISENGAGED = (
     "participant", "day", "action", "reward", "probability", "disengaged")
@@ -275,8 +277,7 @@ def parse_numbers(cells: Sequence[str]) -> tuple[np.ndarray, dict[int, str]]:
         except ValueError:
             pass
         else:
-            finite = np.isfinite(values)
-            if finite.all():
+            if (np.abs(values) <= MAX_MAGNITUDE).all():  # also False for NaN/inf
                 return values, {}
     return _parse_cells(cells)
 
@@ -288,10 +289,13 @@ def _parse_cells(cells: Sequence[str]) -> tuple[np.ndarray, dict[int, str]]:
         text = cell.strip()
         if _NUMBER.fullmatch(cell):
             v = float(text)
-            if np.isfinite(v):
+            if abs(v) <= MAX_MAGNITUDE:
                 values[i] = v
                 continue
-            bad[i] = f"not a finite number (got {_show(cell)})"
+            if np.isfinite(v):
+                bad[i] = f"out of range: the magnitude must be at most {MAX_MAGNITUDE:g} (got {_show(cell)})"
+            else:
+                bad[i] = f"not a finite number (got {_show(cell)})"
         elif not text:
             bad[i] = "missing value"
         elif text.lower().lstrip("+-") in _NON_FINITE:

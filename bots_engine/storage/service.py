@@ -369,9 +369,13 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
     replacing = target.status == STATUS_RECORDED
     study = _study_at(store, info, i)
     outcome = log.outcome(target.slots, spec.episode_length)
-    study.tell(outcome, proposal=store.proposal(i))  # the parameters the cohort actually ran, never a recomputation
-    store.record_round(_recorded_round(i, target, log, outcome.returns, study.state_dict(), data, name, sha),
-                       replace=replacing)
+    try:
+        study.tell(outcome, proposal=store.proposal(i))  # the parameters the cohort actually ran, never a recomputation
+        store.record_round(_recorded_round(i, target, log, outcome.returns, study.state_dict(), data, name, sha),
+                           replace=replacing)
+    except ValueError as exc:  # numbers the study cannot use (e.g. returns that overflow); nothing was written
+        return _rejected([LogError(None, None, str(exc))], f"{name}: {exc}; nothing was recorded", name, sha, i,
+                         warnings=warnings)
     report = IngestReport("replaced" if replacing else "recorded", round_index=i, rows=log.num_rows,
                           participants=int(np.unique(log.slot).size), warnings=warnings + more, source_name=name,
                           sha256=sha, mean_return=float(outcome.returns.mean()))

@@ -425,6 +425,11 @@ class StudyStore:
         with self.transaction() as c:
             self._check_status(c, rec.round_index, STATUS_RECORDED if replace else STATUS_PROPOSED)
             if replace:
+                later = c.execute("SELECT MIN(round_index) FROM rounds WHERE round_index > ? AND status = ?",
+                                  (rec.round_index, STATUS_RECORDED)).fetchone()[0]
+                if later is not None:  # recorded by another process since the replace was checked
+                    raise StoreError(f"{self.path}: round {later} was recorded while round {rec.round_index} was being "
+                                     "replaced; only the last recorded round can be replaced - nothing was written")
                 c.execute("UPDATE sources SET active = 0 WHERE round_index = ? AND active = 1", (rec.round_index,))
                 c.execute("DELETE FROM observations WHERE round_index = ?", (rec.round_index,))
                 c.execute("DELETE FROM returns WHERE round_index = ?", (rec.round_index,))
