@@ -23,7 +23,7 @@ import numpy as np
 from ..config import NUM_ACTIONS, RL_METHODS, StudyConfig
 from ..study.core import PHASE_RL, RoundProposal, round_seed
 from ..study.episode import run_policy
-from ..study.runner import RECOMMENDATION_ROUND, RoundResult, StudyResult, finish_study
+from ..study.runner import RECOMMENDATION_ROUND, RoundResult
 from .dqn import DQNAgent
 from .ppo import PPOAgent
 from .reinforce import ReinforceAgent
@@ -78,15 +78,3 @@ def score_agent(config: StudyConfig, agent, repetition: int) -> float:
     rng = np.random.default_rng(round_seed(config.seed, repetition, RECOMMENDATION_ROUND, 1))
     traj = run_policy(config.dynamics, config.schedule.episode_length, rng, agent.evaluation_policy(), n)
     return float(traj.returns.mean())
-
-
-def run_rl_study(config: StudyConfig, repetition: int = 0, on_round=None) -> StudyResult:
-    """One repetition of a deep-RL baseline to the end, scored like a BOTS study."""
-    t0 = time.perf_counter()
-    agent = make_agent(config, repetition)
-    rounds = []
-    for res in iterate_rl_study(config, repetition, agent):
-        rounds.append(res)
-        if on_round is not None:
-            on_round(res)
-    return finish_study(config, repetition, rounds, None, score_agent(config, agent, repetition), t0)

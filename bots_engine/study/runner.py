@@ -141,20 +141,15 @@ def study_metrics(rounds: list[RoundResult]) -> dict:
 
 
 def run_study(config: StudyConfig, repetition: int = 0, on_round=None) -> StudyResult:
-    """Run one repetition to the end; ``on_round(result)`` is called after every round."""
-    if config.optimiser.method in RL_METHODS:
-        from ..baselines.rl_study import run_rl_study
+    """Run one repetition to the end (any method); ``on_round(result)`` is called after every round."""
+    from .stepper import SteppedStudy  # the one round-by-round mechanism (it builds on this module)
 
-        return run_rl_study(config, repetition, on_round)
-    t0 = time.perf_counter()
-    study = Study(config, repetition)
-    rounds = []
-    for res in iterate_study(config, repetition, study):
-        rounds.append(res)
+    run = SteppedStudy(config, repetition)
+    while not run.done:
+        res = run.step()
         if on_round is not None:
             on_round(res)
-    rec = study.recommend()
-    return finish_study(config, repetition, rounds, rec, score_recommendation(config, rec, repetition), t0)
+    return run.finish()
 
 
 def finish_study(config: StudyConfig, repetition: int, rounds: list[RoundResult], recommendation: Recommendation | None,

@@ -1,4 +1,4 @@
-"""One simulated study, one round per call: :func:`runner.run_study` split into steps for the dashboard.
+"""One simulated study, one round per call - the mechanism behind :func:`runner.run_study` and the dashboard.
 
     run = SteppedStudy(config)
     while not run.done:
@@ -6,9 +6,8 @@
     result = run.finish()           # the StudyResult run_study(config) returns - same rounds, same metrics
 
 The rounds come from :func:`runner.iterate_study` (for the deep-RL baselines from
-``baselines.rl_study.iterate_rl_study`` with an agent kept here), so ``finish`` scores the
-recommendation exactly as :func:`runner.run_study` / ``run_rl_study`` do (and builds the result with
-:func:`runner.finish_study`): BOTS and TS methods by
+``baselines.rl_study.iterate_rl_study`` with an agent kept here); ``finish`` scores the
+recommendation and builds the result with :func:`runner.finish_study`: BOTS and TS methods by
 ``Study.recommend`` on fresh simulated participants, the deep-RL baselines by their frozen final
 agent. A run stopped early still gives its rounds as a :class:`StudyResult` through
 :meth:`SteppedStudy.partial_result` (no recommendation; ``recommended_return`` is NaN), which the
@@ -28,7 +27,7 @@ import torch
 from ..config import RL_METHODS, TS_METHODS, StudyConfig
 from ..optimisation.gp import GPSnapshot, fit_gp, snapshot
 from .core import Study, round_seed
-from .runner import RoundResult, StudyResult, finish_study, iterate_study, score_recommendation, study_metrics
+from .runner import RoundResult, StudyResult, finish_study, iterate_study, score_recommendation
 
 
 class SteppedStudy:
@@ -100,9 +99,8 @@ class SteppedStudy:
             return self._result
         if not self.rounds:
             raise RuntimeError("no round has run yet")
-        metrics = study_metrics(self.rounds)
-        metrics["recommended_return"] = float("nan")
-        return StudyResult(self.config, self.repetition, list(self.rounds), None, float("nan"), self.seconds, metrics)
+        return finish_study(self.config, self.repetition, list(self.rounds), None, float("nan"),
+                            time.perf_counter() - self.seconds)
 
     def final_gp(self) -> GPSnapshot | None:
         """The GP on every evaluated point of the study so far (None without BO data or for TS / deep RL).
