@@ -22,11 +22,6 @@ REFERENCE_COLORS = ("#7f7f7f", "#bcbd22", "#e377c2", "#17becf")
 OPTIMAL_COLOR = "#2ca02c"
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
            "#17becf")
-METHOD_LABELS = {
-    "sobol": "Sobol", "bo-qei": "BO(qEI)", "turbo-qei": "TuRBO(qEI)", "turbo-ts": "TuRBO(TS)",
-    "turbo-qlognei": "TuRBO(qLogNEI)", "ts-fixed": "TS(Fixed)", "ts-update": "TS(Update)",
-    "reinforce": "REINFORCE", "ppo": "PPO", "dqn": "DQN",
-}
 TOY_LABELS = {"ts": "TS", "bots": "BOTS", "q_learning": "Q-learning"}
 
 

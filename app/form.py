@@ -18,10 +18,8 @@ import pandas as pd
 import streamlit as st
 from pydantic import BaseModel
 
-from app.charts import METHOD_LABELS
 from bots_engine.config import (
     FEATURE_NAMES,
-    METHODS,
     SPACES,
     BaselinesConfig,
     DynamicsConfig,
@@ -32,6 +30,7 @@ from bots_engine.config import (
     StudyConfig,
     TrustRegionConfig,
 )
+from bots_engine.methods import METHOD_NAMES, get_method, methods_help
 
 SCHED_BASE = "sched_base"  # DataFrame of BO rounds the table editor starts from
 SCHED_VERSION = "sched_version"  # bumped whenever the base changes, so the editor starts afresh
@@ -42,9 +41,6 @@ FEATURE_HELP = {"C": "true context", "P": "probability of context 1", "L": "infe
                 "D": "disengagement risk", "S": "step count (last reward)", "T": "day parity"}
 SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃ and one shared σ_Y (4)",
               "beta+sigma_a": "β₁..β₃ and σ_Y0..σ_Y3 per action (7)"}
-METHOD_HELP = ("BOTS: sobol (quasi-random search), bo-qei (global BO), turbo-qei (the paper's TuRBO), turbo-ts, "
-               "turbo-qlognei (modern noise-aware variant). Baselines: ts-fixed / ts-update (standard Thompson "
-               "sampling with the MRT prior fixed or refitted), reinforce, ppo, dqn (deep RL, same participants).")
 
 LABELS = {
     "name": "Study name", "seed": "Seed", "repetitions": "Repetitions",
@@ -306,8 +302,8 @@ def render_form() -> None:
     with tabs[0]:
         c1, c2, c3 = st.columns(3)
         with c1:
-            st.selectbox("Method", list(METHODS), key="cfg.optimiser.method", help=METHOD_HELP,
-                         format_func=lambda m: f"{METHOD_LABELS.get(m, m)}  ({m})")
+            st.selectbox("Method", list(METHOD_NAMES), key="cfg.optimiser.method", help=methods_help(),
+                         format_func=lambda m: get_method(m).display)
             _widget("cfg.name", "name", StudyConfig.model_fields["name"])
         with c2:
             st.selectbox("Parameter space", list(SPACES), key="cfg.policy.space",

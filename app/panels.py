@@ -12,8 +12,9 @@ import pandas as pd
 import streamlit as st
 
 from app import charts, state
-from bots_engine.config import RL_METHODS, TS_METHODS, StudyConfig
+from bots_engine.config import StudyConfig
 from bots_engine.export import views as V
+from bots_engine.methods import get_method
 
 NO_GP_REASON = {
     "ts": "TS baselines run plain Thompson sampling with all biases 0: there is no GP and no trust region.",
@@ -23,22 +24,16 @@ NO_GP_REASON = {
 
 def no_gp_reason(config: StudyConfig, views: list[V.RoundView], final_gp) -> str | None:
     """Why there is no GP chart yet (None when there is one)."""
-    method = config.optimiser.method
-    if method in RL_METHODS:
-        return NO_GP_REASON["rl"]
-    if method in TS_METHODS:
-        return NO_GP_REASON["ts"]
+    family = get_method(config.optimiser.method).family
+    if family in NO_GP_REASON:
+        return NO_GP_REASON[family]
     if any(v.gp is not None for v in views) or final_gp is not None:
         return None
-    if method == "sobol":
+    if family == "sobol":
         return ("Sobol search proposes without a GP; the GP fitted to all its data appears here when the study "
                 "has finished.")
     return ("The GP is first fitted to propose round 2 (after the MRT and Sobol rounds); it appears here once "
             "round 2 has been proposed.")
-
-
-def _fmt(x) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:,.1f}"
 
 
 # ----------------------------------------------------------------------------- returns
@@ -145,7 +140,7 @@ def gp_section(config: StudyConfig, views: list[V.RoundView], key: str, final_gp
                     key=f"chart.{key}.gp_contour")
     other = [n for n in names if n not in (xname, yname)]
     note = f"Other parameters ({', '.join(other)}) held at the best point. " if other else ""
-    if view is not None and view.trust_region is None and config.optimiser.method.startswith("turbo"):
+    if view is not None and view.trust_region is None and get_method(config.optimiser.method).trust_region:
         note += "This round was proposed globally (no trust region yet). "
     st.caption(note + "Dots: evaluated participants, coloured by round; crosses: the batch proposed in this round; red "
                       "box: the TuRBO trust region the batch was drawn from.")
@@ -154,9 +149,8 @@ def gp_section(config: StudyConfig, views: list[V.RoundView], key: str, final_gp
 def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str) -> None:
     with_tr = [v for v in views if v.trust_region is not None]
     if not with_tr:
-        if not config.optimiser.method.startswith("turbo"):
-            st.info(f"{charts.METHOD_LABELS.get(config.optimiser.method, config.optimiser.method)} uses no trust "
-                    "region (only the TuRBO methods do).")
+        if not get_method(config.optimiser.method).trust_region:
+            st.info(f"{get_method(config.optimiser.method).label} uses no trust region (only the TuRBO methods do).")
         else:
             st.info("The trust region is set up after the Sobol round; it appears once a TuRBO round has been proposed.")
         return

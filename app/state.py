@@ -18,7 +18,7 @@ from pathlib import Path
 import streamlit as st
 
 from bots_engine.config import ConfigError, StudyConfig
-from bots_engine.study.stepper import SteppedStudy
+from bots_engine.simulation import SteppedStudy
 
 ROOT = Path(__file__).resolve().parent.parent
 PRESETS_DIR = ROOT / "presets"
@@ -226,7 +226,7 @@ def optimal_for(config: StudyConfig) -> float | None:
 @st.cache_data(show_spinner=False, max_entries=64)
 def baseline_average(config_json: str, method: str) -> float:
     """Study-average return of repetition 0 of the same study run with a TS baseline method."""
-    from bots_engine.study.runner import run_study
+    from bots_engine.simulation import run_study
 
     cfg = StudyConfig.from_json(config_json).with_overrides(optimiser={"method": method})
     return float(run_study(cfg, 0).metrics["study_average_return"])

@@ -28,8 +28,8 @@ from bots_engine.optimisation.acquisition import propose_batch
 from bots_engine.optimisation.gp import fit_gp
 from bots_engine.optimisation.space import make_space
 from bots_engine.policy.thompson import GaussianPrior
+from bots_engine.simulation import run_study
 from bots_engine.study.episode import run_cohort
-from bots_engine.study.runner import run_study
 
 
 def bench_cohort(repeats: int = 30) -> dict:
@@ -59,7 +59,7 @@ def bench_bo_round(repeats: int = 3) -> dict:
         model = fit_gp(X, Y, cfg.optimiser.gp)
         t1 = time.perf_counter()
         region = (np.clip(X[np.argmax(Y)] - 0.4, 0, 1), np.clip(X[np.argmax(Y)] + 0.4, 0, 1))
-        propose_batch("turbo-qei", model, X, Y, 10, cfg.optimiser, r, region, X[np.argmax(Y)])
+        propose_batch("qei", model, X, Y, 10, cfg.optimiser, r, region, X[np.argmax(Y)])
         t2 = time.perf_counter()
         fits.append(t1 - t0)
         props.append(t2 - t1)

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from bots_engine.config import StudyConfig
 from bots_engine.environment.oracle import optimal_return
-from bots_engine.study.runner import run_repetitions, summarise
+from bots_engine.simulation import run_repetitions
+from bots_engine.study.summary import summarise
 
 SCHEDULES = ["R4B60", "R8B20", "R14B10", "R26B5", "R32B4", "R62B2", "R122B1"]
 
@@ -54,7 +55,7 @@ def main() -> None:
                                   schedule={"batch_sizes": sched})
         t0 = time.perf_counter()
         results = run_repetitions(cfg, args.reps)
-        s = summarise(cfg, results, time.perf_counter() - t0)
+        s = summarise(cfg, results, time.perf_counter() - t0).to_dict()
         cells[key] = {k: s[k] for k in ("method", "space", "schedule", "reps", "study_average_return",
                                         "post_mrt_average_return", "late_average_return", "final_round_return",
                                         "recommended_return",

@@ -3,7 +3,7 @@
     python benchmarks/storage_perf.py [--repeats 3] [--out benchmarks/results/storage_perf.json]
 
 1. ingestion of a 100,000-row decision log: a pending MRT round of 2000 participants x 50 days,
-   a synthetic log with full-precision floats (``repr``), recorded through ``service.record``
+   a synthetic log with full-precision floats (``repr``), recorded through ``storage.record``
    (read + validate + tell + one SQLite transaction); also the rejection of the same log with one
    bad row (validation only), and the store size afterwards.
 2. ``next`` latency on the default study (R14 B10, 140 participants) after 13 rounds (130
@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bots_engine import storage
 from bots_engine.config import StudyConfig
-from bots_engine.storage import service
 from bots_engine.storage.ingest import LogSpec, write_log_rows
 from bots_engine.storage.store import StudyStore
 
@@ -53,12 +53,12 @@ def bench_ingest(folder: Path, repeats: int) -> dict:
     times, reject, size = [], [], 0
     for r in range(repeats):
         db = folder / f"ingest_{r}.db"
-        service.create_study(cfg, db)
-        service.next_round(db, folder / f"ingest_{r}")
+        storage.create_study(cfg, db)
+        storage.next_round(db, folder / f"ingest_{r}")
         t0 = time.perf_counter()
-        rejected = service.record(db, bad, source_name="bad.csv")
+        rejected = storage.record(db, bad, source_name="bad.csv")
         t1 = time.perf_counter()
-        report = service.record(db, data, source_name="log.csv")
+        report = storage.record(db, data, source_name="log.csv")
         t2 = time.perf_counter()
         assert rejected.status == "rejected" and rejected.error_count == 1, rejected.errors[:3]
         assert report.status == "recorded" and report.rows == 100_000, report.message
@@ -74,29 +74,29 @@ def bench_ingest(folder: Path, repeats: int) -> dict:
 def bench_next(folder: Path) -> dict:
     cfg = StudyConfig()  # R14 B10, 140 participants
     db = folder / "default.db"
-    service.create_study(cfg, db)
+    storage.create_study(cfg, db)
     sim, nxt = [], []
     for _ in range(13):
         t0 = time.perf_counter()
-        service.next_round(db, folder / "round")
+        storage.next_round(db, folder / "round")
         t1 = time.perf_counter()
-        service.simulate_round(db)
+        storage.simulate_round(db)
         t2 = time.perf_counter()
         nxt.append(t1 - t0)
         sim.append(t2 - t1)
     t0 = time.perf_counter()
-    files = service.next_round(db, folder / "round")
+    files = storage.next_round(db, folder / "round")
     t1 = time.perf_counter()
-    again = service.next_round(db, folder / "round")
+    again = storage.next_round(db, folder / "round")
     t2 = time.perf_counter()
     assert files.round_index == 13 and not files.reused and again.reused
     with StudyStore.open(db) as store:
         ask_s = store.proposal(13).ask_seconds
         used = store.query("SELECT COUNT(*) FROM returns")[0][0]
     t3 = time.perf_counter()
-    st = service.status(db)
+    st = storage.status(db)
     t4 = time.perf_counter()
-    service.export(db, folder / "export")
+    storage.export(db, folder / "export")
     t5 = time.perf_counter()
     assert used == 130 and st["participants_used"] == 130
     return {"participants_done": used, "next_round_13_s": t1 - t0, "ask_seconds_within": ask_s,

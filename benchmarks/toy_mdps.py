@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-from bots_engine.study.toy_mdp_demo import METHOD_NAMES, ToyDemoSettings, toy_mdp_demo
+from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES, ToyDemoSettings, toy_mdp_demo
 
 
 def main() -> None:

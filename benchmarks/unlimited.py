@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from bots_engine.config import StudyConfig, episodes_schedule
-from bots_engine.study.runner import run_repetitions
+from bots_engine.simulation import run_repetitions
+from bots_engine.study.summary import MeanSE
 
 WINDOW = 50
 
@@ -50,7 +51,7 @@ def main() -> None:
         late = returns[:, -args.episodes // 5:].mean(axis=1)
         cells[key] = {
             "method": method, "episodes": args.episodes, "reps": args.reps,
-            "late_average_return": {"mean": float(late.mean()), "se": float(late.std(ddof=1) / np.sqrt(late.size))},
+            "late_average_return": MeanSE.of(late).to_dict(),
             "recommended_return": float(np.mean([r.recommended_return for r in results])),
             "episodes_to_moving_average": {str(lv): first_reaching(moving, lv) for lv in (1500, 2500, 3000)},
             "moving_average_every_50": moving[::50].round(1).tolist(),

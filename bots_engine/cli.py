@@ -20,7 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from .config import METHODS, SPACES, ConfigError, StudyConfig, episodes_schedule, load_config
+from .config import SPACES, ConfigError, StudyConfig, episodes_schedule, load_config
+from .methods import METHOD_NAMES, methods_help
 
 
 def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
@@ -46,15 +47,12 @@ def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
     return cfg.with_overrides(**over) if over else cfg
 
 
-def _fmt(x) -> str:
-    return "n/a" if x is None else f"{x:,.1f}"
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     import torch
 
     from .export.tables import write_outputs
-    from .study.runner import run_repetitions, summarise
+    from .simulation.parallel import run_repetitions
+    from .study.summary import summarise
 
     torch.set_num_threads(1)  # small GP algebra: one thread is faster and leaves cores to the workers
     cfg = _config_with_overrides(args)
@@ -69,17 +67,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     results = run_repetitions(cfg, reps, workers=args.workers, on_done=progress)
     summary = summarise(cfg, results, time.perf_counter() - t0)
-    s = summary
-    rows = [
-        ("method", s["method"]), ("space", s["space"]), ("schedule", s["schedule"]), ("reps", str(s["reps"])),
-        ("study-average return", f"{s['study_average_return']['mean']:.1f} ± {s['study_average_return']['se']:.1f}"),
-        ("final-round return", f"{s['final_round_return']['mean']:.1f} ± {s['final_round_return']['se']:.1f}"),
-        ("last 20% of participants", f"{s['late_average_return']['mean']:.1f} ± {s['late_average_return']['se']:.1f}"),
-        ("recommended return", f"{s['recommended_return']['mean']:.1f} ± {s['recommended_return']['se']:.1f}"),
-        ("disengagement rate", f"{s['disengagement_rate']['mean']:.3f}"),
-        ("optimal return", _fmt(s["optimal_return"])),
-        ("wall seconds", f"{s['wall_seconds']:.1f}"),
-    ]
+    rows = summary.table_rows()
     width = max(len(k) for k, _ in rows)
     print("\n".join(f"{k:<{width}}  {v}" for k, v in rows))
     if args.out:
@@ -136,7 +124,8 @@ def cmd_mdp(args: argparse.Namespace) -> int:
     import torch
 
     from .baselines.q_learning import QLearningConfig
-    from .study.toy_mdp_demo import METHOD_NAMES, ToyDemoSettings, toy_mdp_demo
+    from .simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
+    from .simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
     torch.set_num_threads(1)
     q = QLearningConfig() if args.q_epsilon_decay is None else replace(QLearningConfig(), epsilon_decay_rate=args.q_epsilon_decay)
@@ -147,7 +136,7 @@ def cmd_mdp(args: argparse.Namespace) -> int:
     labels = {"ts": "TS (posterior carried over)", "bots": "BOTS (TuRBO, recommended bias)",
               "q_learning": "Q-learning (greedy policy)"}
     print(f"{'method':<32} {'score':>16} {'% of optimal':>13} {'episodes run':>14}")
-    for name in METHOD_NAMES:
+    for name in TOY_METHODS:
         m = summary["methods"][name]
         print(f"{labels[name]:<32} {m['mean']:>8.1f} ± {m['se']:<5.1f} {100 * m['fraction_of_optimal']:>12.1f}% "
               f"{m['behaviour_mean']:>14.1f}")
@@ -168,14 +157,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from .export.tables import plan_duration_days, study_plan
+    from .export.tables import study_plan
 
     cfg = _config_with_overrides(args)
     plan = study_plan(cfg)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     plan.to_csv(out, index=False)
-    days = plan_duration_days(cfg)
+    days = cfg.schedule.duration_days
     warn = "  WARNING: longer than two years" if days > 730 else ""
     print(f"wrote {len(plan)} participant slots in {cfg.schedule.num_rounds} rounds to {out}; "
           f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days){warn}")
@@ -195,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="simulate whole studies and write their results")
     with_config(r)
-    r.add_argument("--method", choices=METHODS)
+    r.add_argument("--method", choices=METHOD_NAMES, metavar="METHOD", help=f"one of: {methods_help()}")
     r.add_argument("--space", choices=SPACES)
     r.add_argument("--schedule", help="e.g. R14B10: rounds in all (MRT and Sobol included) and BO batch size")
     r.add_argument("--episodes", type=int, help="unlimited-budget run: this many episodes instead of the schedule")
@@ -218,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     with_config(o)
     o.set_defaults(func=cmd_oracle)
 
-    m = sub.add_parser("mdp", help="toy-MDP demonstration: TS, BOTS and Q-learning against the optimum (SPEC section 7)")
+    m = sub.add_parser("mdp", help="toy-MDP demonstration: TS, BOTS and Q-learning against the optimum (docs/method.md §7)")
     m.add_argument("mdp", type=int, choices=(1, 2, 3))
     m.add_argument("--episodes", type=int, default=100, help="episodes per method and repetition (5..100000)")
     m.add_argument("--reps", type=int, default=5, help="repetitions (1..1000)")

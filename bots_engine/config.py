@@ -3,7 +3,7 @@
 ``StudyConfig`` drives the simulator, the study runner, the CLI, presets and saved studies.
 It is a frozen pydantic v2 model with five sections plus a seed:
 
-* ``dynamics``  - the JITAI simulator (SPEC section 2): every parameter, the observed features,
+* ``dynamics``  - the JITAI simulator (docs/method.md §1): every parameter, the observed features,
   the deterministic or stochastic variant and the context noise sigma.
 * ``schedule``  - MRT size, Sobol size, the BO batch size of every later round (the shorthand
   ``"R14B10"`` means 14 rounds in all: MRT, Sobol and 12 BO rounds of 10), episode length,
@@ -11,7 +11,7 @@ It is a frozen pydantic v2 model with five sections plus a seed:
 * ``policy``    - the xTS parameter space searched by BO and its bounds, the prior settings and
   the prior mode (``fixed`` = TS(Fixed), ``update`` = TS(Update)).
 * ``optimiser`` - the method and the acquisition / GP / trust-region settings.
-* ``baselines`` - hyperparameters of the deep-RL baselines REINFORCE, DQN and PPO (SPEC section 6).
+* ``baselines`` - hyperparameters of the deep-RL baselines REINFORCE, DQN and PPO (docs/method.md §5).
 
 Invalid input raises :class:`ConfigError` whose ``problems`` list holds one message per problem,
 each naming the field, the value given and the allowed range.
@@ -30,16 +30,16 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .methods import get_method
+
 FEATURE_NAMES: tuple[str, ...] = ("C", "P", "L", "H", "D", "S", "T")
 """Observable features: C true context, P probability of context 1, L inferred context,
 H habituation, D disengagement risk, S step count (last reward), T day parity."""
 
 SPACES: tuple[str, ...] = ("beta", "beta+sigma", "beta+sigma_a")
-BO_METHODS: tuple[str, ...] = ("sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei")
-TS_METHODS: tuple[str, ...] = ("ts-fixed", "ts-update")
-RL_METHODS: tuple[str, ...] = ("reinforce", "ppo", "dqn")
-METHODS: tuple[str, ...] = BO_METHODS + TS_METHODS + RL_METHODS
 NUM_ACTIONS = 4
+ACTION_NAMES: tuple[str, ...] = ("none", "generic", "tailored_0", "tailored_1")
+"""Actions: 0 no message, 1 generic message, 2 message tailored to context 0, 3 tailored to context 1."""
 
 _SCHEDULE_RE = re.compile(r"^\s*R\s*(\d+)\s*B\s*(\d+)\s*$", re.IGNORECASE)
 
@@ -57,7 +57,7 @@ class _Section(BaseModel):
 
 
 class DynamicsConfig(_Section):
-    """JITAI simulator parameters (SPEC section 2). Symbols in brackets are the paper's."""
+    """JITAI simulator parameters (docs/method.md §1). Symbols in brackets are the paper's."""
 
     habituation_decay: float = Field(0.1, ge=0.0, le=1.0, description="[delta_h] decay of h on a day without message")
     habituation_increment: float = Field(0.05, ge=0.0, le=1.0, description="[eps_h] increase of h per message")
@@ -146,6 +146,16 @@ class ScheduleConfig(_Section):
     def round_sizes(self) -> tuple[int, ...]:
         return (self.mrt_size, self.sobol_size, *self.batch_sizes)
 
+    def round_dates(self, round_index: int) -> tuple[_dt.date, _dt.date]:
+        """First and last day of round ``round_index``'s cohort (rounds follow each other, with the gap between)."""
+        start = self.start_date + _dt.timedelta(days=round_index * (self.episode_length + self.days_between_rounds))
+        return start, start + _dt.timedelta(days=self.episode_length - 1)
+
+    @property
+    def duration_days(self) -> int:
+        """Calendar days from the first day of round 0 to the last day of the last round."""
+        return self.num_rounds * self.episode_length + (self.num_rounds - 1) * self.days_between_rounds
+
     @property
     def label(self) -> str:
         """``R14B10`` when all BO batches are equal, else an explicit list."""
@@ -189,7 +199,7 @@ def episodes_schedule(episodes: int, batch: int = 1, mrt_size: int = 10) -> dict
 
 
 class PolicyConfig(_Section):
-    """xTS settings: the searched parameter space and the prior (SPEC sections 3 and 4)."""
+    """xTS settings: the searched parameter space and the prior (docs/method.md §2-4)."""
 
     space: Literal["beta", "beta+sigma", "beta+sigma_a"] = "beta"
     beta_bounds: tuple[float, float] = Field((-100.0, 0.0), description="bounds of each action bias beta_1..beta_3")
@@ -224,7 +234,7 @@ class PolicyConfig(_Section):
 
 
 class TrustRegionConfig(_Section):
-    """TuRBO state constants (Eriksson et al. 2019; SPEC section 4)."""
+    """TuRBO state constants (Eriksson et al. 2019; docs/method.md §4)."""
 
     length_init: float = Field(0.8, gt=0.0, le=2.0)
     length_min: float = Field(0.5**7, gt=0.0, le=1.0)
@@ -244,7 +254,7 @@ class TrustRegionConfig(_Section):
 
 
 class GPConfig(_Section):
-    """GP hyper-priors of the paper (SPEC section 4)."""
+    """GP hyper-priors of the paper (docs/method.md §4)."""
 
     lengthscale_prior: tuple[float, float] = Field((3.0, 6.0), description="Gamma(concentration, rate) on lengthscales")
     outputscale_prior: tuple[float, float] = Field((2.0, 0.15), description="Gamma(concentration, rate) on output scale")
@@ -261,8 +271,7 @@ class GPConfig(_Section):
 class OptimiserConfig(_Section):
     """How later rounds' parameters are chosen."""
 
-    method: Literal["sobol", "bo-qei", "turbo-qei", "turbo-ts", "turbo-qlognei", "ts-fixed", "ts-update",
-                    "reinforce", "ppo", "dqn"] = "turbo-qei"
+    method: str = Field("turbo-qei", description="the study method: a name of bots_engine.methods.METHODS")
     mc_samples: int = Field(128, ge=16, le=4096, description="quasi-MC samples of q-acquisition functions")
     num_restarts: int = Field(4, ge=1, le=100, description="L-BFGS restarts of the acquisition optimiser")
     raw_samples: int = Field(128, ge=8, le=10_000, description="raw samples to seed the restarts")
@@ -276,8 +285,14 @@ class OptimiserConfig(_Section):
     trust_region: TrustRegionConfig = TrustRegionConfig()
     gp: GPConfig = GPConfig()
 
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, v: str) -> str:
+        get_method(v)  # ValueError naming the allowed methods
+        return v
 
-# ----- deep-RL baselines (SPEC section 6): every hyperparameter of every baseline lives here ---------------
+
+# ----- deep-RL baselines (docs/method.md §5): every hyperparameter of every baseline lives here ---------------
 class ReinforceConfig(_Section):
     """REINFORCE (Williams 1992): softmax policy, one hidden layer; one update per round."""
 
@@ -319,7 +334,7 @@ class PPOConfig(_Section):
 
 
 class BaselinesConfig(_Section):
-    """Hyperparameters of the deep-RL baselines (the paper's, SPEC section 6)."""
+    """Hyperparameters of the deep-RL baselines (the paper's, docs/method.md §5)."""
 
     reinforce: ReinforceConfig = ReinforceConfig()
     dqn: DQNConfig = DQNConfig()
@@ -391,8 +406,19 @@ class StudyConfig(_Section):
     @property
     def num_features(self) -> int:
         """Length of the xTS feature vector [1, obs...]."""
-        extra = self.schedule.episode_length if self.dynamics.day_one_hot else 0
-        return 1 + len(self.dynamics.observed_features) + extra
+        return 1 + len(feature_names(self))
+
+
+def feature_names(config: StudyConfig) -> list[str]:
+    """The observation's columns in order: the observed features, then ``day_0 .. day_{L-1}`` with the day vector.
+
+    The one list of feature columns: decision logs, ``prior.json``, ``decisions.csv`` and the
+    store's exports all name their columns from it.
+    """
+    names = list(config.dynamics.observed_features)
+    if config.dynamics.day_one_hot:
+        names += [f"day_{t}" for t in range(config.schedule.episode_length)]
+    return names
 
 
 def format_validation_error(exc: ValidationError) -> list[str]:

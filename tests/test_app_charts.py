@@ -11,8 +11,7 @@ import pytest
 
 from app import charts
 from bots_engine.export import views as V
-from bots_engine.export.tables import round_dates
-from bots_engine.study.stepper import SteppedStudy
+from bots_engine.simulation import SteppedStudy
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +137,7 @@ def test_plan_timeline(tiny_run):
     cfg, _, _ = tiny_run
     rows = []
     for i, size in enumerate(cfg.schedule.round_sizes):
-        start, end = round_dates(cfg, i)
+        start, end = cfg.schedule.round_dates(i)
         rows.append({"round": i, "phase": ["mrt", "sobol", "bo", "bo"][i], "participants": size, "start": start,
                      "end": end})
     fig = charts.plan_timeline(rows)

@@ -8,8 +8,9 @@ from app_testing import TINY_PRESET, chart_titled, new_app, table_with, texts, t
 
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.export.cache import cache_path
-from bots_engine.study.runner import run_repetitions, summarise
-from bots_engine.study.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+from bots_engine.simulation import run_repetitions
+from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+from bots_engine.study.summary import summarise
 
 
 def _table(at):
@@ -30,10 +31,10 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
     for k, method in enumerate(["turbo-qei", "ts-fixed"]):
         cfg = tiny_config().with_overrides(optimiser={"method": method}, repetitions=2)
         s = summarise(cfg, run_repetitions(cfg, 2, workers=1))
-        mean, se = s["study_average_return"]["mean"], s["study_average_return"]["se"]
+        mean, se = s.study_average_return.mean, s.study_average_return.se
         assert table["study-average return"][k] == f"{mean:,.1f} ± {se:,.1f}"
         stored = json.loads(cache_path(cfg, 2, cache).read_text())
-        assert stored["summary"]["study_average_return"]["per_rep"] == s["study_average_return"]["per_rep"]
+        assert stored["summary"]["study_average_return"]["per_rep"] == list(s.study_average_return.values)
     assert len(list(cache.glob("*.json"))) == 2
     chart = chart_titled(at, "Study-average return by schedule")
     assert {"TuRBO(qEI)", "TS(Fixed)", "optimal ceiling"} <= set(trace_names(chart))

@@ -8,8 +8,9 @@ import streamlit as st
 from app_testing import chart_titled, charts, fmt, load_tiny, metric, new_app, texts, tiny_config, title, trace_names
 
 from bots_engine.config import ConfigError, StudyConfig
-from bots_engine.study.runner import iterate_study, run_repetitions, run_study, study_metrics, summarise
-from bots_engine.study.stepper import SteppedStudy
+from bots_engine.simulation import SteppedStudy, iterate_study, run_repetitions, run_study
+from bots_engine.study.results import study_metrics
+from bots_engine.study.summary import summarise
 
 
 def _run(at) -> None:
@@ -150,6 +151,7 @@ def test_exception_in_a_round_is_one_readable_line(monkeypatch, tmp_path):
     assert not at.exception
     errors = texts(at.error)
     assert any("failed in round 3: the GP fit did not converge" in e for e in errors), errors
+    monkeypatch.setattr(SteppedStudy, "step", original)
     rounds = list(iterate_study(tiny_config()))[:3]
     assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
 
@@ -161,10 +163,10 @@ def test_repetitions_summary_matches_engine(monkeypatch, tmp_path):
     _run(at)
     cfg = tiny_config().with_overrides(repetitions=2)
     s = summarise(cfg, run_repetitions(cfg, 2, workers=1))
-    want = f"{s['study_average_return']['mean']:,.1f} ± {s['study_average_return']['se']:,.1f}"
+    want = f"{s.study_average_return.mean:,.1f} ± {s.study_average_return.se:,.1f}"
     assert metric(at, "Study-average return (mean ± SE)") == want
-    assert metric(at, "Study-average return (repetition 0)") == fmt(s["study_average_return"]["per_rep"][0])
-    assert at.session_state["design_run"].summary["study_average_return"] == s["study_average_return"]
+    assert metric(at, "Study-average return (repetition 0)") == fmt(s.study_average_return.values[0])
+    assert at.session_state["design_run"].summary.study_average_return == s.study_average_return
 
 
 @pytest.mark.parametrize("method, reason", [("reinforce", "Deep-RL baselines"), ("ts-update", "TS baselines")])

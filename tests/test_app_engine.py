@@ -12,10 +12,10 @@ from bots_engine.config import GPConfig
 from bots_engine.export import cache as C
 from bots_engine.export import views as V
 from bots_engine.optimisation.gp import fit_gp, gp_from_snapshot, posterior_mean_sd, snapshot
+from bots_engine.simulation import SteppedStudy, iterate_study, run_repetitions, run_study
 from bots_engine.storage import create_study, next_round, simulate_round
 from bots_engine.storage.codec import proposal_from_dict, proposal_to_dict
-from bots_engine.study.runner import iterate_study, run_repetitions, run_study, summarise
-from bots_engine.study.stepper import SteppedStudy
+from bots_engine.study.summary import summarise
 
 
 @pytest.fixture(scope="module")
@@ -157,9 +157,9 @@ def test_cached_summary(tiny_config, tmp_path, monkeypatch):
     path = C.cache_path(cfg, 2)
     assert path.parent == tmp_path / "env-cache" and path.is_file()
     for k in ("study_average_return", "recommended_return", "per_round_mean_return", "optimal_return"):
-        assert got[k] == want[k]
+        assert getattr(got, k) == getattr(want, k)
     # the second call reads the file and runs nothing
-    monkeypatch.setattr("bots_engine.study.runner.run_repetitions",
+    monkeypatch.setattr("bots_engine.export.cache.run_repetitions",
                         lambda *a, **k: pytest.fail("recomputed a cached summary"))
     assert C.cached_summary(cfg, 2) == got
     # another number of repetitions or another config is another entry
@@ -169,6 +169,6 @@ def test_cached_summary(tiny_config, tmp_path, monkeypatch):
     path.write_text("{ not json")
     assert C.load_cached_summary(cfg, 2) is None
     monkeypatch.undo()
-    assert C.cached_summary(cfg, 2, tmp_path / "env-cache", workers=1)["study_average_return"] == \
-        want["study_average_return"]
+    assert C.cached_summary(cfg, 2, tmp_path / "env-cache", workers=1).study_average_return == \
+        want.study_average_return
     assert json.loads(path.read_text())["key"] == path.stem

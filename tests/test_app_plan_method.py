@@ -9,8 +9,8 @@ import pytest
 from app_testing import chart_titled, load_tiny, metric, new_app, table_with, texts, tiny_config
 
 from bots_engine.config import StudyConfig
-from bots_engine.export.tables import decisions_table, plan_duration_days, rounds_table, study_plan
-from bots_engine.study.runner import run_study
+from bots_engine.export.tables import decisions_table, rounds_table, study_plan
+from bots_engine.simulation import run_study
 
 
 @pytest.fixture
@@ -33,7 +33,7 @@ def downloads(monkeypatch):
 def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/plan.py")
     cfg = StudyConfig.from_toml("presets/default.toml")
-    assert metric(at, "Total duration") == f"{plan_duration_days(cfg):,} days" == "700 days"
+    assert metric(at, "Total duration") == f"{cfg.schedule.duration_days:,} days" == "700 days"
     assert not at.warning  # 14 rounds of 50 days: 700 days, under two years
     at.switch_page("views/design.py").run()
     at.text_input(key="cfg.schedule.shorthand").set_value("R26B5").run()
@@ -52,7 +52,7 @@ def test_plan_downloads_after_a_tiny_run(monkeypatch, tmp_path, downloads):
     at.switch_page("views/plan.py").run()
     assert not at.exception and not at.error
     cfg = tiny_config()
-    assert metric(at, "Total duration") == f"{plan_duration_days(cfg)} days"
+    assert metric(at, "Total duration") == f"{cfg.schedule.duration_days} days"
     assert chart_titled(at, "Study timeline")
     keys = {b.key for b in at.download_button}
     assert keys == {"dl.plan.plan", "dl.plan.config", "dl.plan.rounds", "dl.plan.participants", "dl.plan.decisions"}

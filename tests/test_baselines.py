@@ -11,12 +11,14 @@ import torch
 from bots_engine.baselines.dqn import DQNAgent, ReplayBuffer
 from bots_engine.baselines.ppo import generalised_advantages
 from bots_engine.baselines.reinforce import discounted_returns_to_go
-from bots_engine.baselines.rl_study import iterate_rl_study, make_agent
+from bots_engine.baselines.rl_study import make_agent, rl_rounds
 from bots_engine.cli import main
-from bots_engine.config import RL_METHODS, ConfigError, DQNConfig, StudyConfig, episodes_schedule
+from bots_engine.config import ConfigError, DQNConfig, StudyConfig, episodes_schedule
+from bots_engine.methods import method_names
+from bots_engine.simulation import run_repetitions, run_study
 from bots_engine.study.core import PHASE_RL, Study
 from bots_engine.study.episode import DayOutcome, run_cohort
-from bots_engine.study.runner import run_repetitions, run_study, summarise
+from bots_engine.study.summary import summarise
 
 
 def _cfg(method: str, episodes: int, batch: int, length: int = 20, **baselines) -> StudyConfig:
@@ -54,10 +56,10 @@ def test_baseline_learns_beyond_random_policy(method, episodes, batch, baselines
     assert res.metrics["late_average_return"] > first  # the later cohorts do better than the first ones
 
 
-@pytest.mark.parametrize("method", RL_METHODS)
+@pytest.mark.parametrize("method", method_names("rl"))
 def test_baseline_spends_exactly_the_schedule(method, tiny_config):
     cfg = tiny_config.with_overrides(optimiser={"method": method})
-    rounds = list(iterate_rl_study(cfg))
+    rounds = list(rl_rounds(cfg))
     assert [r.proposal.size for r in rounds] == list(cfg.schedule.round_sizes)
     assert all(r.phase == PHASE_RL for r in rounds)
     slots = np.concatenate([r.proposal.slots for r in rounds])
@@ -70,7 +72,7 @@ def test_baseline_spends_exactly_the_schedule(method, tiny_config):
         assert np.all(t.actions[~t.present] == -1)
 
 
-@pytest.mark.parametrize("method", RL_METHODS)
+@pytest.mark.parametrize("method", method_names("rl"))
 def test_baseline_is_deterministic_and_independent_of_workers(method, tiny_config):
     cfg = tiny_config.with_overrides(optimiser={"method": method}, repetitions=2)
     a = run_repetitions(cfg, workers=1)
@@ -182,13 +184,13 @@ def test_cli_unlimited_mode_rejects_bad_arguments(argv, message, tiny_toml, caps
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("method", RL_METHODS)
+@pytest.mark.parametrize("method", method_names("rl"))
 def test_baseline_summary_matches_bots_summary_shape(method, tiny_config):
     bots = summarise(tiny_config, run_repetitions(tiny_config, 1, workers=1))
     cfg = tiny_config.with_overrides(optimiser={"method": method})
     rl = summarise(cfg, run_repetitions(cfg, 1, workers=1))
-    assert rl.keys() == bots.keys()
-    assert rl["method"] == method and rl["participants"] == bots["participants"]
+    assert rl.to_dict().keys() == bots.to_dict().keys()
+    assert rl.method == method and rl.participants == bots.participants
 
 
 def test_every_hyperparameter_lives_in_the_config():

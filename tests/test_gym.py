@@ -12,7 +12,7 @@ from bots_engine.config import DynamicsConfig
 from bots_engine.environment.gym_env import JitaiEnv, ToyMDPEnv
 from bots_engine.environment.toy_mdps import EPISODE_LENGTH, ToyMDPCohort, toy_mdp
 
-# SPEC section 7, written out independently of the implementation: (state, action) -> (next, reward)
+# docs/method.md §7, written out independently of the implementation: (state, action) -> (next, reward)
 SPEC_MDPS = {
     1: ({(0, 0): (0, 0), (0, 1): (1, 10), (1, 0): (0, 10), (1, 1): (1, 0)}, [0]),
     2: ({(0, 0): (0, 1), (0, 1): (1, 10), (1, 0): (1, 0), (1, 1): (1, 0)}, [0]),

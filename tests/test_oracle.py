@@ -1,4 +1,4 @@
-"""The exact optimum (SPEC section 8) against independent brute force."""
+"""The exact optimum (docs/method.md §6) against independent brute force."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def test_optimum_with_asymmetric_baselines_adds_expected_baseline():
 def test_default_50_day_optimum_beats_always_message_and_threshold_policy():
     dyn = DynamicsConfig()
     always = _simulate_patterns(dyn, np.full((1, 50), 2))[0]
-    assert always == pytest.approx(1535.0, abs=5.0)  # SPEC: about 1535
+    assert always == pytest.approx(1535.0, abs=5.0)  # the paper: about 1535
     res = oracle(dyn, 50)
     assert res.optimal_return is not None
     assert res.optimal_return > always + 1000  # the ceiling is far above the myopic policy
@@ -115,3 +115,33 @@ def test_optimum_is_none_where_not_defined():
     assert res.optimal_return is None and "deterministic" in res.reason
     res = oracle(DynamicsConfig(observed_features=("H", "D")), 12)
     assert res.threshold_policy_return is None and "context C observed" in res.reason
+
+
+@pytest.mark.parametrize("dyn", [
+    DynamicsConfig(),
+    DynamicsConfig(generic_reward=120.0, tailored_reward=80.0, habituation_decay=0.3, habituation_increment=0.2),
+    DynamicsConfig(habituation_decay=0.02, habituation_increment=0.15, tailored_reward=90.0, baseline_steps=(2.0, 2.0)),
+], ids=["default", "generic-better", "slow-recovery"])
+def test_simulator_and_oracle_agree_day_by_day(dyn):
+    """The DP's optimal message sequence, run in the simulator, gives the DP's habituation every day and its optimum."""
+    L = 50
+    res = oracle(dyn, L)
+    assert len(res.optimal_messages) == len(res.optimal_habituation) == L
+    assert 0 < sum(res.optimal_messages) < L  # neither "always" nor "never" is optimal for these dynamics
+    env = JitaiCohort(dyn, 3, L, np.random.default_rng(7))
+    best_message = 1 if dyn.generic_reward >= dyn.tailored_reward else None
+    total = np.zeros(3)
+    for send, h_after in zip(res.optimal_messages, res.optimal_habituation):
+        c = env.context.copy()
+        if send:
+            actions = np.full(3, best_message) if best_message is not None else c + 2
+        else:
+            actions = np.zeros(3, dtype=np.int64)
+        step = env.step(actions)
+        np.testing.assert_array_equal(step.habituation, h_after)  # bit for bit: one transition rule
+        gain = (1.0 - h_after) * max(dyn.generic_reward, dyn.tailored_reward) if send else 0.0
+        np.testing.assert_allclose(step.reward, np.asarray(dyn.baseline_steps)[c] + gain, rtol=1e-15)
+        assert not step.disengaged.any() and env.active.all()
+        total += step.reward
+    # equal baselines make the context's contribution exact, so every simulated participant earns the optimum
+    np.testing.assert_allclose(total, res.optimal_return, rtol=1e-12)

@@ -1,4 +1,4 @@
-"""JitaiCohort against hand-computed trajectories (SPEC section 2), context inference, variants."""
+"""JitaiCohort against hand-computed trajectories (docs/method.md §1), context inference, variants."""
 
 from __future__ import annotations
 
@@ -237,7 +237,7 @@ def test_noisy_posterior_formula():
 
 
 def _reference_step(c, h, d, a, dyn: DynamicsConfig):
-    """Scalar re-implementation of the SPEC step, for one participant."""
+    """Scalar re-implementation of the docs/method.md §1 step, for one participant."""
     correct = a == 1 or a == c + 2
     h2 = (1 - dyn.habituation_decay) * h if a == 0 else min(1.0, h + dyn.habituation_increment)
     if a == 0:

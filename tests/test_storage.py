@@ -10,12 +10,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bots_engine import storage
 from bots_engine.config import StudyConfig
-from bots_engine.storage import service
+from bots_engine.simulation import iterate_study
+from bots_engine.storage import lifecycle
 from bots_engine.storage.ingest import LogSpec, read_table, validate
 from bots_engine.storage.store import SCHEMA_VERSION, RecordedRound, StoreError, StudyStore, safe_file_name
 from bots_engine.study.core import Study
-from bots_engine.study.runner import iterate_study
+from bots_engine.study.simulated import simulated_rounds
 
 HEADER = ["participant", "day", "C", "H", "D", "action", "probability", "reward"]
 
@@ -41,27 +43,27 @@ def _fingerprint(db) -> tuple[str, str]:
 def db(tmp_path, tiny_config):
     """A tiny study store with round 0 (MRT, slots 0..3, 10 days) proposed."""
     path = tmp_path / "study.db"
-    service.create_study(tiny_config, path)
-    service.next_round(path, tmp_path / "round")
+    storage.create_study(tiny_config, path)
+    storage.next_round(path, tmp_path / "round")
     return path
 
 
 def _record_rows(db, rows, **kw):
-    return service.record(db, _csv(rows), source_name="log.csv", **kw)
+    return storage.record(db, _csv(rows), source_name="log.csv", **kw)
 
 
 # ---------------------------------------------------------------------- (a) exact agreement with iterate_study
 def test_store_study_equals_in_memory_study(tmp_path, tiny_config):
     reference = Study(tiny_config)
-    ref = list(iterate_study(tiny_config, study=reference))
+    ref = list(simulated_rounds(reference))
     path = tmp_path / "s.db"
-    service.create_study(tiny_config, path)
+    storage.create_study(tiny_config, path)
     for r in ref:
-        files = service.next_round(path, tmp_path / "out")
+        files = storage.next_round(path, tmp_path / "out")
         assert files.round_index == r.round_index and not files.reused
         assigned = pd.read_csv(files.assignments)
         np.testing.assert_array_equal(assigned["slot"], r.proposal.slots)
-        report = service.simulate_round(path)
+        report = storage.simulate_round(path)
         assert report.status == "recorded" and report.round_index == r.round_index
     with StudyStore.open(path) as store:
         for r in ref:
@@ -77,14 +79,14 @@ def test_store_study_equals_in_memory_study(tmp_path, tiny_config):
     expected = np.concatenate([r.returns for r in ref])
     np.testing.assert_array_equal([returns[s] for s in range(expected.size)], expected)  # bit for bit
     assert final_state == json.loads(json.dumps(reference.state_dict()))
-    st = service.status(path)
+    st = storage.status(path)
     assert st["complete"] and st["participants_used"] == 14 and st["rounds_recorded"] == 4
     rec = reference.recommend()
     assert st["best"]["gp_mean"] == pytest.approx(rec.gp_mean)
     lo, hi = st["best"]["gp_ci95"]
     assert lo < st["best"]["gp_mean"] < hi
     with pytest.raises(StoreError, match="complete"):
-        service.next_round(path, tmp_path / "out")
+        storage.next_round(path, tmp_path / "out")
 
 
 @pytest.mark.parametrize("overrides", [{"optimiser": {"method": "ts-update"}}, {"policy": {"space": "beta+sigma_a"}},
@@ -94,10 +96,10 @@ def test_store_study_variants_equal_in_memory(tmp_path, tiny_config, overrides):
     cfg = tiny_config.with_overrides(**overrides)
     ref = np.concatenate([r.returns for r in iterate_study(cfg)])
     path = tmp_path / "v.db"
-    service.create_study(cfg, path)
+    storage.create_study(cfg, path)
     for _ in range(cfg.schedule.num_rounds):
-        files = service.next_round(path, tmp_path / "out")
-        assert service.simulate_round(path).status == "recorded"
+        files = storage.next_round(path, tmp_path / "out")
+        assert storage.simulate_round(path).status == "recorded"
     with StudyStore.open(path) as store:
         returns = [v for (v,) in store.query("SELECT return_value FROM returns ORDER BY slot")]
     np.testing.assert_array_equal(returns, ref)
@@ -114,7 +116,7 @@ def test_deep_rl_methods_cannot_run_a_real_study(tmp_path, tiny_config):
     from bots_engine.config import ConfigError
 
     with pytest.raises(ConfigError, match="deep-RL baseline"):
-        service.create_study(tiny_config.with_overrides(optimiser={"method": "dqn"}), tmp_path / "rl.db")
+        storage.create_study(tiny_config.with_overrides(optimiser={"method": "dqn"}), tmp_path / "rl.db")
     assert not (tmp_path / "rl.db").exists()
 
 
@@ -142,7 +144,7 @@ def test_cli_whole_study(tmp_path, tiny_toml, capsys):
 
 def test_next_is_idempotent_and_files_describe_the_round(tmp_path, db):
     before = _fingerprint(db)
-    files = service.next_round(db, tmp_path / "again")
+    files = storage.next_round(db, tmp_path / "again")
     assert files.reused and files.round_index == 0
     assert _fingerprint(db) == before  # nothing recomputed or rewritten in the store
     prior = json.loads(files.prior.read_text())
@@ -152,7 +154,7 @@ def test_next_is_idempotent_and_files_describe_the_round(tmp_path, db):
     table = pd.read_csv(files.assignments)
     assert list(table["slot"]) == [0, 1, 2, 3] and (table["p_action_1"] == 0.25).all()
     assert (table["prior_id"] == prior["prior_id"]).all()
-    service.export(db, tmp_path / "early")  # an export before any data: the proposal, no observations
+    storage.export(db, tmp_path / "early")  # an export before any data: the proposal, no observations
     rounds = pd.read_csv(tmp_path / "early" / "rounds.csv")
     assert list(rounds["status"]) == ["proposed"] and pd.read_csv(tmp_path / "early" / "observations.csv").empty
     assert json.loads((tmp_path / "early" / "bundle" / "proposals" / "round_0.json").read_text())["phase"] == "mrt"
@@ -206,13 +208,13 @@ def test_each_bad_input_is_rejected_and_leaves_the_store_unchanged(db, case):
 def test_missing_column_and_file_level_problems(db):
     before = _fingerprint(db)
     no_reward = [r[:-1] for r in _rows(range(4))]
-    report = service.record(db, _csv(no_reward, HEADER[:-1]), source_name="x.csv")
+    report = storage.record(db, _csv(no_reward, HEADER[:-1]), source_name="x.csv")
     assert report.status == "rejected"
     assert report.errors[0][:2] == (1, "reward") and "missing required column 'reward'" in report.errors[0].reason
     for data, reason in [(b"", "empty"), (b"\xff\xfe\x00garbage", "not UTF-8"),
                          (b"participant;day;C;H;D;action;reward\n0;0;1;0;0;1;5\n", "semicolon-separated"),
                          (",".join(HEADER).encode() + b"\n", "no data rows")]:
-        report = service.record(db, data, source_name="x.csv")
+        report = storage.record(db, data, source_name="x.csv")
         assert report.status == "rejected" and reason in report.errors[0].reason, (data, report.errors)
     assert _fingerprint(db) == before
 
@@ -235,12 +237,12 @@ def test_disengagement_rules(db):
     header = HEADER + ["disengaged"]
     rows = [r + ["0"] for r in _rows(range(4))]
     rows[3][-1] = "1"  # participant 0 leaves on day 3 but logs days 4.. too
-    report = service.record(db, _csv(rows, header), source_name="x.csv")
+    report = storage.record(db, _csv(rows, header), source_name="x.csv")
     assert report.status == "rejected"
     assert report.errors[0][:2] == (6, "day") and "disengaged on day 3 (line 5)" in report.errors[0].reason
     assert len(report.errors) == 6  # days 4..9 of participant 0
     rows = [r + ["2"] for r in _rows(range(4))]
-    report = service.record(db, _csv(rows, header), source_name="y.csv")
+    report = storage.record(db, _csv(rows, header), source_name="y.csv")
     assert report.errors[0].column == "disengaged" and "must be 0 or 1" in report.errors[0].reason
     assert _fingerprint(db) == before
 
@@ -253,15 +255,15 @@ def test_row_and_size_limits(db, monkeypatch):
     assert table is None and "limit is 100" in errors[0].reason
     log = db.parent / "big.csv"
     log.write_bytes(_csv(_rows(range(4))))
-    monkeypatch.setattr(service, "MAX_FILE_BYTES", 100)
+    monkeypatch.setattr(lifecycle, "MAX_FILE_BYTES", 100)
     with pytest.raises(StoreError, match="limit for a decision log is 100"):
-        service.record(db, log)
+        storage.record(db, log)
 
 
 def test_log_for_a_round_not_yet_proposed_is_refused(tmp_path, tiny_config):
     path = tmp_path / "fresh.db"
-    service.create_study(tiny_config, path)
-    report = service.record(path, _csv(_rows(range(4))), source_name="x.csv")
+    storage.create_study(tiny_config, path)
+    report = storage.record(path, _csv(_rows(range(4))), source_name="x.csv")
     assert report.status == "rejected" and "no round is awaiting data" in report.message
 
 
@@ -291,10 +293,10 @@ def test_exception_inside_the_propose_transaction_leaves_the_store_unchanged(db,
 
     monkeypatch.setattr(StudyStore, "_event", staticmethod(boom))
     with pytest.raises(KeyboardInterrupt):
-        service.next_round(db, tmp_path / "r1")
+        storage.next_round(db, tmp_path / "r1")
     assert calls == ["propose"] and _fingerprint(db) == before
     monkeypatch.undo()
-    assert service.next_round(db, tmp_path / "r1").round_index == 1
+    assert storage.next_round(db, tmp_path / "r1").round_index == 1
 
 
 def test_unusable_numbers_found_by_the_study_are_a_rejection_not_a_crash(db, monkeypatch):
@@ -310,7 +312,7 @@ def test_unusable_numbers_found_by_the_study_are_a_rejection_not_a_crash(db, mon
 
 def test_replace_refused_when_a_later_round_was_recorded_meanwhile(db, tmp_path):
     assert _record_rows(db, _rows(range(4))).status == "recorded"
-    service.next_round(db, tmp_path / "r1")
+    storage.next_round(db, tmp_path / "r1")
     assert _record_rows(db, _rows(range(4, 8))).status == "recorded"
     before = _fingerprint(db)
     with StudyStore.open(db) as store:  # a replace of round 0 checked before round 1 was recorded
@@ -349,22 +351,22 @@ def test_cli_new_reports_config_and_store_errors(tmp_path, tiny_toml, capsys):
 # ---------------------------------------------------------------------- (d) re-recording and replace
 def test_rerecording_is_idempotent_and_replace_rules(db, tmp_path):
     first = _csv(_rows(range(4)))
-    assert service.record(db, first, source_name="a.csv").status == "recorded"
+    assert storage.record(db, first, source_name="a.csv").status == "recorded"
     before = _fingerprint(db)
-    again = service.record(db, first, source_name="a-copy.csv")
+    again = storage.record(db, first, source_name="a-copy.csv")
     assert again.status == "unchanged" and "already recorded as round 0" in again.message
     assert again.rows == 40 and again.participants == 4
     assert _fingerprint(db) == before
 
     second = _csv(_rows(range(4), reward="20.0"))
-    refused = service.record(db, second, source_name="b.csv")
+    refused = storage.record(db, second, source_name="b.csv")
     assert refused.status == "rejected" and _fingerprint(db) == before
     assert "round 0 is already recorded from 'a.csv'" in refused.message and "--replace" in refused.message
 
-    service.next_round(db, tmp_path / "r1")  # round 1 proposed from the first data: kept as issued
+    storage.next_round(db, tmp_path / "r1")  # round 1 proposed from the first data: kept as issued
     with StudyStore.open(db) as store:
         issued = store.proposal_json(1)
-    replaced = service.record(db, second, source_name="b.csv", replace=True)
+    replaced = storage.record(db, second, source_name="b.csv", replace=True)
     assert replaced.status == "replaced" and "kept as issued" in replaced.message
     with StudyStore.open(db) as store:
         assert store.proposal_json(1) == issued
@@ -376,8 +378,8 @@ def test_rerecording_is_idempotent_and_replace_rules(db, tmp_path):
                         range(4))[0].outcome(range(4), 10))
     assert state == json.loads(json.dumps(fresh.state_dict()))  # replayed from the state before round 0
 
-    service.simulate_round(db)  # round 1 recorded: round 0 is no longer the last recorded round
-    late = service.record(db, first, source_name="a.csv", replace=True)
+    storage.simulate_round(db)  # round 1 recorded: round 0 is no longer the last recorded round
+    late = storage.record(db, first, source_name="a.csv", replace=True)
     assert late.status == "rejected" and "only the last recorded round (round 1)" in late.message
 
 
@@ -436,7 +438,7 @@ def test_files_that_are_not_study_stores_are_refused(tmp_path, capsys):
 
 def test_newer_schema_is_refused(tmp_path, tiny_config):
     path = tmp_path / "s.db"
-    service.create_study(tiny_config, path)
+    storage.create_study(tiny_config, path)
     with StudyStore.open(path) as store:
         assert store.query("SELECT value FROM meta WHERE key = 'schema_version'") == [(str(SCHEMA_VERSION),)]
         store.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION + 1),))
@@ -455,12 +457,12 @@ def test_safe_file_name(name, safe):
 
 
 def test_user_file_names_never_escape_the_output_folder(db, tmp_path):
-    report = service.record(db, _csv(_rows(range(4))), source_name="../../../evil.csv")
+    report = storage.record(db, _csv(_rows(range(4))), source_name="../../../evil.csv")
     assert report.status == "recorded" and report.source_name == "evil.csv"
     with StudyStore.open(db) as store:  # a tampered store: the stored name itself climbs out
         store.conn.execute("UPDATE sources SET file_name = '../../../../tampered.csv'")
     out = tmp_path / "deep" / "export"
-    paths = service.export(db, out)
+    paths = storage.export(db, out)
     assert all(p.resolve().is_relative_to(out.resolve()) for p in paths)
     assert not list(tmp_path.rglob("evil.csv")) and not list(tmp_path.rglob("tampered.csv"))
     logs = sorted(p.name for p in (out / "logs").iterdir() if p.is_file())
@@ -476,7 +478,7 @@ def test_early_stopping_participants_are_valid(db):
             rows.append([str(slot), str(d), "0", "0.5", "0.5", str(d % 4), "", f"{slot + d}.5",
                          "1" if (slot == 1 and d == 3) else ""])
     rows.reverse()  # any row order
-    report = service.record(db, _csv(rows, header), source_name="early.csv")
+    report = storage.record(db, _csv(rows, header), source_name="early.csv")
     assert report.status == "recorded" and report.rows == 22 and report.participants == 4
     with StudyStore.open(db) as store:
         returns = store.query("SELECT slot, return_value, days_logged, disengaged FROM returns ORDER BY slot")

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bots_engine.config import METHODS, RL_METHODS
 from bots_engine.environment.oracle import optimal_return
+from bots_engine.methods import METHOD_NAMES, get_method
+from bots_engine.simulation import iterate_study, run_repetitions, run_study
 from bots_engine.study.core import RoundOutcome, Study
-from bots_engine.study.runner import iterate_study, run_repetitions, run_study, simulate_round, summarise
+from bots_engine.study.simulated import simulate_round
+from bots_engine.study.summary import summarise
 
 SUMMARY_KEYS = {"method", "space", "schedule", "reps", "study_average_return", "final_round_return",
                 "recommended_return", "optimal_return", "wall_seconds"}
@@ -147,11 +149,16 @@ def test_seed_controls_results(tiny_config):
 
 def test_summary_keys_and_study_average(tiny_config):
     results = run_repetitions(tiny_config, 2, workers=1)
-    s = summarise(tiny_config, results)
+    summary = summarise(tiny_config, results)
+    s = summary.to_dict()
     assert SUMMARY_KEYS <= set(s)
     assert s["method"] == "turbo-qei" and s["space"] == "beta" and s["schedule"] == "R4B3" and s["reps"] == 2
-    assert set(s["study_average_return"]) == {"mean", "se", "per_rep"}
-    assert set(s["final_round_return"]) == {"mean", "se"} and set(s["recommended_return"]) == {"mean", "se"}
+    for metric in ("study_average_return", "final_round_return", "recommended_return"):
+        assert set(s[metric]) == {"mean", "se", "n", "per_rep", "ci95"} and s[metric]["n"] == 2
+    lo, hi = s["study_average_return"]["ci95"]
+    half = 12.7062047 * s["study_average_return"]["se"]  # Student t(0.975, 1 degree of freedom)
+    assert lo == pytest.approx(s["study_average_return"]["mean"] - half) and hi == pytest.approx(lo + 2 * half)
+    assert type(summary).from_dict(s) == summary
     pooled = np.concatenate([r.returns for r in results])
     assert pooled.size == 28
     assert s["study_average_return"]["mean"] == pytest.approx(pooled.mean(), rel=1e-12)
@@ -179,12 +186,12 @@ def test_iterate_study_reports_progress(tiny_config):
     assert rounds[3].best_value == pytest.approx(np.concatenate([r.returns for r in rounds[1:]]).max())
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", METHOD_NAMES)
 def test_every_method_runs_on_tiny_config(tiny_config, method):
     cfg = tiny_config.with_overrides(optimiser={"method": method})
     res = run_study(cfg)
     phases = [r.phase for r in res.rounds]
-    if method in RL_METHODS:
+    if get_method(method).family == "rl":
         assert phases == ["rl"] * 4  # every round, the MRT and Sobol rounds included, is an ordinary RL round
         assert res.recommendation is None and np.isfinite(res.recommended_return)
     elif method.startswith("ts-"):

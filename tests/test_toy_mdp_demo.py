@@ -1,4 +1,4 @@
-"""The toy-MDP demonstration (SPEC section 7): TS, BOTS and Q-learning against the optimal return."""
+"""The toy-MDP demonstration (docs/method.md §7): TS, BOTS and Q-learning against the optimal return."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from bots_engine.baselines.q_learning import QLearner, QLearningConfig
 from bots_engine.cli import main
 from bots_engine.config import ConfigError
 from bots_engine.environment.toy_mdps import toy_mdp
-from bots_engine.study.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
 EPISODES = 50  # the last 20% (10 episodes) are scored
 

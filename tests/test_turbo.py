@@ -1,4 +1,4 @@
-"""TuRBO trust-region state transitions and box (SPEC section 4)."""
+"""TuRBO trust-region state transitions and box (docs/method.md §4)."""
 
 from __future__ import annotations
 

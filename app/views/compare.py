@@ -9,8 +9,10 @@ import streamlit as st
 
 from app import charts, state
 from bots_engine.baselines.q_learning import QLearningConfig
-from bots_engine.config import METHODS, ConfigError
+from bots_engine.config import ConfigError
 from bots_engine.export.cache import cache_path, cached_summary, default_cache_dir, load_cached_summary
+from bots_engine.methods import METHOD_NAMES, get_method
+from bots_engine.study.summary import StudySummary, format_percent
 
 CURRENT = "current design (Design & simulate page)"
 CMP_KEY = "compare_job"
@@ -73,16 +75,14 @@ def _stop() -> None:
         job["status"] = "stopped"
 
 
-def _row(job: dict, summary: dict, cached: bool) -> dict:
-    s = summary
-    return {"design": job["source"], "schedule": s["schedule"], "rounds": job["config"].schedule.num_rounds,
-            "method": charts.METHOD_LABELS.get(s["method"], s["method"]), "reps": s["reps"],
-            "study-average return": f"{s['study_average_return']['mean']:,.1f} ± {s['study_average_return']['se']:,.1f}",
-            "recommended-parameter return": f"{s['recommended_return']['mean']:,.1f} ± {s['recommended_return']['se']:,.1f}",
-            "disengagement": f"{s['disengagement_rate']['mean']:.1%}",
-            "wall time (s)": round(float(s["wall_seconds"]), 2), "source": "cached" if cached else "computed",
-            "_mean": s["study_average_return"]["mean"], "_se": s["study_average_return"]["se"],
-            "_optimal": s.get("optimal_return")}
+def _row(job: dict, s: StudySummary, cached: bool) -> dict:
+    return {"design": job["source"], "schedule": s.schedule, "rounds": job["config"].schedule.num_rounds,
+            "method": s.label, "reps": s.reps,
+            "study-average return": s.study_average_return.format(),
+            "recommended-parameter return": s.recommended_return.format(),
+            "disengagement": format_percent(s.disengagement_rate.mean),
+            "wall time (s)": round(float(s.wall_seconds), 2), "source": "cached" if cached else "computed",
+            "_mean": s.study_average_return.mean, "_se": s.study_average_return.se, "_optimal": s.optimal_return}
 
 
 def _continue(job: dict) -> None:
@@ -124,8 +124,7 @@ with tab_cmp:
                   on_click=lambda: st.session_state.update(
                       {"cmp.presets": [n for n in names if n.startswith("figure1-")]}))
     with c2:
-        st.multiselect("Methods", list(METHODS), key="cmp.methods",
-                       format_func=lambda m: f"{charts.METHOD_LABELS.get(m, m)} ({m})",
+        st.multiselect("Methods", list(METHOD_NAMES), key="cmp.methods", format_func=lambda m: get_method(m).display,
                        help="each design is run with each method, with its other settings unchanged")
         st.number_input("Repetitions", key="cmp.reps", step=1,
                         help="independent simulated studies per design and method (the paper uses 10)")
@@ -176,7 +175,7 @@ with tab_cmp:
 # ----------------------------------------------------------------------------- toy MDPs
 @st.cache_data(show_spinner=False, max_entries=32)
 def _toy(number: int, episodes: int, reps: int, seed: int, q_decay: float):
-    from bots_engine.study.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+    from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
     settings = ToyDemoSettings(episodes=episodes, repetitions=reps, seed=seed,
                                q_learning=QLearningConfig(epsilon_decay_rate=q_decay))
@@ -192,7 +191,7 @@ TOY_TEXT = {
 
 with tab_toy:
     st.markdown("Three deterministic two-action MDPs (episode length 100) show where TS, BOTS and tabular Q-learning "
-                "can and cannot find the optimum (specification section 7).")
+                "can and cannot find the optimum (docs/method.md §7).")
     c1, c2, c3, c4, c5 = st.columns(5)
     with c1:
         st.selectbox("MDP", [1, 2, 3], key="toy.mdp", format_func=lambda n: f"MDP {n}")

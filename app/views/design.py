@@ -9,9 +9,10 @@ import pandas as pd
 import streamlit as st
 
 from app import charts, form, panels, state
-from bots_engine.config import RL_METHODS
 from bots_engine.export import views as V
-from bots_engine.study.runner import run_study, summarise
+from bots_engine.methods import get_method
+from bots_engine.simulation import run_study
+from bots_engine.study.summary import format_number, format_percent, summarise
 
 st.title("Design & simulate a study")
 st.caption("Set up a multi-round study, check it, and simulate it: every round's cohort is simulated with the JITAI "
@@ -53,7 +54,7 @@ if problems:
         st.error(p)
 else:
     s = config.schedule
-    st.success(f"Valid design: {charts.METHOD_LABELS.get(config.optimiser.method, config.optimiser.method)}, "
+    st.success(f"Valid design: {get_method(config.optimiser.method).label}, "
                f"{s.num_rounds} rounds ({s.label}), {s.total_participants} participants, {s.episode_length}-day "
                f"episodes, {config.repetitions} repetition{'s' if config.repetitions > 1 else ''}.")
 
@@ -154,10 +155,6 @@ if running:
 
 
 # ----------------------------------------------------------------------------- results
-def _fmt(x) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:,.1f}"
-
-
 def _participants_tab(run: state.DesignRun) -> None:
     rounds = run.rounds
     c1, c2 = st.columns(2)
@@ -203,13 +200,10 @@ def _repetitions_tab(run: state.DesignRun) -> None:
         s = run.summary
         cols = st.columns(4)
         panels.summary_metrics(cols, [
-            ("Study-average return (mean ± SE)",
-             f"{s['study_average_return']['mean']:,.1f} ± {s['study_average_return']['se']:,.1f}",
-             f"over {s['reps']} repetitions"),
-            ("Recommended-parameter return", f"{s['recommended_return']['mean']:,.1f} ± {s['recommended_return']['se']:,.1f}",
-             None),
-            ("Final-round return", f"{s['final_round_return']['mean']:,.1f} ± {s['final_round_return']['se']:,.1f}", None),
-            ("Disengagement rate", f"{s['disengagement_rate']['mean']:.1%}", None)])
+            ("Study-average return (mean ± SE)", s.study_average_return.format(), f"over {s.reps} repetitions"),
+            ("Recommended-parameter return", s.recommended_return.format(), None),
+            ("Final-round return", s.final_round_return.format(), None),
+            ("Disengagement rate", format_percent(s.disengagement_rate.mean), None)])
     else:
         st.warning(f"{len(results)} of {run.reps} repetitions finished; the summary needs all of them.")
     st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.design.reps")
@@ -234,13 +228,13 @@ if run is not None:
         many = run.reps > 1
         cols = [*st.columns(3), *st.columns(3)]
         panels.summary_metrics(cols, [
-            ("Study-average return" + (" (repetition 0)" if many else ""), _fmt(m["study_average_return"]),
+            ("Study-average return" + (" (repetition 0)" if many else ""), format_number(m["study_average_return"]),
              "mean return over every participant of the study so far, MRT and Sobol included"),
-            ("Final-round mean return", _fmt(m["final_round_return"]), "mean return of the last round run"),
-            ("Recommended-parameter return", _fmt(result.recommended_return) if result else "n/a",
+            ("Final-round mean return", format_number(m["final_round_return"]), "mean return of the last round run"),
+            ("Recommended-parameter return", format_number(result.recommended_return) if result else "n/a",
              "mean return of the final recommendation on fresh simulated participants (after the last round)"),
             ("Disengagement rate", f"{m['disengagement_rate']:.1%}", "share of participants who left the study"),
-            ("Optimal ceiling", _fmt(run.optimal if result else state.optimal_for(run.config)),
+            ("Optimal ceiling", format_number(run.optimal if result else state.optimal_for(run.config)),
              "exact optimum of these dynamics with C observed (n/a where not defined)"),
             ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end (or to now)"),
         ])
@@ -267,7 +261,7 @@ if run is not None:
             panels.distributions_chart(views, "design")
         with tabs[6]:
             _repetitions_tab(run)
-        if run.config.optimiser.method in RL_METHODS and result is not None:
+        if get_method(run.config.optimiser.method).family == "rl" and result is not None:
             st.caption("Deep-RL baselines: the 'recommended' return is the frozen final agent on fresh participants.")
     else:
         st.info("No round finished before the run ended.")

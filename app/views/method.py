@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import pandas as pd
 import streamlit as st
 
+from bots_engine.methods import FAMILY_LABELS, METHODS
+
 st.title("Method")
-st.caption("What the simulated and real studies compute (the engine's specification, sections 2-5). The equations "
-           "are the ones the engine implements.")
+st.caption("What the simulated and real studies compute. The equations are the ones the engine implements; the "
+           "project's own account of the method, with the paper's figures it reproduces, is `docs/method.md` in the "
+           "repository.")
 
 st.header("1. The participant model")
 st.markdown(
@@ -80,6 +84,11 @@ st.markdown(
     "a row double $L$; $\\lceil\\max(4/B,\\ d/B)\\rceil$ failures in a row halve it; below the minimum the region "
     "restarts (the data are kept). **TuRBO(qEI)** picks the batch by qEI inside the box; **TuRBO(TS)** by Thompson "
     "sampling from the GP on candidates inside it; **BO(qEI)** uses the whole cube; **Sobol** is quasi-random search.")
+
+st.subheader("Every method the engine runs")
+st.table(pd.DataFrame([{"method": m.label, "name (CLI, TOML)": m.name, "family": FAMILY_LABELS[m.family],
+                        "trust region": "yes" if m.trust_region else "", "what it does": m.help,
+                        "from the paper": "yes" if m.paper else "no (modern variant)"} for m in METHODS]))
 
 st.header("5. What is reported")
 st.markdown(

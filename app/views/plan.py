@@ -9,8 +9,6 @@ from app import charts, state
 from bots_engine.export.tables import (
     decisions_table,
     participants_table,
-    plan_duration_days,
-    round_dates,
     rounds_table,
     study_plan,
 )
@@ -31,9 +29,9 @@ s = config.schedule
 phase_of = Study(config).phase_of
 rows = []
 for i, size in enumerate(s.round_sizes):
-    start, end = round_dates(config, i)
+    start, end = s.round_dates(i)
     rows.append({"round": i, "phase": phase_of(i), "participants": size, "start": start, "end": end})
-days = plan_duration_days(config)
+days = s.duration_days
 end_date = rows[-1]["end"]
 
 c = st.columns(4)

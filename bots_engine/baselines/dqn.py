@@ -1,4 +1,4 @@
-"""Deep Q-network in batch form (Mnih et al. 2015; SPEC section 6).
+"""Deep Q-network in batch form (Mnih et al. 2015; docs/method.md §5).
 
 Hyperparameters: :class:`bots_engine.config.DQNConfig` (TOML ``[baselines.dqn]``) - two hidden
 layers of 128, minibatch 64, Adam with learning rate 5e-4, discount 0.99, epsilon-greedy from 1 to

@@ -1,4 +1,4 @@
-"""Proximal policy optimisation in batch form (Schulman et al. 2017; SPEC section 6).
+"""Proximal policy optimisation in batch form (Schulman et al. 2017; docs/method.md §5).
 
 Hyperparameters: :class:`bots_engine.config.PPOConfig` (TOML ``[baselines.ppo]``) - policy with two
 hidden layers of 256, critic with three, minibatch 64, Adam with learning rate 1e-3 on both,

@@ -1,4 +1,4 @@
-"""Tabular Q-learning with an epsilon-greedy behaviour policy, for the toy MDPs (SPEC sections 6-7).
+"""Tabular Q-learning with an epsilon-greedy behaviour policy, for the toy MDPs (docs/method.md §5, §7).
 
 Hyperparameters, all in :class:`QLearningConfig`: learning rate 0.8, discount 0.99 and epsilon
 decaying from 1 to 0.01 per episode as ``eps_k = 0.01 + 0.99 exp(-rate k)`` - the paper's - with

@@ -1,4 +1,4 @@
-"""REINFORCE in batch form (Williams 1992; SPEC section 6).
+"""REINFORCE in batch form (Williams 1992; docs/method.md §5).
 
 Hyperparameters: :class:`bots_engine.config.ReinforceConfig` (TOML ``[baselines.reinforce]``) -
 one hidden layer of 128 units, Adam with learning rate 6e-4, discount 0.99, rewards scaled by 0.01.

@@ -4,7 +4,7 @@ The baseline spends exactly the study's participants: every round of the schedul
 Sobol rounds of a BOTS study included - is an ordinary round of the agent, whose participants run
 in parallel as one vectorised cohort. The agent learns between rounds (REINFORCE), every
 ``horizon`` days (PPO) or every day (DQN), as its module says. Each round yields the same
-:class:`~bots_engine.study.runner.RoundResult` as a BOTS round, so the summary, CSV files, charts
+:class:`~bots_engine.study.results.RoundResult` as a BOTS round, so the summary, CSV files, charts
 and comparisons treat every method alike. The final agent is scored, frozen, on fresh simulated
 participants (the "recommended" return): DQN acts greedily, the policy-gradient agents sample
 from their policy.
@@ -20,30 +20,29 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from ..config import NUM_ACTIONS, RL_METHODS, StudyConfig
+from ..config import NUM_ACTIONS, StudyConfig
+from ..methods import get_method, method_names
 from ..study.core import PHASE_RL, RoundProposal, round_seed
 from ..study.episode import run_policy
-from ..study.runner import RECOMMENDATION_ROUND, RoundResult
+from ..study.results import RECOMMENDATION_ROUND, RoundResult
 from .dqn import DQNAgent
 from .ppo import PPOAgent
 from .reinforce import ReinforceAgent
 
 AGENT_SEED_STREAM = 2
+AGENTS = {"reinforce": ReinforceAgent, "ppo": PPOAgent, "dqn": DQNAgent}
+"""Agent classes by the key a method names (``bots_engine.methods.MethodSpec.agent``); each takes
+``(obs_size, num_actions, its section of config.baselines, seed)``."""
 
 
 def make_agent(config: StudyConfig, repetition: int = 0) -> ReinforceAgent | PPOAgent | DQNAgent:
-    """A fresh agent for ``config.optimiser.method`` (one of ``reinforce``, ``ppo``, ``dqn``)."""
-    method = config.optimiser.method
-    if method not in RL_METHODS:
-        raise ValueError(f"{method!r} is not a deep-RL baseline (expected one of {', '.join(RL_METHODS)})")
+    """A fresh agent for ``config.optimiser.method`` (a method of the ``rl`` family)."""
+    spec = get_method(config.optimiser.method)
+    if spec.family != "rl":
+        raise ValueError(f"{spec.name!r} is not a deep-RL baseline (expected one of {', '.join(method_names('rl'))})")
     obs_size = config.num_features - 1
     seed = round_seed(config.seed, repetition, 0, AGENT_SEED_STREAM)
-    b = config.baselines
-    if method == "reinforce":
-        return ReinforceAgent(obs_size, NUM_ACTIONS, b.reinforce, seed)
-    if method == "ppo":
-        return PPOAgent(obs_size, NUM_ACTIONS, b.ppo, seed)
-    return DQNAgent(obs_size, NUM_ACTIONS, b.dqn, seed)
+    return AGENTS[spec.agent](obs_size, NUM_ACTIONS, getattr(config.baselines, spec.agent), seed)
 
 
 def _proposal(round_index: int, size: int, first_slot: int, seconds: float) -> RoundProposal:
@@ -51,7 +50,7 @@ def _proposal(round_index: int, size: int, first_slot: int, seconds: float) -> R
                          beta=np.zeros((size, NUM_ACTIONS)), noise_sd=np.zeros((size, NUM_ACTIONS)), ask_seconds=seconds)
 
 
-def iterate_rl_study(config: StudyConfig, repetition: int = 0, agent=None) -> Iterator[RoundResult]:
+def rl_rounds(config: StudyConfig, repetition: int = 0, agent=None) -> Iterator[RoundResult]:
     """Run the baseline round by round, yielding each finished round."""
     agent = make_agent(config, repetition) if agent is None else agent
     total, count, slot, best = 0.0, 0, 0, -np.inf

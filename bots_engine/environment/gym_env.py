@@ -20,8 +20,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..config import DynamicsConfig
-from .jitai import NUM_ACTIONS, JitaiCohort
+from ..config import NUM_ACTIONS, DynamicsConfig
+from .jitai import JitaiCohort
 from .toy_mdps import EPISODE_LENGTH, ToyMDPCohort, toy_mdp
 
 _UPPER = {"C": 1.0, "P": 1.0, "L": 1.0, "H": 1.0, "D": 1.0, "S": np.inf, "T": 1.0}

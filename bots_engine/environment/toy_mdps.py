@@ -1,4 +1,4 @@
-"""The three deterministic toy MDPs of SPEC section 7 (two actions, episodes of 100 steps).
+"""The three deterministic toy MDPs of docs/method.md §7 (two actions, episodes of 100 steps).
 
 | MDP | states, start        | transitions (s,a -> s')                           | rewards (s,a -> r)                          |
 |-----|----------------------|---------------------------------------------------|---------------------------------------------|

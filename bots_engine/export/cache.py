@@ -1,6 +1,6 @@
 """A disk cache of study summaries, so that comparisons are never recomputed.
 
-A summary (:func:`bots_engine.study.runner.summarise` of ``run_repetitions(config, reps)``) is
+A summary (:func:`bots_engine.study.summary.summarise` of ``run_repetitions(config, reps)``) is
 stored as JSON under ``cache_dir / "<key>.json"``, where ``key`` is a sha256 of the config's JSON
 and the number of repetitions. Simulated studies are reproducible bit for bit from their config, so
 a stored summary is exactly what a rerun would give - as long as the engine's code has not
@@ -20,9 +20,11 @@ import time
 from pathlib import Path
 
 from ..config import StudyConfig
+from ..simulation.parallel import run_repetitions
+from ..study.summary import StudySummary, summarise
 
 ENV_VAR = "BOTS_CACHE_DIR"
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: summaries are StudySummary dicts (every metric with n, per_rep and ci95)
 
 
 def default_cache_dir() -> Path:
@@ -43,7 +45,7 @@ def cache_path(config: StudyConfig, reps: int, cache_dir: str | Path | None = No
     return folder / f"{cache_key(config, reps)}.json"
 
 
-def load_cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None = None) -> dict | None:
+def load_cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None = None) -> StudySummary | None:
     """The stored summary for ``(config, reps)``, or None when there is none (or it is unreadable)."""
     path = cache_path(config, reps, cache_dir)
     try:
@@ -52,15 +54,18 @@ def load_cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | 
         return None
     if not isinstance(doc, dict) or doc.get("key") != path.stem or not isinstance(doc.get("summary"), dict):
         return None
-    return doc["summary"]
+    try:
+        return StudySummary.from_dict(doc["summary"])
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
-def store_summary(config: StudyConfig, reps: int, summary: dict, cache_dir: str | Path | None = None) -> Path:
+def store_summary(config: StudyConfig, reps: int, summary: StudySummary, cache_dir: str | Path | None = None) -> Path:
     """Write ``summary`` for ``(config, reps)`` into the cache (atomically); returns the file."""
     path = cache_path(config, reps, cache_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"key": path.stem, "format": CACHE_FORMAT, "reps": int(reps), "config": config.to_dict(),
-           "stored": time.strftime("%Y-%m-%dT%H:%M:%S"), "summary": summary}
+           "stored": time.strftime("%Y-%m-%dT%H:%M:%S"), "summary": summary.to_dict()}
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
     os.replace(tmp, path)
@@ -68,14 +73,12 @@ def store_summary(config: StudyConfig, reps: int, summary: dict, cache_dir: str 
 
 
 def cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None = None, workers: int | None = None,
-                   on_done=None) -> dict:
+                   on_done=None) -> StudySummary:
     """``summarise(config, run_repetitions(config, reps))``, read from the cache when stored there before.
 
     ``workers`` and ``on_done(StudyResult)`` go to :func:`run_repetitions` when it has to run; the
     result does not depend on ``workers``.
     """
-    from ..study.runner import run_repetitions, summarise
-
     found = load_cached_summary(config, reps, cache_dir)
     if found is not None:
         return found

@@ -3,33 +3,17 @@ the resolved config, and the study plan (one row per participant slot with its d
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..config import StudyConfig
+from ..config import ACTION_NAMES, StudyConfig, feature_names
 from ..optimisation.space import make_space
 from ..study.core import RoundProposal, Study
-from ..study.runner import StudyResult
-
-ACTION_NAMES = ("none", "generic", "tailored_0", "tailored_1")
-
-
-def feature_columns(config: StudyConfig) -> list[str]:
-    cols = list(config.dynamics.observed_features)
-    if config.dynamics.day_one_hot:
-        cols += [f"day_{t}" for t in range(config.schedule.episode_length)]
-    return cols
-
-
-def round_dates(config: StudyConfig, round_index: int) -> tuple[dt.date, dt.date]:
-    """First and last day of a round's cohort."""
-    s = config.schedule
-    start = s.start_date + dt.timedelta(days=round_index * (s.episode_length + s.days_between_rounds))
-    return start, start + dt.timedelta(days=s.episode_length - 1)
+from ..study.results import StudyResult
+from ..study.summary import StudySummary
 
 
 def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None) -> pd.DataFrame:
@@ -40,7 +24,7 @@ def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None
     rows = []
     slot = 0
     for i, size in enumerate(config.schedule.round_sizes):
-        start, end = round_dates(config, i)
+        start, end = config.schedule.round_dates(i)
         prop = known.get(i)
         for b in range(size):
             row = {"slot": slot, "round": i, "phase": phase_of(i), "cohort_start": start.isoformat(),
@@ -53,11 +37,6 @@ def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None
             rows.append(row)
             slot += 1
     return pd.DataFrame(rows)
-
-
-def plan_duration_days(config: StudyConfig) -> int:
-    s = config.schedule
-    return s.num_rounds * s.episode_length + (s.num_rounds - 1) * s.days_between_rounds
 
 
 def rounds_table(results: list[StudyResult]) -> pd.DataFrame:
@@ -102,7 +81,7 @@ def decisions_table(results: list[StudyResult]) -> pd.DataFrame:
     """One row per participant-day in the study: features at decision time, action, probability, reward."""
     frames = []
     for res in results:
-        cols = feature_columns(res.config)
+        cols = feature_names(res.config)
         for r in res.rounds:
             t = r.trajectory
             p_idx, d_idx = np.nonzero(t.present)
@@ -121,13 +100,14 @@ def decisions_table(results: list[StudyResult]) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def write_outputs(config: StudyConfig, results: list[StudyResult], summary: dict, out_dir: str | Path) -> list[Path]:
+def write_outputs(config: StudyConfig, results: list[StudyResult], summary: StudySummary,
+                  out_dir: str | Path) -> list[Path]:
     """Write summary.json, rounds.csv, participants.csv, decisions.csv and config.toml into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"summary": out / "summary.json", "rounds": out / "rounds.csv", "participants": out / "participants.csv",
              "decisions": out / "decisions.csv", "config": out / "config.toml"}
-    paths["summary"].write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    paths["summary"].write_text(json.dumps(summary.to_dict(), indent=2), encoding="utf-8")
     rounds_table(results).to_csv(paths["rounds"], index=False)
     participants_table(results).to_csv(paths["participants"], index=False)
     decisions_table(results).to_csv(paths["decisions"], index=False, float_format="%.6g")

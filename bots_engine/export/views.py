@@ -49,7 +49,7 @@ class RoundView:
 
 
 def round_views(rounds: list) -> list[RoundView]:
-    """Views of simulated rounds (:class:`~bots_engine.study.runner.RoundResult` objects)."""
+    """Views of simulated rounds (:class:`~bots_engine.study.results.RoundResult` objects)."""
     out = []
     for r in rounds:
         p = r.proposal
@@ -83,7 +83,7 @@ def store_final_gp(db_path: str | Path) -> GPSnapshot | None:
     """The GP of the study's recommendation after its last recorded round (None without BO data)."""
     from ..storage.store import StudyStore
     from ..study.core import Study
-    from ..study.stepper import final_gp_snapshot
+    from ..study.simulated import final_gp_snapshot
 
     with StudyStore.open(db_path, readonly=True) as store:
         state = store.latest_state()

@@ -1,13 +1,14 @@
-"""Batch proposals on the unit cube: Sobol, global qEI, TuRBO with qEI / qLogNEI / Thompson sampling.
+"""Batch proposals on the unit cube: Sobol, qEI, qLogNEI and TuRBO's Thompson sampling.
 
-Each proposer is a small typed function; :func:`propose_batch` picks one by method name.
+Each proposer is a small typed function with one signature; :data:`PROPOSERS` names them by the
+key a method's spec gives (``bots_engine.methods``), and :func:`propose_batch` calls one inside a
+region (the TuRBO trust region, or the whole cube):
 
-* ``sobol``         - scrambled Sobol points (the baseline, and every study's round 1)
-* ``bo-qei``        - q-expected improvement over the whole cube (the paper's BO(qEI))
-* ``turbo-qei``     - qEI inside the trust region (the paper's TuRBO(qEI))
-* ``turbo-ts``      - Thompson sampling from the GP on perturbed Sobol candidates in the region
-* ``turbo-qlognei`` - q-log noisy expected improvement inside the region (modern, noise-aware;
-  reported next to the paper's methods, never in their place)
+* ``sobol``    - scrambled Sobol points (the Sobol baseline, and every study's round 1)
+* ``qei``      - q-expected improvement (the paper's BO(qEI) on the cube, TuRBO(qEI) in the region)
+* ``thompson`` - Thompson sampling from the GP on perturbed Sobol candidates in the region (TuRBO(TS))
+* ``qlognei``  - q-log noisy expected improvement (modern, noise-aware; reported next to the
+  paper's methods, never in their place)
 
 ``best_f`` of qEI is the best observed return, as in the paper.
 """
@@ -58,24 +59,36 @@ def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserC
     return cand.detach().numpy()
 
 
-def propose_qei(model, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
-                seed: int) -> np.ndarray:
-    """The paper's qEI (plain, not log-space: its successor is offered as ``turbo-qlognei``)."""
+def propose_sobol(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                  center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
+    """``q`` scrambled Sobol points on the whole cube (``model`` and the region are not used)."""
+    return sobol_points(q, train_x.shape[1], seed)
+
+
+def propose_qei(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
+    """The paper's qEI (plain, not log-space: its successor is offered as ``turbo-qlognei``) in ``[lower, upper]``."""
     acq = CachedQExpectedImprovement(model, best_f=float(np.max(train_y)), q=q, mc_samples=cfg.mc_samples, seed=seed)
     return _optimise(acq, lower, upper, q, cfg)
 
 
-def propose_qlognei(model, train_x: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
-                    seed: int) -> np.ndarray:
+def propose_qlognei(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                    center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
+    """q-log noisy expected improvement over the evaluated points ``train_x``, in ``[lower, upper]``."""
     sampler = SobolQMCNormalSampler(sample_shape=torch.Size([cfg.mc_samples]), seed=seed)
     acq = qLogNoisyExpectedImprovement(model, X_baseline=torch.as_tensor(train_x, dtype=DTYPE), sampler=sampler,
                                        prune_baseline=True, cache_root=False)
     return _optimise(acq, lower, upper, q, cfg)
 
 
-def propose_thompson(model, center: np.ndarray, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig,
-                     seed: int) -> np.ndarray:
-    """TuRBO-TS: perturb a random subset of the centre's coordinates with Sobol points in the region."""
+def propose_thompson(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
+    """TuRBO-TS: perturb a random subset of the centre's coordinates with Sobol points in the region.
+
+    ``center`` defaults to the evaluated point with the best return.
+    """
+    if center is None:
+        center = train_x[int(np.argmax(train_y))]
     dim = center.shape[0]
     n_cand = max(cfg.ts_candidates, q)
     rng = np.random.default_rng(seed)
@@ -91,20 +104,19 @@ def propose_thompson(model, center: np.ndarray, lower: np.ndarray, upper: np.nda
     return chosen.numpy()
 
 
-def propose_batch(method: str, model, train_x: np.ndarray, train_y: np.ndarray, q: int, cfg: OptimiserConfig, seed: int,
-                  region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None) -> np.ndarray:
-    """``q`` new points on the unit cube; ``region`` is the trust region (None = the whole cube)."""
+PROPOSERS = {"sobol": propose_sobol, "qei": propose_qei, "qlognei": propose_qlognei, "thompson": propose_thompson}
+"""Batch proposers by the key a method names (``bots_engine.methods.MethodSpec.proposer``); all share one signature."""
+
+
+def propose_batch(proposer: str, model, train_x: np.ndarray, train_y: np.ndarray, q: int, cfg: OptimiserConfig,
+                  seed: int, region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None) -> np.ndarray:
+    """``q`` new points on the unit cube from ``PROPOSERS[proposer]``; ``region`` is the trust region (None = the cube).
+
+    ``train_y`` is the incumbent basis (observed returns, or GP means at the evaluated points).
+    """
+    if proposer not in PROPOSERS:
+        raise ValueError(f"unknown proposer {proposer!r}; known: {', '.join(PROPOSERS)}")
     dim = train_x.shape[1]
     lower, upper = region if region is not None else (np.zeros(dim), np.ones(dim))
     torch.manual_seed(seed)
-    if method == "sobol":
-        return sobol_points(q, dim, seed)
-    if method in ("bo-qei", "turbo-qei"):
-        return propose_qei(model, train_y, lower, upper, q, cfg, seed)
-    if method == "turbo-qlognei":
-        return propose_qlognei(model, train_x, lower, upper, q, cfg, seed)
-    if method == "turbo-ts":
-        if center is None:
-            center = train_x[int(np.argmax(train_y))]
-        return propose_thompson(model, center, lower, upper, q, cfg, seed)
-    raise ValueError(f"unknown BO method {method!r}")
+    return PROPOSERS[proposer](model, train_x, train_y, lower, upper, center, q, cfg, seed)

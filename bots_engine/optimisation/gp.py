@@ -1,4 +1,4 @@
-"""The GP surrogate of the expected xTS return (SPEC section 4).
+"""The GP surrogate of the expected xTS return (docs/method.md §4).
 
 Inputs live on the unit cube; outputs are standardised over all observed returns (BoTorch's
 ``Standardize`` outcome transform). Matérn 5/2 kernel with ARD lengthscales, the paper's

@@ -1,4 +1,4 @@
-"""The xTS parameter spaces searched by BO, mapped linearly to and from the unit cube (SPEC section 4).
+"""The xTS parameter spaces searched by BO, mapped linearly to and from the unit cube (docs/method.md §4).
 
 * ``beta``         - ``[beta_1, beta_2, beta_3]`` (``beta_0 = 0`` always)
 * ``beta+sigma``   - adds one shared reward-noise sd ``sigma_Y``
@@ -30,9 +30,6 @@ class ParameterSpace:
     def dim(self) -> int:
         return len(self.names)
 
-    def to_unit(self, values: np.ndarray) -> np.ndarray:
-        return (np.asarray(values, dtype=float) - self.lower) / (self.upper - self.lower)
-
     def from_unit(self, unit: np.ndarray) -> np.ndarray:
         return self.lower + np.clip(np.asarray(unit, dtype=float), 0.0, 1.0) * (self.upper - self.lower)
 
@@ -49,9 +46,6 @@ class ParameterSpace:
         else:
             noise = values[:, 3:7].copy()
         return beta, noise
-
-    def as_records(self, values: np.ndarray) -> list[dict[str, float]]:
-        return [dict(zip(self.names, map(float, row))) for row in np.atleast_2d(values)]
 
 
 def make_space(policy: PolicyConfig) -> ParameterSpace:

@@ -1,4 +1,4 @@
-"""TuRBO trust-region state and its update rules (Eriksson et al. 2019; SPEC section 4).
+"""TuRBO trust-region state and its update rules (Eriksson et al. 2019; docs/method.md §4).
 
 The state lives in this one dataclass - failure tolerance included - and every transition is the
 pure function :func:`update_trust_region`, so the region really shrinks, expands and restarts:

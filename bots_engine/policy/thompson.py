@@ -1,4 +1,4 @@
-"""Extended Thompson sampling (xTS, SPEC section 3), batched over participants and arms.
+"""Extended Thompson sampling (xTS, docs/method.md §2), batched over participants and arms.
 
 Every participant ``n`` keeps, for each arm ``a``, a Gaussian posterior ``N(mu[n,a], Sigma[n,a])``
 over linear reward weights of the feature vector ``x = [1, obs]``. Each day it samples

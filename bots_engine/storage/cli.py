@@ -20,8 +20,11 @@ import sys
 from collections.abc import Callable
 
 from ..config import ConfigError
-from . import service
+from ..study.summary import format_number
+from .bundle import export
 from .ingest import IngestReport
+from .lifecycle import create_study, next_round, record, status
+from .rehearsal import simulate_round
 from .store import StoreError
 
 MAX_SHOWN_ERRORS = 50
@@ -64,7 +67,7 @@ def _print_report(report: IngestReport) -> int:
 
 
 def cmd_new(args: argparse.Namespace) -> int:
-    st = service.create_study(args.config, args.db, name=args.name)
+    st = create_study(args.config, args.db, name=args.name)
     print(f"created study {st['name']!r} in {args.db}: {st['schedule']}, {st['participants_budget']} participants, "
           f"{st['rounds_total']} rounds, method {st['method']}, seed {st['seed']}")
     print(f"next: {st['next_step']}")
@@ -72,7 +75,7 @@ def cmd_new(args: argparse.Namespace) -> int:
 
 
 def cmd_next(args: argparse.Namespace) -> int:
-    files = service.next_round(args.db, args.out)
+    files = next_round(args.db, args.out)
     how = "already proposed; files rewritten from the stored proposal" if files.reused else "proposed"
     print(f"round {files.round_index} ({files.phase}, participants {files.slots.start}..{files.slots.stop - 1}) "
           f"{how}:")
@@ -83,19 +86,15 @@ def cmd_next(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    return _print_report(service.record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing))
+    return _print_report(record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing))
 
 
 def cmd_simulate_round(args: argparse.Namespace) -> int:
-    return _print_report(service.simulate_round(args.db))
-
-
-def _fmt(x: float | None, digits: int = 1) -> str:
-    return "n/a" if x is None else f"{x:,.{digits}f}"
+    return _print_report(simulate_round(args.db))
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    st = service.status(args.db)
+    st = status(args.db)
     if args.json:
         print(json.dumps(st, indent=2))
         return 0
@@ -105,19 +104,19 @@ def cmd_status(args: argparse.Namespace) -> int:
           f"{st['participants_used']} of {st['participants_budget']}")
     for r in st["rounds"]:
         print(f"  round {r['round']:>3} {r['phase']:<5} {r['size']:>4} participants  {r['status']:<8} "
-              f"mean return {_fmt(r['mean_return'])}")
+              f"mean return {format_number(r['mean_return'])}")
     best = st["best"]
     if best is not None:
         values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
         ci = best["gp_ci95"]
-        ci_text = f" [95% interval {_fmt(ci[0])} .. {_fmt(ci[1])}]" if ci else ""
-        print(f"best parameters so far: {values}; GP mean return {_fmt(best['gp_mean'])}{ci_text}")
+        ci_text = f" [95% interval {format_number(ci[0])} .. {format_number(ci[1])}]" if ci else ""
+        print(f"best parameters so far: {values}; GP mean return {format_number(best['gp_mean'])}{ci_text}")
     print(f"next: {st['next_step']}")
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    paths = service.export(args.db, args.out)
+    paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
     return 0
 

@@ -8,7 +8,7 @@ column          required  meaning
 =============== ========= ===================================================================
 ``participant`` yes       the slot number from ``assignments.csv`` (a slot of the pending round)
 ``day``         yes       0-based day of the participant's episode, ``0 <= day < episode_length``
-features        yes       the configured feature columns (``feature_columns(config)``, e.g.
+features        yes       the configured feature columns (``feature_names(config)``, e.g.
                           ``C, H, D``): the observation at decision time, finite numbers
 ``action``      yes       the action taken, an integer 0..3 (in the MRT round any of the four)
 ``reward``      yes       the observed reward (step count), a finite number
@@ -54,7 +54,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..config import NUM_ACTIONS, StudyConfig
+from ..config import NUM_ACTIONS, StudyConfig, feature_names
 from ..study.core import RoundOutcome
 
 MAX_FILE_BYTES = 50 * 1024 * 1024
@@ -90,9 +90,7 @@ class LogSpec:
 
     @classmethod
     def from_config(cls, config: StudyConfig) -> LogSpec:
-        from ..export.tables import feature_columns
-
-        return cls(tuple(feature_columns(config)), config.schedule.episode_length)
+        return cls(tuple(feature_names(config)), config.schedule.episode_length)
 
     @property
     def required(self) -> tuple[str, ...]:
@@ -307,17 +305,20 @@ def _parse_cells(cells: Sequence[str]) -> tuple[np.ndarray, dict[int, str]]:
 
 def parse_integers(cells: Sequence[str], low: int, high: int, what: str) -> tuple[np.ndarray, dict[int, str]]:
     """Integers of ``cells`` in ``[low, high]`` (``"3"`` or ``"3.0"``) and ``{index: reason}``."""
+    return _integers(cells, lambda v: (v >= low) & (v <= high), f"{what} must be an integer",
+                     lambda cell: f"{what} {cell} out of range {low}..{high}")
+
+
+def _integers(cells: Sequence[str], in_range, not_integer: str, out_of_range) -> tuple[np.ndarray, dict[int, str]]:
+    """Parse ``cells`` as integers; ``in_range(values)`` marks the allowed ones, the messages name the others."""
     values, bad = parse_numbers(cells)
     integral = np.floor(values) == values
-    in_range = (values >= low) & (values <= high)
-    for i in np.nonzero(~(integral & in_range))[0]:
+    allowed = in_range(values)
+    for i in np.nonzero(~(integral & allowed))[0]:
         i = int(i)
         if i in bad:
             continue
-        if not integral[i]:
-            bad[i] = f"{what} must be an integer (got {_show(cells[i])})"
-        else:
-            bad[i] = f"{what} {cells[i].strip()} out of range {low}..{high}"
+        bad[i] = f"{not_integer} (got {_show(cells[i])})" if not integral[i] else out_of_range(cells[i].strip())
     return _as_int(values), bad
 
 
@@ -383,19 +384,10 @@ def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool =
 
 
 def _participants(cells: list[str], slots: range, round_label: str) -> tuple[np.ndarray, dict[int, str]]:
-    values, bad = parse_numbers(cells)
-    known = (values >= slots.start) & (values < slots.stop)
-    integral = np.floor(values) == values
-    for i in np.nonzero(~(known & integral))[0]:
-        i = int(i)
-        if i in bad:
-            continue
-        if not integral[i]:
-            bad[i] = f"participant must be an integer slot number (got {_show(cells[i])})"
-        else:
-            bad[i] = (f"unknown participant {cells[i].strip()}: not a slot of {round_label} "
-                      f"(slots {slots.start}..{slots.stop - 1})")
-    return _as_int(values), bad
+    return _integers(cells, lambda v: (v >= slots.start) & (v < slots.stop),
+                     "participant must be an integer slot number",
+                     lambda cell: (f"unknown participant {cell}: not a slot of {round_label} "
+                                   f"(slots {slots.start}..{slots.stop - 1})"))
 
 
 def _as_int(values: np.ndarray) -> np.ndarray:

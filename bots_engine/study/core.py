@@ -1,4 +1,4 @@
-"""The ask/tell core of a BOTS study (SPEC sections 3-5), shaped after Ax's ask/tell loop.
+"""The ask/tell core of a BOTS study (docs/method.md §2-6), shaped after Ax's ask/tell loop.
 
 A study is a sequence of rounds: round 0 is the MRT, round 1 the Sobol batch, every later round a
 BO batch (or, for the ``ts-fixed`` / ``ts-update`` baselines, a plain TS round with all biases 0).
@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..config import NUM_ACTIONS, RL_METHODS, TS_METHODS, StudyConfig
+from ..config import NUM_ACTIONS, StudyConfig
+from ..methods import MethodSpec, get_method
 from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.space import ParameterSpace, make_space
@@ -43,6 +44,17 @@ PHASE_RL = "rl"  # a round of a deep-RL baseline (bots_engine.baselines.rl_study
 def round_seed(seed: int, repetition: int, round_index: int, stream: int) -> int:
     """A 32-bit seed for one (study seed, repetition, round, stream) - stream 0 ask, 1 simulation."""
     return int(np.random.SeedSequence([seed, repetition, round_index, stream]).generate_state(1)[0])
+
+
+def round_phase(spec: MethodSpec, round_index: int) -> str:
+    """The phase of round ``round_index`` under a method: ``mrt`` (round 0), ``sobol`` (round 1), ``bo``, ``ts`` or ``rl``."""
+    if spec.family == "rl":
+        return PHASE_RL
+    if round_index == 0:
+        return PHASE_MRT
+    if spec.family == "ts":
+        return PHASE_TS
+    return PHASE_SOBOL if round_index == 1 else PHASE_BO
 
 
 @dataclass
@@ -135,6 +147,7 @@ class Study:
         self.repetition = int(repetition)
         self.space: ParameterSpace = make_space(config.policy)
         self.method = config.optimiser.method
+        self.spec: MethodSpec = get_method(self.method)
         self.round_index = 0
         self.X = np.zeros((0, self.space.dim))
         self.Y = np.zeros(0)
@@ -157,25 +170,12 @@ class Study:
         return sum(r.size for r in self.rounds)
 
     @property
-    def is_ts_baseline(self) -> bool:
-        return self.method in TS_METHODS
-
-    @property
     def prior_mode(self) -> str:
-        if self.method == "ts-fixed":
-            return "fixed"
-        if self.method == "ts-update":
-            return "update"
-        return self.config.policy.prior_mode
+        """``fixed`` or ``update``: the method's own (the TS baselines) or else the configured one."""
+        return self.spec.prior_mode or self.config.policy.prior_mode
 
     def phase_of(self, round_index: int) -> str:
-        if self.method in RL_METHODS:
-            return PHASE_RL
-        if round_index == 0:
-            return PHASE_MRT
-        if self.is_ts_baseline:
-            return PHASE_TS
-        return PHASE_SOBOL if round_index == 1 else PHASE_BO
+        return round_phase(self.spec, round_index)
 
     # ------------------------------------------------------------------ priors
     def broad_prior(self) -> GaussianPrior:
@@ -195,9 +195,9 @@ class Study:
     def ask(self) -> RoundProposal:
         if self.done:
             raise RuntimeError("the study is complete; there is no next round")
-        if self.method in RL_METHODS:
+        if not self.spec.real_study:
             raise ValueError(f"{self.method!r} is a simulated deep-RL baseline that learns within rounds; it has no "
-                             "ask/tell study - run it with bots_engine.study.runner.iterate_study")
+                             "ask/tell study - run it with bots_engine.simulation.iterate_study")
         if self._pending is None:
             t0 = time.perf_counter()
             self._pending = self._propose()
@@ -222,7 +222,7 @@ class Study:
         seed = round_seed(self.config.seed, self.repetition, i, 0)
         torch.manual_seed(seed)
         gp_snap, region_view = None, None
-        if phase == PHASE_SOBOL or self.method == "sobol" or no_signal(self.Y):
+        if phase == PHASE_SOBOL or not self.spec.fits_gp or no_signal(self.Y):
             # the Sobol baseline continues round 1's scrambled sequence rather than restarting it; so does
             # a BO round while every return so far is the same (a flat GP cannot say where to look)
             start = self.X.shape[0]
@@ -242,7 +242,8 @@ class Study:
                 region = (lo, hi)
                 region_view = TrustRegionView(self.trust_region, center, lo, hi, self.space.from_unit(center),
                                               self.space.from_unit(lo), self.space.from_unit(hi))
-            unit = propose_batch(self.method, model, self.X, incumbent, size, self.config.optimiser, seed, region, center)
+            unit = propose_batch(self.spec.proposer, model, self.X, incumbent, size, self.config.optimiser, seed, region,
+                                 center)
         unit = np.clip(unit, 0.0, 1.0)
         values = self.space.from_unit(unit)
         beta, noise = self.space.xts_settings(values)
@@ -283,7 +284,7 @@ class Study:
         self._pending = None
 
     def _advance_trust_region(self, proposal: RoundProposal, returns: np.ndarray) -> None:
-        if not self.method.startswith("turbo"):
+        if not self.spec.trust_region:
             return
         sizes = self.config.schedule.round_sizes
         nxt = proposal.round_index + 1
@@ -325,7 +326,7 @@ class Study:
     def recommend(self) -> Recommendation:
         """The parameters a designer would deploy after the study."""
         prior = self.current_prior() if self.round_index > 0 else self.broad_prior()
-        if self.is_ts_baseline or self.X.shape[0] == 0:
+        if self.spec.family == "ts" or self.X.shape[0] == 0:
             # standard TS: all biases 0, the configured reward noise
             values = np.concatenate([np.zeros(3), np.full(self.space.dim - 3, self.config.policy.reward_noise_sd)])
             return Recommendation(values, None, None, None, prior, np.zeros(NUM_ACTIONS),

@@ -13,8 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from ..config import DynamicsConfig
-from ..environment.jitai import NUM_ACTIONS, JitaiCohort
+from ..config import NUM_ACTIONS, DynamicsConfig
+from ..environment.jitai import JitaiCohort
 from ..policy.thompson import GaussianPrior, ThompsonCohort
 
 

@@ -1,17 +1,18 @@
-"""One simulated study, one round per call - the mechanism behind :func:`runner.run_study` and the dashboard.
+"""One simulated study of any method, one round per call - the mechanism behind every simulated run.
 
     run = SteppedStudy(config)
     while not run.done:
         res = run.step()            # one finished RoundResult (show progress, store it, ...)
     result = run.finish()           # the StudyResult run_study(config) returns - same rounds, same metrics
 
-The rounds come from :func:`runner.iterate_study` (for the deep-RL baselines from
-``baselines.rl_study.iterate_rl_study`` with an agent kept here); ``finish`` scores the
-recommendation and builds the result with :func:`runner.finish_study`: BOTS and TS methods by
-``Study.recommend`` on fresh simulated participants, the deep-RL baselines by their frozen final
-agent. A run stopped early still gives its rounds as a :class:`StudyResult` through
-:meth:`SteppedStudy.partial_result` (no recommendation; ``recommended_return`` is NaN), which the
-CSV tables of :mod:`bots_engine.export.tables` accept.
+The method's family (``bots_engine.methods``) decides where the rounds come from: a BOTS, Sobol
+or TS study is a :class:`~bots_engine.study.core.Study` run by
+:func:`~bots_engine.study.simulated.simulated_rounds`; a deep-RL baseline is an agent run by
+:func:`~bots_engine.baselines.rl_study.rl_rounds`. ``finish`` scores the result the same way for
+both - the recommendation (BOTS/TS) or the frozen final agent (deep RL) on fresh simulated
+participants - and builds the :class:`~bots_engine.study.results.StudyResult`. A run stopped
+early still gives its rounds through :meth:`SteppedStudy.partial_result` (no recommendation;
+``recommended_return`` is NaN), which the CSV tables of :mod:`bots_engine.export.tables` accept.
 
 ``wall_seconds`` counts only the time spent inside :meth:`step` and :meth:`finish`, not the time a
 caller spends between steps.
@@ -20,14 +21,15 @@ caller spends between steps.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
-import numpy as np
-import torch
-
-from ..config import RL_METHODS, TS_METHODS, StudyConfig
-from ..optimisation.gp import GPSnapshot, fit_gp, snapshot
-from .core import Study, round_seed
-from .runner import RoundResult, StudyResult, finish_study, iterate_study, score_recommendation
+from ..baselines.rl_study import make_agent, rl_rounds, score_agent
+from ..config import StudyConfig
+from ..methods import get_method
+from ..optimisation.gp import GPSnapshot
+from ..study.core import Study
+from ..study.results import RoundResult, StudyResult, finish_study
+from ..study.simulated import final_gp_snapshot, score_recommendation, simulated_rounds
 
 
 class SteppedStudy:
@@ -36,19 +38,18 @@ class SteppedStudy:
     def __init__(self, config: StudyConfig, repetition: int = 0):
         self.config = config
         self.repetition = int(repetition)
+        self.spec = get_method(config.optimiser.method)
         self.rounds: list[RoundResult] = []
         self.seconds = 0.0
         self.study: Study | None = None
         self.agent = None
         self._result: StudyResult | None = None
-        if config.optimiser.method in RL_METHODS:
-            from ..baselines.rl_study import iterate_rl_study, make_agent
-
+        if self.spec.family == "rl":
             self.agent = make_agent(config, self.repetition)
-            self._rounds = iterate_rl_study(config, self.repetition, self.agent)
+            self._rounds = rl_rounds(config, self.repetition, self.agent)
         else:
             self.study = Study(config, self.repetition)
-            self._rounds = iterate_study(config, self.repetition, self.study)
+            self._rounds = simulated_rounds(self.study)
 
     @property
     def num_rounds(self) -> int:
@@ -83,8 +84,6 @@ class SteppedStudy:
             raise RuntimeError(f"only {len(self.rounds)} of {self.num_rounds} rounds have run")
         started = time.perf_counter() - self.seconds  # wall_seconds = the time spent in step() and finish()
         if self.agent is not None:
-            from ..baselines.rl_study import score_agent
-
             rec, rec_return = None, score_agent(self.config, self.agent, self.repetition)
         else:
             rec = self.study.recommend()
@@ -105,16 +104,23 @@ class SteppedStudy:
     def final_gp(self) -> GPSnapshot | None:
         """The GP on every evaluated point of the study so far (None without BO data or for TS / deep RL).
 
-        Fitted with the seed :meth:`Study.recommend` uses at this point, so after the last round it is
-        the model the recommendation was read from.
+        After the last round it is the model the recommendation was read from.
         """
         return final_gp_snapshot(self.study) if self.study is not None else None
 
 
-def final_gp_snapshot(study: Study) -> GPSnapshot | None:
-    """Snapshot of the GP ``study.recommend()`` fits on the study's current data (None when it fits none)."""
-    if study.config.optimiser.method in TS_METHODS or study.X.shape[0] == 0 or np.ptp(study.Y) == 0:
-        return None
-    torch.manual_seed(round_seed(study.config.seed, study.repetition, study.round_index, 0))
-    model = fit_gp(study.X, study.Y, study.config.optimiser.gp)
-    return snapshot(model, study.X, study.Y)
+def iterate_study(config: StudyConfig, repetition: int = 0) -> Iterator[RoundResult]:
+    """The rounds of one simulated study of any method, each yielded as it finishes."""
+    run = SteppedStudy(config, repetition)
+    while not run.done:
+        yield run.step()
+
+
+def run_study(config: StudyConfig, repetition: int = 0, on_round=None) -> StudyResult:
+    """Run one repetition to the end (any method); ``on_round(result)`` is called after every round."""
+    run = SteppedStudy(config, repetition)
+    while not run.done:
+        res = run.step()
+        if on_round is not None:
+            on_round(res)
+    return run.finish()

@@ -1,4 +1,4 @@
-"""The toy-MDP demonstration (SPEC section 7): where TS, BOTS and Q-learning can and cannot reach the optimum.
+"""The toy-MDP demonstration (docs/method.md §7): where TS, BOTS and Q-learning can and cannot reach the optimum.
 
 Three methods on one of the deterministic two-action MDPs, episode after episode:
 
@@ -26,20 +26,22 @@ is the mean over the last 20% of episodes; mean and standard error over repetiti
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from ..baselines.q_learning import QLearner, QLearningConfig
-from ..config import GPConfig, OptimiserConfig, TrustRegionConfig
+from ..config import ConfigError, GPConfig, OptimiserConfig, TrustRegionConfig
 from ..environment.toy_mdps import ToyMDP, ToyMDPCohort, toy_mdp
+from ..methods import get_method
 from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
 from ..optimisation.gp import fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.turbo import init_trust_region, trust_region_bounds, update_trust_region
 from ..policy.thompson import GaussianPrior, ThompsonCohort
-from .core import round_seed
-from .runner import map_in_processes
+from ..study.core import round_seed
+from ..study.summary import MeanSE
+from .parallel import map_in_processes
 
 METHOD_NAMES = ("ts", "bots", "q_learning")
 STREAM_TS, STREAM_BOTS, STREAM_Q, STREAM_BOTS_EVAL = 11, 12, 13, 14
@@ -71,8 +73,6 @@ class ToyDemoSettings:
         if not 0 < rate <= 10:
             problems.append(f"q_epsilon_decay: must be in (0, 10], got {rate}")
         if problems:
-            from ..config import ConfigError
-
             raise ConfigError(problems)
 
 
@@ -150,7 +150,7 @@ def run_bots(mdp: ToyMDP, settings: ToyDemoSettings, seed: int, rng: np.random.G
         else:
             center = X[int(np.argmax(Y))]
             bounds = trust_region_bounds(center, snapshot(model, X, Y).lengthscales, region.length)
-            unit = propose_batch("turbo-qei", model, X, Y, 1, settings.optimiser, seed + k, bounds, center)
+            unit = propose_batch(get_method("turbo-qei").proposer, model, X, Y, 1, settings.optimiser, seed + k, bounds, center)
         unit = np.clip(unit, 0.0, 1.0)
         ret, _ = run_xts_episodes(mdp, prior, to_beta(unit), settings.noise_sd, rng)
         X, Y = np.concatenate([X, unit]), np.concatenate([Y, ret])
@@ -199,9 +199,8 @@ class ToyDemoResult:
         return c[:, -k:].mean(axis=1)
 
     def _mean_se(self, name: str) -> dict[str, float]:
-        s = self.late_scores(name)
-        se = float(s.std(ddof=1) / np.sqrt(s.size)) if s.size > 1 else 0.0
-        return {"mean": float(s.mean()), "se": se}
+        m = MeanSE.of(self.late_scores(name))
+        return {"mean": m.mean, "se": m.se}
 
     def summary(self) -> dict:
         """``{"mdp", "optimal", "methods": {"ts"|"bots"|"q_learning": {"mean", "se", ...}}, ...}``."""
@@ -224,9 +223,3 @@ def toy_mdp_demo(number: int, settings: ToyDemoSettings = ToyDemoSettings(), wor
     reps = map_in_processes(_one_repetition, [(number, settings, r) for r in range(settings.repetitions)], workers)
     curves = {name: np.stack([r[name] for r in reps]) for name in reps[0]}
     return ToyDemoResult(number, mdp.optimal_return(), settings, curves)
-
-
-def settings_dict(settings: ToyDemoSettings) -> dict:
-    d = asdict(replace(settings, optimiser=None))
-    d["optimiser"] = settings.optimiser.model_dump(mode="json")
-    return d

@@ -1,11 +1,12 @@
-"""The operations of a real study run from a store, shared by the ``bots study`` CLI and the dashboard.
+"""The life of a real study in its store: create it, propose each round, record each round's data, say where it stands.
 
     create_study(config, "trial.db")              # once
     next_round("trial.db", "round_files/")        # assignments.csv + prior.json for the phone app
     record("trial.db", "round_0_log.csv")         # after the cohort's episode: the decision log
     status("trial.db")                            # where the study stands, best parameters so far
-    simulate_round("trial.db")                    # or: simulated participants stand in for a round
-    export("trial.db", "export/")                 # all data and a reproducibility bundle
+
+Shared by the ``bots study`` CLI and the dashboard. A simulated rehearsal of a round is
+:mod:`.rehearsal`; the export of all data and a reproducibility bundle is :mod:`.bundle`.
 
 Round protocol: ``next_round`` proposes round ``i`` (``Study.ask`` on the state after round
 ``i-1``) and stores the proposal before any file is written; calling it again before the round is
@@ -13,7 +14,7 @@ recorded rewrites the same files from the stored proposal (nothing is recomputed
 validates a log against the pending round and ``tell`` s the study **with the stored proposal** -
 the parameters the cohort actually ran - then stores the observations, returns and the new state
 in one transaction. All randomness is seeded from the config's seed, so a study run through the
-store with :func:`simulate_round` reproduces ``study.runner.iterate_study`` exactly.
+store with ``rehearsal.simulate_round`` reproduces a simulated study (``bots_engine.simulation``) exactly.
 
 Re-recording and replacing:
 
@@ -28,23 +29,18 @@ Re-recording and replacing:
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
-import os
-import platform
-import sqlite3
-from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from .. import config as config_module
-from ..config import NUM_ACTIONS, ConfigError, StudyConfig, load_config
+from ..config import ACTION_NAMES, NUM_ACTIONS, ConfigError, StudyConfig, feature_names, load_config
+from ..methods import get_method
+from ..optimisation.space import make_space
 from ..study.core import PHASE_MRT, RoundProposal, Study
-from .codec import dumps
+from .files import inside, write_csv, write_text
 from .ingest import (
     MAX_FILE_BYTES,
     IngestReport,
@@ -53,22 +49,17 @@ from .ingest import (
     read_table,
     table_participants,
     validate,
-    write_log_rows,
 )
 from .store import (
-    SCHEMA_VERSION,
     STATUS_RECORDED,
     RecordedRound,
     RoundRow,
     StoreError,
     StudyRow,
     StudyStore,
-    is_within,
     safe_file_name,
-    utc_now,
 )
 
-ACTION_NAMES = ("none", "generic", "tailored_0", "tailored_1")
 ASSIGNMENT_BASE = ["slot", "round", "phase", "policy", "prior_id", *(f"beta_{a}" for a in range(NUM_ACTIONS)),
                    *(f"sigma_{a}" for a in range(NUM_ACTIONS))]
 XTS_RULE = ("each day: x = [1, features]; for every action a draw theta_a ~ N(mean_a, cov_a) and compute "
@@ -126,45 +117,6 @@ def _next_round_index(store: StudyStore) -> int:
     return 0 if last is None else last.round_index + 1
 
 
-def _fmt(value: Any) -> Any:
-    if value is None:
-        return ""
-    if isinstance(value, (float, np.floating)):
-        return repr(float(value))
-    return value
-
-
-def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    """Write a CSV atomically (temp file + rename); floats exact (``repr``), None as empty."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(header)
-        w.writerows([_fmt(v) for v in row] for row in rows)
-    os.replace(tmp, path)
-    return path
-
-
-def _write_text(path: Path, text: str | bytes) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8"))
-    os.replace(tmp, path)
-    return path
-
-
-def _inside(out: Path, *parts: str) -> Path:
-    """``out/parts...``, refusing anything that would resolve outside ``out``."""
-    path = out.joinpath(*parts)
-    if not is_within(path, out):
-        raise StoreError(f"refusing to write {path}: outside the output folder {out}")
-    return path
-
-
-def logs_dir(db_path: str | Path) -> Path:
-    """Folder for simulated logs of a store: ``<db>.logs`` next to the store file."""
-    db = Path(db_path)
-    return db.with_name(db.name + ".logs")
-
 
 # ---------------------------------------------------------------------- create
 def create_study(config: StudyConfig | str | Path, db_path: str | Path, name: str | None = None) -> dict:
@@ -178,7 +130,7 @@ def create_study(config: StudyConfig | str | Path, db_path: str | Path, name: st
     if not isinstance(config, StudyConfig):
         source = Path(config).read_text(encoding="utf-8") if Path(config).is_file() else None
         config = load_config(config)
-    if config.optimiser.method in getattr(config_module, "RL_METHODS", ()):
+    if not get_method(config.optimiser.method).real_study:
         problem = (f"optimiser.method: {config.optimiser.method!r} is a simulated deep-RL baseline that learns "
                    "within rounds; a real study runs a BOTS or TS method")
         raise ConfigError([problem])
@@ -211,14 +163,13 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
             pending = store.add_proposal(study.ask(), info.config)
         proposal = store.proposal(pending.round_index)
         out.mkdir(parents=True, exist_ok=True)
-        a = _write_csv(_inside(out, "assignments.csv"), *_assignment_table(store, info, pending.round_index))
-        p = _write_text(_inside(out, "prior.json"), json.dumps(_prior_document(info, proposal, pending), indent=2))
+        a = write_csv(inside(out, "assignments.csv"), *assignment_table(store, info, pending.round_index))
+        p = write_text(inside(out, "prior.json"), json.dumps(_prior_document(info, proposal, pending), indent=2))
     return RoundFiles(pending.round_index, pending.phase, pending.slots, a, p, reused)
 
 
-def _assignment_table(store: StudyStore, info: StudyRow, round_index: int | None = None) -> tuple[list, list]:
-    from ..optimisation.space import make_space
-
+def assignment_table(store: StudyStore, info: StudyRow, round_index: int | None = None) -> tuple[list, list]:
+    """Header and rows of ``assignments.csv``: one row per slot of round ``round_index`` (every round when None)."""
     names = list(make_space(info.config.policy).names)
     header = ASSIGNMENT_BASE + [f"param_{n}" for n in names] + [f"p_action_{a}" for a in range(NUM_ACTIONS)]
     where, params = ("WHERE round_index = ?", (round_index,)) if round_index is not None else ("", ())
@@ -240,9 +191,7 @@ def _mrt_probabilities(config: StudyConfig) -> list[float]:
 
 
 def _prior_document(info: StudyRow, proposal: RoundProposal, row: RoundRow) -> dict:
-    from ..export.tables import feature_columns, round_dates
-
-    start, end = round_dates(info.config, proposal.round_index)
+    start, end = info.config.schedule.round_dates(proposal.round_index)
     mrt = proposal.phase == PHASE_MRT
     arms = []
     for a in range(NUM_ACTIONS):
@@ -255,13 +204,13 @@ def _prior_document(info: StudyRow, proposal: RoundProposal, row: RoundRow) -> d
         "phase": proposal.phase, "policy": "mrt" if mrt else "xts", "prior_id": row.prior_id,
         "slots": [row.first_slot, row.first_slot + row.size - 1], "episode_length": info.config.schedule.episode_length,
         "planned_cohort_start": start.isoformat(), "planned_cohort_end": end.isoformat(),
-        "feature_names": ["intercept", *feature_columns(info.config)],
+        "feature_names": ["intercept", *feature_names(info.config)],
         "arms": arms,
         "sigma_note": "sigma is per participant: see sigma_0..sigma_3 in assignments.csv"
         if any(arm["sigma"] is None for arm in arms) else "sigma is the same for every participant of the round",
         "randomisation_probabilities": proposal.action_probabilities.tolist() if mrt else None,
         "rule": ("draw each day's action at random with randomisation_probabilities" if mrt else XTS_RULE),
-        "decision_log_columns": ["participant", "day", *feature_columns(info.config), "action", "probability",
+        "decision_log_columns": ["participant", "day", *feature_names(info.config), "action", "probability",
                                  "reward", "disengaged"],
     }
 
@@ -407,37 +356,6 @@ def _recorded_message(store: StudyStore, report: IngestReport, target: RoundRow)
     return text
 
 
-# ---------------------------------------------------------------------- simulate
-def simulate_round(db_path: str | Path) -> IngestReport:
-    """Simulated participants stand in for the pending round.
-
-    Runs ``study.runner.simulate_round`` on the stored proposal, writes the decision log to
-    ``<db>.logs/round_<i>.csv`` (floats exact) and records it through :func:`record`.
-    Raises :class:`StoreError` when no round is pending.
-    """
-    from ..study.runner import simulate_round as simulate
-
-    with _open(db_path, readonly=True) as store:
-        info = store.study()
-        pending = store.pending_round()
-        if pending is None:
-            raise StoreError(f"{store.path}: no round is awaiting data; propose one with `bots study next` first")
-        proposal = store.proposal(pending.round_index)
-    traj = simulate(info.config, proposal, info.repetition)
-    folder = logs_dir(db_path)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = _inside(folder, f"round_{pending.round_index}.csv")
-    p_idx, d_idx = np.nonzero(traj.present)
-    spec = LogSpec.from_config(info.config)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        write_log_rows(fh, spec, proposal.slots[p_idx], d_idx, traj.features[p_idx, d_idx, 1:],
-                       traj.actions[p_idx, d_idx], traj.probabilities[p_idx, d_idx], traj.rewards[p_idx, d_idx],
-                       (~traj.learn[p_idx, d_idx]).astype(int))
-    os.replace(tmp, path)
-    return record(db_path, path)
-
-
 # ---------------------------------------------------------------------- status
 def status(db_path: str | Path) -> dict:
     """Where the study stands.
@@ -514,113 +432,4 @@ def _next_step(db_path: str | Path, study: Study, pending: RoundRow | None) -> s
             f"{study.config.schedule.round_sizes[study.round_index]} participants) with "
             f"`bots study next --db {db} --out DIR`")
 
-
-# ---------------------------------------------------------------------- export
-def versions() -> dict[str, str]:
-    """Versions of the packages that determine a study's numbers."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version(), "sqlite": sqlite3.sqlite_version}
-    for pkg in ("bots-engine", "torch", "botorch", "gpytorch", "numpy", "scipy", "pandas"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
-
-
-def export(db_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """Write every table and a reproducibility bundle into ``out_dir``; returns the files written.
-
-    Tables: ``rounds.csv``, ``assignments.csv``, ``observations.csv`` (one row per logged
-    participant-day, features as columns), ``returns.csv`` (one row per participant). Bundle:
-    ``bundle/config.toml``, ``bundle/manifest.json`` (name, seed, schema version, package versions,
-    timestamps), ``bundle/proposals/round_<i>.json``, ``bundle/state.json`` (the latest study
-    state; ``Study.from_state_dict`` resumes it) and ``logs/`` (every ingested file as received;
-    replaced ones under ``logs/replaced/``). Stored file names are re-sanitised; nothing is written
-    outside ``out_dir``.
-    """
-    out = Path(out_dir)
-    (out / "bundle" / "proposals").mkdir(parents=True, exist_ok=True)
-    (out / "logs" / "replaced").mkdir(parents=True, exist_ok=True)
-    with _open(db_path, readonly=True) as store:
-        info = store.study()
-        paths = [_write_csv(_inside(out, "rounds.csv"), *_rounds_table(store)),
-                 _write_csv(_inside(out, "assignments.csv"), *_assignment_table(store, info)),
-                 _write_csv(_inside(out, "observations.csv"), *_observations_table(store, info)),
-                 _write_csv(_inside(out, "returns.csv"), *_returns_table(store, info))]
-        paths += _write_bundle(store, info, out)
-        paths += _write_logs(store, out)
-    return paths
-
-
-def _rounds_table(store: StudyStore) -> tuple[list, list]:
-    header = ["round", "phase", "size", "first_slot", "last_slot", "status", "prior_id", "proposed", "recorded",
-              "mean_return", "source_file", "source_sha256", "trust_region_length", "gp_noise_variance"]
-    means = dict(store.query("SELECT round_index, AVG(return_value) FROM returns GROUP BY round_index"))
-    sources = {s.round_index: s for s in store.sources(active_only=True)}
-    rows = []
-    for r in store.rounds():
-        prop = json.loads(store.proposal_json(r.round_index))
-        src = sources.get(r.round_index)
-        tr, gp = prop.get("trust_region"), prop.get("gp")
-        rows.append([r.round_index, r.phase, r.size, r.first_slot, r.first_slot + r.size - 1, r.status, r.prior_id,
-                     r.created, r.recorded, means.get(r.round_index), src and src.file_name, src and src.sha256,
-                     tr["state"]["length"] if tr else None, gp["noise_variance"] if gp else None])
-    return header, rows
-
-
-def _observations_table(store: StudyStore, info: StudyRow) -> tuple[list, list]:
-    from ..export.tables import feature_columns
-
-    feats = feature_columns(info.config)
-    header = ["round", "participant", "day", *feats, "action", "probability", "reward", "disengaged", "source_file",
-              "line"]
-    rows = []
-    for r in store.query("SELECT o.round_index, o.slot, o.day, o.features_json, o.action, o.probability, o.reward, "
-                         "o.disengaged, s.file_name, o.line FROM observations o JOIN sources s USING (source_id) "
-                         "ORDER BY o.slot, o.day"):
-        rows.append([*r[:3], *json.loads(r[3]), *r[4:]])
-    return header, rows
-
-
-def _returns_table(store: StudyStore, info: StudyRow) -> tuple[list, list]:
-    from ..optimisation.space import make_space
-
-    names = list(make_space(info.config.policy).names)
-    header = ["participant", "round", "phase", "return", "days_logged", "disengaged", *names]
-    rows = []
-    for slot, rnd, phase, value, days, gone, values_json in store.query(
-            "SELECT r.slot, r.round_index, a.phase, r.return_value, r.days_logged, r.disengaged, a.values_json "
-            "FROM returns r JOIN assignments a USING (slot) ORDER BY r.slot"):
-        values = json.loads(values_json) if values_json else {}
-        rows.append([slot, rnd, phase, value, days, gone, *(values.get(n) for n in names)])
-    return header, rows
-
-
-def _write_bundle(store: StudyStore, info: StudyRow, out: Path) -> list[Path]:
-    manifest = {"name": info.name, "seed": info.seed, "repetition": info.repetition, "created": info.created,
-                "created_with_bots_engine": info.package_version, "exported": utc_now(),
-                "store_schema_version": SCHEMA_VERSION, "versions": versions(),
-                "rounds": [{"round": r.round_index, "phase": r.phase, "status": r.status} for r in store.rounds()]}
-    paths = [_write_text(_inside(out, "bundle", "config.toml"), info.config_toml),
-             _write_text(_inside(out, "bundle", "manifest.json"), json.dumps(manifest, indent=2))]
-    if info.source_toml is not None:
-        paths.append(_write_text(_inside(out, "bundle", "config.source.toml"), info.source_toml))
-    for r in store.rounds():
-        paths.append(_write_text(_inside(out, "bundle", "proposals", f"round_{r.round_index}.json"),
-                                 store.proposal_json(r.round_index)))
-    state = store.latest_state()
-    if state is not None:
-        paths.append(_write_text(_inside(out, "bundle", "state.json"), dumps(state)))
-    return paths
-
-
-def _write_logs(store: StudyStore, out: Path) -> list[Path]:
-    paths = []
-    for s in store.sources():
-        folder = ("logs",) if s.active else ("logs", "replaced")
-        name = f"round_{s.round_index}_source_{s.source_id}_{safe_file_name(s.file_name)}"
-        paths.append(_write_text(_inside(out, *folder, name), store.source_content(s.source_id)))
-    return paths
 
