@@ -22,6 +22,7 @@ from bots_engine.config import (
     FEATURE_NAMES,
     SPACES,
     BaselinesConfig,
+    ConfigError,
     DynamicsConfig,
     GPConfig,
     OptimiserConfig,
@@ -32,6 +33,7 @@ from bots_engine.config import (
 )
 from bots_engine.methods import METHOD_NAMES, get_method, methods_help
 
+DESIGN_PARAM = "design"  # the URL query parameter that holds the current design
 SCHED_BASE = "sched_base"  # DataFrame of BO rounds the table editor starts from
 SCHED_VERSION = "sched_version"  # bumped whenever the base changes, so the editor starts afresh
 SCHED_ROWS = "sched_rows"  # the batch sizes as last edited (kept across page switches)
@@ -39,8 +41,8 @@ MODE_SHORTHAND, MODE_TABLE = "Shorthand (e.g. R14B10)", "Round by round (table)"
 
 FEATURE_HELP = {"C": "true context", "P": "probability of context 1", "L": "inferred context", "H": "habituation",
                 "D": "disengagement risk", "S": "step count (last reward)", "T": "day parity"}
-SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃ and one shared σ_Y (4)",
-              "beta+sigma_a": "β₁..β₃ and σ_Y0..σ_Y3 per action (7)"}
+SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃, shared σ_Y (4)",
+              "beta+sigma_a": "β₁..β₃, σ_Y0..σ_Y3 (7)"}
 
 LABELS = {
     "name": "Study name", "seed": "Seed", "repetitions": "Repetitions",
@@ -130,9 +132,74 @@ def set_schedule_table(sizes: list) -> None:
     st.session_state[SCHED_VERSION] = st.session_state.get(SCHED_VERSION, 0) + 1
 
 
-def ensure_form_state(default: StudyConfig) -> None:
-    if "cfg.name" not in st.session_state:
-        load_config_into_form(default)
+def ensure_form_state(default: StudyConfig) -> str | None:
+    """Fill a new session's form: from the design in the URL (a reload, a shared link), else ``default``.
+
+    Returns a message when the URL's design could not be read (the form then holds ``default``).
+    """
+    if "cfg.name" in st.session_state:
+        return None
+    token = st.query_params.get(DESIGN_PARAM)
+    if token:
+        try:
+            load_config_into_form(StudyConfig.from_url_token(token))
+            return None
+        except ConfigError as exc:
+            load_config_into_form(default)
+            return "; ".join(exc.problems) + " - the form shows the default design instead."
+    load_config_into_form(default)
+    return None
+
+
+def keep_design_in_url(config: StudyConfig | None) -> None:
+    """Put the current (valid) design in the URL, so that a reload or a copied link reopens it."""
+    if config is None:
+        return
+    token = config.to_url_token()
+    if token == StudyConfig().to_url_token():
+        if DESIGN_PARAM in st.query_params:
+            del st.query_params[DESIGN_PARAM]
+    elif st.query_params.get(DESIGN_PARAM) != token:
+        st.query_params[DESIGN_PARAM] = token
+
+
+# ----------------------------------------------------------------------------- where a problem is in the form
+TABS = {"dynamics": "Dynamics", "schedule": "Schedule", "baselines": "Deep-RL baselines", "optimiser": "Optimiser"}
+METHOD_TAB_FIELDS = {"name", "seed", "repetitions", "policy.space", "policy.prior_mode", "policy.beta_bounds",
+                     "policy.sigma_bounds", "optimiser.method"}
+SECTION_LABELS = {"trust_region": "TuRBO trust region", "gp": "GP hyper-priors", "reinforce": "REINFORCE", "dqn": "DQN",
+                  "ppo": "PPO"}
+SPECIAL_LABELS = {"schedule.batch_sizes": "BO rounds", "schedule.budget": "Participant budget",
+                  "optimiser.method": "Method", "policy.space": "Parameter space", "repetitions": "Repetitions",
+                  "dynamics.observed_features": "Observed features",
+                  "policy.mrt_action_probabilities": "Custom MRT randomisation"}
+
+
+def where(path: str) -> str:
+    """The form's place of a config field: ``schedule.mrt_size`` -> ``Schedule › MRT participants (round 0)``."""
+    parts = [p for p in path.split(".") if not p.isdigit()]
+    field = ".".join(parts)
+    if not parts or field == "config":
+        return "The design"
+    if len(parts) == 1 and parts[0] in (*TABS, "policy"):
+        return TABS.get(parts[0], "Prior & sampler")  # a check across the section's fields
+    if field in METHOD_TAB_FIELDS or len(parts) == 1:
+        tab = "Method & parameters"
+    elif parts[0] == "policy":
+        tab = "Prior & sampler"
+    else:
+        tab = TABS.get(parts[0], parts[0].capitalize())
+    steps = [tab] + [SECTION_LABELS[p] for p in parts[1:-1] if p in SECTION_LABELS]
+    steps.append(SPECIAL_LABELS.get(field, _label(parts[-1])))
+    return " › ".join(steps)
+
+
+def readable(problem: str) -> str:
+    """An engine problem (``field.path: message``) with the field named as the form names it."""
+    path, sep, message = problem.partition(": ")
+    if not sep or " " in path:
+        return problem
+    return f"{where(path)}: {message}"
 
 
 def refresh_schedule_table() -> None:
@@ -229,8 +296,6 @@ def form_dict() -> dict[str, Any]:
 
 def build_config() -> tuple[StudyConfig | None, list[str]]:
     """``StudyConfig.from_dict(form_dict())`` and its problems (empty when valid)."""
-    from bots_engine.config import ConfigError
-
     try:
         return StudyConfig.from_dict(form_dict()), []
     except ConfigError as exc:
@@ -288,7 +353,7 @@ def _schedule_tab() -> None:
             base, key=f"sched_editor_{st.session_state.get(SCHED_VERSION, 0)}", num_rows="dynamic",
             column_config={"participants": st.column_config.NumberColumn(
                 "participants", help="participants of this BO round (one parameter vector each)", step=1)},
-            hide_index=True)
+            hide_index=False)  # the index is the round number (round 0 the MRT, round 1 Sobol, BO from round 2)
         sizes = [None if pd.isna(v) else int(v) for v in edited["participants"].tolist()]
         st.session_state[SCHED_ROWS] = sizes
         st.caption(f"{len(sizes)} BO rounds; add or delete rows to change their number.")

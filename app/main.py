@@ -23,6 +23,12 @@ PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder n
 st.set_page_config(page_title="BOTS study designer", page_icon=":material/science:", layout="wide")
 
 state.keep_widget_state()
+# a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
+problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
+if problem:
+    st.session_state[state.LINK_PROBLEM_KEY] = problem
+if state.DESIGN_KEY not in st.session_state:
+    state.set_design(*form.build_config())
 
 design = st.Page(PAGES / "design.py", title="Design & simulate", icon=":material/tune:", url_path="design",
                  default=True)
@@ -44,12 +50,21 @@ if page.title != design.title:
 
 page.run()
 state.remember_widget_state()
+state.keep_job_ids_in_url()
+form.keep_design_in_url(state.design_config())
+
+
+def _sidebar_status() -> None:
+    run = state.current_run()
+    if run is not None:
+        st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
+        if run.running and page.title != design.title:
+            st.caption("It goes on while you look at other pages; its results are on Design & simulate.")
+
 
 with st.sidebar:
     st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
                "studies run in rounds under a participant budget.")
-    run = state.current_run()
-    if run is not None:
-        st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
-        if run.status == "running" and page.title != design.title:
-            st.caption("It continues when you return to Design & simulate.")
+    followed = state.current_run()
+    # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
+    (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()

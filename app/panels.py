@@ -2,7 +2,7 @@
 
 Both hand over a list of ``bots_engine.export.views.RoundView``; the numbers come from the engine
 (``views.posterior_slices`` / ``posterior_surface`` rebuild the GP from its snapshot), the figures
-from :mod:`app.charts`.
+from :mod:`bots_engine.export.charts`.
 """
 
 from __future__ import annotations
@@ -11,11 +11,14 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import charts, state
+from app import state
 from bots_engine.config import StudyConfig
+from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import get_method
+from bots_engine.study.summary import format_number
 
+NOISE_COLLAPSED = 1e-3  # a fitted noise variance (standardised) below this: the GP interpolates the returns
 NO_GP_REASON = {
     "ts": "TS baselines run plain Thompson sampling with all biases 0: there is no GP and no trust region.",
     "rl": "Deep-RL baselines learn a neural-network policy: there is no GP and no trust region.",
@@ -77,7 +80,7 @@ def proposals_chart(config: StudyConfig, views: list[V.RoundView], key: str) -> 
                 "parameters from round 1 (Sobol) on.")
         return
     best = V.best_so_far(views)
-    fig = charts.proposals_over_rounds(rounds, values, space.names, returns, best)
+    fig = charts.proposals_over_rounds(rounds, values, space.labels, returns, best)
     st.plotly_chart(fig, key=f"chart.{key}.proposals")
     st.caption("Each dot is one participant's parameter vector, coloured by that participant's return; the red step "
                "line is the best observed point so far.")
@@ -110,11 +113,17 @@ def gp_section(config: StudyConfig, views: list[V.RoundView], key: str, final_gp
     points = [(train_values[:, j], snap.train_y) for j in range(space.dim)]
     st.plotly_chart(charts.gp_slices(slices, points, title=f"GP posterior mean ± 2 sd through the best point ({choice})"),
                     key=f"chart.{key}.gp_slices")
-    st.caption("Each panel varies one parameter with the others held at the best point (the evaluated point with the "
-               "highest posterior mean, the engine's recommendation rule). Grey: the participants the GP was fitted "
-               "to (they differ in the other parameters too).")
+    note = ("Each panel varies one parameter with the others held at the best point (the evaluated point with the "
+            "highest posterior mean, the engine's recommendation rule). Grey: the participants the GP was fitted to "
+            "(they differ in the other parameters too). The band is the method's own GP: ± 2 sd of its estimate of "
+            "the mean return, not the spread of single participants.")
+    if snap.noise_variance < NOISE_COLLAPSED:
+        note += (f" This GP fitted almost no observation noise ({snap.noise_variance:.1g} of the returns' variance, "
+                 f"from {snap.train_x.shape[0]} points): it passes through single participants' noisy returns, so "
+                 "its band is far too narrow near them - the recommendation's interval above is the honest one.")
+    st.caption(note)
     c1, c2 = st.columns(2)
-    names = list(space.names)
+    names = list(space.labels)
     state.valid_choice(f"{key}.gp_x", names)
     with c1:
         xname = st.selectbox("x parameter", names, key=f"{key}.gp_x")
@@ -165,13 +174,72 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
         row = {"round": v.round_index, "side length": s.length, "last update": s.last_outcome,
                "successes": s.success_counter, "failures": s.failure_counter,
                "failure tolerance": s.failure_tolerance, "restarts": s.restarts, "best value": s.best_value}
-        for n, lo, hi in zip(space.names, v.trust_region.lower, v.trust_region.upper):
-            row[n] = f"[{lo:.3g}, {hi:.3g}]"
+        for n, lo, hi in zip(space.labels, v.trust_region.lower, v.trust_region.upper):
+            row[n] = f"{lo:.3g} to {hi:.3g}"
         rows.append(row)
-    st.dataframe(pd.DataFrame(rows), hide_index=True, key=f"df.{key}.trust_region")
+    st.dataframe(pd.DataFrame(rows), hide_index=True, key=f"df.{key}.trust_region",
+                 column_config={"side length": st.column_config.NumberColumn(format="%.4g"),
+                                "best value": st.column_config.NumberColumn("best return so far", format="%.1f")})
     st.caption("The box each TuRBO round was proposed in (parameter units) and the state that set it: a success "
                "beats the best so far by more than the threshold; enough successes double the side, enough failures "
                "halve it, and below the minimum the region restarts. The GP tab draws the box on the posterior.")
+
+
+def best_parameters_table(space_kind: str, best: dict) -> None:
+    """A real study's best parameters so far (``storage.status(...)["best"]``) with the GP's estimate there."""
+    from bots_engine.optimisation.space import parameter_label
+
+    st.markdown("**Best parameters so far** (the evaluated point with the highest GP posterior mean)")
+    params = {parameter_label(k): v for k, v in best["values"].items()}
+    iv = best["interval"] or {}
+    row = params | {"mean return (estimate)": iv.get("estimate"), "95% interval, low": iv.get("lower"),
+                    "95% interval, high": iv.get("upper"), "one new participant, low": iv.get("new_lower"),
+                    "one new participant, high": iv.get("new_upper")}
+    st.dataframe(pd.DataFrame([row]), hide_index=True, key="df.study.best",
+                 column_config={k: st.column_config.NumberColumn(format="%.4g") for k in params}
+                 | {k: st.column_config.NumberColumn(format="%.1f") for k in row if k not in params})
+    if iv:
+        st.caption(INTERVAL_NOTE.format(points=iv["points"]))
+
+
+INTERVAL_NOTE = ("The 95% interval is for the mean return of participants given these parameters (return = total "
+                 "daily step count over the episode): from a GP whose noise cannot collapse, corrected for having "
+                 "picked the best of {points} evaluated points; in simulated studies it covered the true mean 92% "
+                 "of the time right after the Sobol round and 98-100% at the end of a study. One new participant's "
+                 "return varies far more: the last two columns.")
+
+
+def recommendation_caption(config: StudyConfig, rec, interval) -> None:
+    """The recommended parameters, in display names, with the honest interval of their mean return."""
+    if rec.gp_mean is None:
+        return
+    labels = V.space_of(config).labels
+    text = ("Recommended parameters (the evaluated point with the highest GP posterior mean): "
+            + ", ".join(f"{n} = {v:.3g}" for n, v in zip(labels, rec.values)) + ".")
+    if interval is not None:
+        text += (f" Mean return of participants given them: {format_number(interval.estimate)}, 95% interval "
+                 f"{format_number(interval.lower)} to {format_number(interval.upper)} (corrected for picking the best "
+                 f"of {interval.points} evaluated points); one new participant's return: "
+                 f"{format_number(interval.new_lower)} to {format_number(interval.new_upper)}.")
+    st.caption(text)
+
+
+def job_progress(key: str, kind: str, describe) -> None:
+    """A progress bar of the background job this session follows under ``key``, redrawn every second.
+
+    ``describe(job)`` words the bar; when the job has ended the whole page is drawn again (its results).
+    """
+    from app.jobs import format_duration
+
+    @st.fragment(run_every=1.0)
+    def _draw() -> None:
+        job = state.job_of(key, kind)
+        if job is None or not job.running:
+            st.rerun()
+        eta = job.eta_seconds()
+        st.progress(job.fraction, text=describe(job) + (f" - about {format_duration(eta)} left" if eta else ""))
+
+    _draw()
 
 
 def summary_metrics(cols, items: list[tuple[str, str, str | None]]) -> None:

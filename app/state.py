@@ -1,24 +1,21 @@
-"""Session-state helpers and cached engine calls shared by the pages.
+"""Session-state helpers shared by the pages: kept widget values, presets, the current design, followed jobs.
 
-Streamlit reruns the page script on every widget interaction and interrupts a running script
-when the user clicks anything. Everything a page must not lose therefore lives in
-``st.session_state`` as plain objects: the current design (:func:`design_config`), the running or
-finished simulated study (:class:`DesignRun`, whose :class:`SteppedStudy` holds every finished
-round), the comparison results and the open real-study store. Deterministic engine results
-(presets, the optimal ceiling, TS baselines) are cached with ``st.cache_data``.
+Streamlit reruns the page script on every widget interaction. What a page must not lose lives
+outside the widgets: the form values in a plain dict re-applied on every run
+(:func:`keep_widget_state`), the current design (:func:`design_config`), and the long computations
+as background jobs on the server (:mod:`app.jobs`, :mod:`app.runs`) that this session follows by
+id - kept in the session *and* in the URL, so that a reload or a shared link finds them again.
 """
 
 from __future__ import annotations
 
 import os
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import streamlit as st
 
+from app import jobs
 from bots_engine.config import ConfigError, StudyConfig
-from bots_engine.simulation import SteppedStudy
 
 ROOT = Path(__file__).resolve().parent.parent
 PRESETS_DIR = ROOT / "presets"
@@ -27,26 +24,32 @@ STUDIES_ENV = "BOTS_STUDIES_DIR"
 
 DESIGN_KEY = "design_config"  # the last valid StudyConfig of the design form
 DESIGN_ERRORS_KEY = "design_errors"
-RUN_KEY = "design_run"
+LINK_PROBLEM_KEY = "_link_problem"  # why the URL's design could not be opened (shown once on Design & simulate)
+RUN_KEY = "run"  # the id of the simulated study this session follows (also in the URL: ?run=...)
+COMPARE_KEY = "compare"  # the comparison job
+TOY_KEY = "toy"  # the toy-MDP job
 FORM_STORE = "_widget_values"
 WIDGET_PREFIXES = ("cfg.", "cmp.", "toy.", "study.", "design.")  # value widgets only (not buttons, uploads, charts)
 
 
 # ----------------------------------------------------------------------------- widget state
 def keep_widget_state() -> None:
-    """Keep the values of the value widgets (form inputs, selections) across page switches.
+    """Keep the values of the value widgets (form inputs, selections) across page switches and reruns.
 
-    Streamlit drops a widget's value when another page is shown. Every run first copies the current
-    values into a plain dict (``FORM_STORE``), then puts back the ones Streamlit has dropped, before
-    any widget is drawn. Buttons, uploads and charts are not kept (their keys use other prefixes).
+    Streamlit drops a widget's value when a page without that widget is shown, and a widget that is
+    drawn again shows its *default* unless its value was set through ``st.session_state`` in the same
+    run (the pattern Streamlit documents for multipage apps). So every run first copies the current
+    values into a plain dict (``FORM_STORE``), then sets *every* stored value again before any widget
+    is drawn: the widgets of the page being shown get their value sent to the browser, and the values
+    of the other pages' widgets survive. Buttons, uploads and charts are not kept (their keys use other
+    prefixes).
     """
     store = st.session_state.setdefault(FORM_STORE, {})
     for key in list(st.session_state.keys()):
         if isinstance(key, str) and key.startswith(WIDGET_PREFIXES):
             store[key] = st.session_state[key]
     for key, value in store.items():
-        if key not in st.session_state:
-            st.session_state[key] = value
+        st.session_state[key] = value
 
 
 def remember_widget_state() -> None:
@@ -117,126 +120,64 @@ def set_design(config: StudyConfig | None, errors: list[str]) -> None:
     st.session_state[DESIGN_ERRORS_KEY] = list(errors)
 
 
-# ----------------------------------------------------------------------------- a simulated run
-def one_line(exc: BaseException) -> str:
-    """A readable one-line message for an exception (no traceback)."""
-    from bots_engine.storage import StoreError
-
-    if isinstance(exc, ConfigError):
-        return "; ".join(exc.problems)
-    text = " ".join(str(exc).split())
-    if isinstance(exc, (StoreError, ValueError, RuntimeError, OSError)) and text:
-        return text
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+# ----------------------------------------------------------------------------- background runs
+one_line = jobs.one_line
 
 
-@dataclass
-class DesignRun:
-    """A simulated study started from page 1: repetition 0 round by round, then the other repetitions.
-
-    ``status``: ``running`` (also while interrupted by a rerun: the page continues it), ``stopped``
-    (Stop clicked), ``failed`` (an exception; ``message`` says why) or ``finished``.
-    """
-
-    config: StudyConfig
-    stepper: SteppedStudy
-    reps: int
-    started: float = field(default_factory=time.time)
-    status: str = "running"
-    message: str = ""
-    rep_results: list = field(default_factory=list)  # StudyResult of repetitions 1..reps-1
-    summary: dict | None = None
-    references: dict = field(default_factory=dict)  # label -> study-average return of the TS baselines
-    optimal: float | None = None
-    final_gp: object | None = None
-    finished_at: float | None = None
-    downloads: dict = field(default_factory=dict)  # CSV bytes of the result tables, keyed by name and progress
-
-    @property
-    def rounds(self) -> list:
-        return self.stepper.rounds
-
-    @property
-    def rounds_done(self) -> int:
-        return len(self.stepper.rounds)
-
-    @property
-    def num_rounds(self) -> int:
-        return self.stepper.num_rounds
-
-    @property
-    def elapsed(self) -> float:
-        return (self.finished_at or time.time()) - self.started
-
-    def results(self) -> list:
-        """StudyResult of every repetition run so far (repetition 0 possibly partial)."""
-        if not self.stepper.rounds:
-            return []
-        return [self.stepper.partial_result(), *self.rep_results]
-
-    def label(self) -> str:
-        k, n = self.rounds_done, self.num_rounds
-        if self.status == "running":
-            if k < n:
-                return f"running: round {k + 1} of {n}"
-            return f"running: repetition {len(self.rep_results) + 2} of {self.reps}"
-        if self.status == "stopped":
-            if k < n:
-                return f"stopped after round {k}" if k else "stopped before the first round finished"
-            return (f"stopped after repetition {len(self.rep_results) + 1} of {self.reps} "
-                    "(all rounds of repetition 0 finished)")
-        if self.status == "failed":
-            return f"failed in round {k}: {self.message}" if k < n else f"failed: {self.message}"
-        return f"finished: {n} rounds" + (f", {self.reps} repetitions" if self.reps > 1 else "")
+def job_of(key: str, kind: str):
+    """The background job this session follows under ``key`` (a job id kept in the session and the URL)."""
+    job_id = st.session_state.get(key)
+    if job_id is None and key in st.query_params:  # a reload or a shared link: the URL names the job
+        job_id = st.query_params.get(key)
+        if jobs.get(job_id, kind) is not None:
+            st.session_state[key] = job_id
+    return jobs.get(job_id, kind)
 
 
-def current_run() -> DesignRun | None:
-    return st.session_state.get(RUN_KEY)
+def follow(key: str, job) -> None:
+    """Follow ``job`` from this session (None: follow nothing) and name it in the URL, so a reload finds it."""
+    if job is None:
+        st.session_state.pop(key, None)
+        if key in st.query_params:
+            del st.query_params[key]
+    else:
+        st.session_state[key] = job.id
+        st.query_params[key] = job.id
+
+
+def keep_job_ids_in_url() -> None:
+    """Page switches clear the URL's query: put back the ids of the jobs this session follows."""
+    for key in (RUN_KEY, COMPARE_KEY, TOY_KEY):
+        job_id = st.session_state.get(key)
+        if job_id and st.query_params.get(key) != job_id:
+            st.query_params[key] = job_id
+
+
+def current_run():
+    """The simulated study this session follows (``app.runs.DesignRun``), or None."""
+    return job_of(RUN_KEY, "design")
 
 
 def start_run(config: StudyConfig) -> None:
-    st.session_state[RUN_KEY] = DesignRun(config=config, stepper=SteppedStudy(config, 0), reps=config.repetitions)
+    from app.runs import DesignRun
+
+    follow(RUN_KEY, jobs.register(DesignRun(config=config)))
 
 
 def stop_run() -> None:
     run = current_run()
-    if run is not None and run.status == "running":
-        run.status = "stopped"
-        run.finished_at = time.time()
+    if run is not None and run.running:
+        run.request_stop()
 
 
 def clear_run() -> None:
-    st.session_state.pop(RUN_KEY, None)
-
-
-# ----------------------------------------------------------------------------- cached engine calls
-@st.cache_data(show_spinner=False)
-def optimal_ceiling(dynamics_json: str, episode_length: int) -> float | None:
-    """``oracle.optimal_return`` for the dynamics (None where the engine defines no optimum)."""
-    from bots_engine.config import DynamicsConfig
-    from bots_engine.environment.oracle import optimal_return
-
-    return optimal_return(DynamicsConfig.model_validate_json(dynamics_json), episode_length)
+    follow(RUN_KEY, None)
 
 
 def optimal_for(config: StudyConfig) -> float | None:
-    return optimal_ceiling(config.dynamics.model_dump_json(), config.schedule.episode_length)
+    from app.runs import optimal_for as ceiling
 
-
-@st.cache_data(show_spinner=False, max_entries=64)
-def baseline_average(config_json: str, method: str) -> float:
-    """Study-average return of repetition 0 of the same study run with a TS baseline method."""
-    from bots_engine.simulation import run_study
-
-    cfg = StudyConfig.from_json(config_json).with_overrides(optimiser={"method": method})
-    return float(run_study(cfg, 0).metrics["study_average_return"])
-
-
-def baseline_levels(config: StudyConfig) -> dict[str, float]:
-    """``{"TS(Fixed) ...": level, "TS(Update) ...": level}`` for the design's schedule and dynamics."""
-    payload = config.to_json()
-    return {"TS(Fixed) study average": baseline_average(payload, "ts-fixed"),
-            "TS(Update) study average": baseline_average(payload, "ts-update")}
+    return ceiling(config)
 
 
 def studies_folder_default() -> str:

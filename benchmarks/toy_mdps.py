@@ -27,7 +27,7 @@ def main() -> None:
         summary["wall_seconds"] = time.perf_counter() - t0
         out[str(n)] = summary
         cells = "  ".join(f"{m} {summary['methods'][m]['mean']:7.1f} ± {summary['methods'][m]['se']:4.1f} "
-                          f"(episodes run {summary['methods'][m]['behaviour_mean']:6.1f})" for m in METHOD_NAMES)
+                          f"(episodes run {summary['methods'][m]['as_run_mean']:6.1f})" for m in METHOD_NAMES)
         print(f"MDP{n} optimal {summary['optimal']:6.1f}  {cells}  {summary['wall_seconds']:.0f} s", flush=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
 

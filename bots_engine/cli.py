@@ -6,7 +6,7 @@
     bots mdp {1,2,3} [--episodes N] [--reps K] [--json FILE]   # toy MDPs: TS, BOTS, Q-learning vs optimal
     bots oracle [CONFIG.toml]
     bots validate CONFIG.toml
-    bots plan [CONFIG.toml] --out plan.csv
+    bots plan [CONFIG.toml] [--out plan.csv]          # without --out: the CSV on stdout
 
 CONFIG is a study TOML file (see ``presets/``); without it the built-in default study is used.
 Invalid input prints one line per problem and exits with status 2.
@@ -24,6 +24,10 @@ from .config import SPACES, ConfigError, StudyConfig, episodes_schedule, load_co
 from .methods import METHOD_NAMES, methods_help
 
 
+class ArgumentError(ConfigError):
+    """A command-line argument that cannot be used (not a config problem); ``problems`` names each one."""
+
+
 def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
     cfg = load_config(getattr(args, "config", None))
     over: dict = {}
@@ -35,11 +39,11 @@ def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
         over.setdefault("schedule", {})["batch_sizes"] = args.schedule
     if getattr(args, "episodes", None) is not None:
         if getattr(args, "schedule", None):
-            raise ConfigError(["--episodes and --schedule: give one or the other, not both"])
+            raise ArgumentError(["--episodes and --schedule: give one or the other, not both"])
         batch = 1 if args.sequential or args.batch is None else args.batch
         over.setdefault("schedule", {}).update(episodes_schedule(args.episodes, batch, cfg.schedule.mrt_size))
     elif getattr(args, "sequential", False) or getattr(args, "batch", None) is not None:
-        raise ConfigError(["--sequential / --batch: only with --episodes N (an unlimited-budget run)"])
+        raise ArgumentError(["--sequential / --batch: only with --episodes N (an unlimited-budget run)"])
     if getattr(args, "reps", None) is not None:
         over["repetitions"] = args.reps
     if getattr(args, "seed", None) is not None:
@@ -80,13 +84,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .environment.jitai import simulate_fixed_actions
 
     cfg = _config_with_overrides(args)
-    try:
-        actions = [int(a) for a in args.actions.replace(" ", "").split(",") if a != ""]
-    except ValueError:
-        raise ConfigError([f"--actions: must be comma-separated integers 0..3, got {args.actions!r}"]) from None
-    bad = [a for a in actions if not 0 <= a <= 3]
-    if not actions or bad:
-        raise ConfigError([f"--actions: every action must be in 0..3 (0 none, 1 generic, 2/3 tailored), got {args.actions!r}"])
+    cells = [a for a in args.actions.replace(" ", "").split(",") if a != ""]
+    if not cells:
+        raise ArgumentError(["--actions: give one action per day, comma-separated, e.g. --actions 3,3,0,1"])
+    bad = [f"{c!r} (day {t})" for t, c in enumerate(cells) if not (c.isascii() and c.isdigit() and int(c) <= 3)]
+    if bad:
+        raise ArgumentError([f"--actions: {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''} "
+                             f"{'is not an action' if len(bad) == 1 else 'are not actions'}; each day's action is "
+                             "0 (no message), 1 (generic), 2 (tailored to context 0) or 3 (tailored to context 1)"])
+    actions = [int(c) for c in cells]
     actions = actions[: cfg.schedule.episode_length]  # the episode ends after episode_length days
     rows = simulate_fixed_actions(cfg.dynamics, actions, seed=cfg.seed if args.seed is None else args.seed)
     if args.json:
@@ -139,7 +145,7 @@ def cmd_mdp(args: argparse.Namespace) -> int:
     for name in TOY_METHODS:
         m = summary["methods"][name]
         print(f"{labels[name]:<32} {m['mean']:>8.1f} ± {m['se']:<5.1f} {100 * m['fraction_of_optimal']:>12.1f}% "
-              f"{m['behaviour_mean']:>14.1f}")
+              f"{m['as_run_mean']:>14.1f}")
     print(f"{'optimal return':<32} {summary['optimal']:>8.1f}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -161,13 +167,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     cfg = _config_with_overrides(args)
     plan = study_plan(cfg)
+    days = cfg.schedule.duration_days
+    warn = "  WARNING: longer than two years" if days > 730 else ""
+    span = f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days){warn}"
+    if args.out in (None, "-"):  # the CSV on stdout, the summary line on stderr (so the CSV can be piped)
+        plan.to_csv(sys.stdout, index=False)
+        print(f"{len(plan)} participant slots in {cfg.schedule.num_rounds} rounds; {span}", file=sys.stderr)
+        return 0
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     plan.to_csv(out, index=False)
-    days = cfg.schedule.duration_days
-    warn = "  WARNING: longer than two years" if days > 730 else ""
-    print(f"wrote {len(plan)} participant slots in {cfg.schedule.num_rounds} rounds to {out}; "
-          f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days){warn}")
+    print(f"wrote {len(plan)} participant slots in {cfg.schedule.num_rounds} rounds to {out}; {span}")
     return 0
 
 
@@ -225,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plan", help="write the study plan: one row per participant slot")
     with_config(pl)
     pl.add_argument("--schedule", help="e.g. R14B10 (overrides the config's schedule)")
-    pl.add_argument("--out", required=True, help="CSV file to write")
+    pl.add_argument("--out", help="CSV file to write (default, or '-': print the CSV)")
     pl.set_defaults(func=cmd_plan)
     from .storage.cli import add_study_commands
     add_study_commands(sub)
@@ -237,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        print("error: invalid configuration", file=sys.stderr)
+        heading = "invalid argument" if isinstance(exc, ArgumentError) else "invalid configuration"
+        print(f"error: {heading}", file=sys.stderr)
         for problem in exc.problems:
             print(f"  - {problem}", file=sys.stderr)
         return 2

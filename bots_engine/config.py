@@ -19,11 +19,13 @@ each naming the field, the value given and the allowed range.
 
 from __future__ import annotations
 
+import base64
 import datetime as _dt
 import json
 import math
 import re
 import tomllib
+import zlib
 from pathlib import Path
 from typing import Any, Literal
 
@@ -41,6 +43,7 @@ NUM_ACTIONS = 4
 ACTION_NAMES: tuple[str, ...] = ("none", "generic", "tailored_0", "tailored_1")
 """Actions: 0 no message, 1 generic message, 2 message tailored to context 0, 3 tailored to context 1."""
 
+MAX_CONFIG_BYTES = 1_000_000  # a study config is a few kB; anything this large is not one
 _SCHEDULE_RE = re.compile(r"^\s*R\s*(\d+)\s*B\s*(\d+)\s*$", re.IGNORECASE)
 
 
@@ -356,21 +359,80 @@ class StudyConfig(_Section):
     # ----- construction helpers -------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "StudyConfig":
+        if not isinstance(data, dict):
+            raise ConfigError([f"config: must be a table of sections, got {type(data).__name__}"])
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
             raise ConfigError(format_validation_error(exc)) from None
+        except RecursionError:
+            raise ConfigError(["config: nested too deeply to be a study config"]) from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "StudyConfig":
+        """The config in a TOML file; ``ConfigError`` naming the file for anything that is not a valid config."""
         path = Path(path)
+        if path.is_dir():
+            raise ConfigError([f"{path}: is a folder, not a config file"])
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
+            size = path.stat().st_size
         except FileNotFoundError:
             raise ConfigError([f"config file {str(path)!r} does not exist"]) from None
+        except OSError as exc:
+            raise ConfigError([f"{path}: cannot be read ({exc.strerror or exc})"]) from None
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError([f"{path}: {size:,} bytes; a study config is at most {MAX_CONFIG_BYTES:,} bytes"])
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ConfigError([f"{path}: cannot be read ({exc.strerror or exc})"]) from None
+        return cls.from_toml_text(data, str(path))
+
+    @classmethod
+    def from_toml_text(cls, text: str | bytes, source: str = "config") -> "StudyConfig":
+        """The config in TOML text (an upload, say); ``source`` names it in the messages."""
+        if isinstance(text, bytes):
+            if len(text) > MAX_CONFIG_BYTES:
+                raise ConfigError([f"{source}: {len(text):,} bytes; a study config is at most {MAX_CONFIG_BYTES:,} bytes"])
+            try:
+                text = text.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise ConfigError([f"{source}: not UTF-8 text (byte {exc.start}); a study config is a TOML text "
+                                   "file"]) from None
+        if len(text) > MAX_CONFIG_BYTES:
+            raise ConfigError([f"{source}: {len(text):,} characters; a study config is at most {MAX_CONFIG_BYTES:,}"])
+        if not text.strip():
+            raise ConfigError([f"{source}: the file is empty (a config needs at least one setting; the built-in "
+                               "default study is used when no config is given)"])
+        try:
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError([f"{path}: not valid TOML ({exc})"]) from None
+            raise ConfigError([f"{source}: not valid TOML ({exc})"]) from None
+        except RecursionError:
+            raise ConfigError([f"{source}: nested too deeply to be a study config"]) from None
         return cls.from_dict(data)
+
+    def to_url_token(self) -> str:
+        """The config as a short URL-safe token: the settings that differ from the default, compressed.
+
+        ``StudyConfig.from_url_token(cfg.to_url_token()) == cfg``; the dashboard keeps the current
+        design in its address this way, so a reload or a shared link reopens it.
+        """
+        diff = _diff(self.to_dict(), StudyConfig().to_dict())
+        raw = json.dumps(diff, separators=(",", ":"), sort_keys=True).encode("utf-8")
+        return base64.urlsafe_b64encode(zlib.compress(raw, 9)).decode("ascii").rstrip("=")
+
+    @classmethod
+    def from_url_token(cls, token: str) -> "StudyConfig":
+        try:
+            raw = zlib.decompress(base64.urlsafe_b64decode(token + "=" * (-len(token) % 4)), bufsize=MAX_CONFIG_BYTES)
+            diff = json.loads(raw.decode("utf-8"))
+        except (ValueError, zlib.error, UnicodeDecodeError, RecursionError):
+            raise ConfigError(["the link's design: not a design this version can read (the link may be cut off)"]) \
+                from None
+        if not isinstance(diff, dict):
+            raise ConfigError(["the link's design: not a design this version can read"])
+        return StudyConfig().with_overrides(**diff)
 
     @classmethod
     def from_json(cls, text: str) -> "StudyConfig":
@@ -394,13 +456,7 @@ class StudyConfig(_Section):
 
     def with_overrides(self, **sections: dict[str, Any]) -> "StudyConfig":
         """Deep-merge overrides, e.g. ``cfg.with_overrides(optimiser={"method": "bo-qei"})``; revalidated."""
-        data = self.to_dict()
-        for key, value in sections.items():
-            if isinstance(value, dict) and isinstance(data.get(key), dict):
-                data[key] = {**data[key], **value}
-            else:
-                data[key] = value
-        return StudyConfig.from_dict(data)
+        return StudyConfig.from_dict(_merge(self.to_dict(), sections))
 
     # ----- derived quantities -----------------------------------------------------------------
     @property
@@ -432,7 +488,7 @@ def format_validation_error(exc: ValidationError) -> list[str]:
         if err["type"] == "extra_forbidden":
             msg = "unknown field (check the spelling; see `bots validate` output for the allowed fields)"
         given = err.get("input")
-        given_txt = "" if isinstance(given, dict) else f" (got {given!r})"
+        given_txt = "" if isinstance(given, dict) or "got " in msg else f" (got {given!r})"
         problems.append(f"{loc}: {msg}{given_txt}")
     return problems
 
@@ -440,3 +496,28 @@ def format_validation_error(exc: ValidationError) -> list[str]:
 def load_config(path: str | Path | None) -> StudyConfig:
     """The config at ``path``, or the built-in default when ``path`` is None."""
     return StudyConfig() if path is None else StudyConfig.from_toml(path)
+
+
+def _diff(data: dict, base: dict) -> dict:
+    """The entries of ``data`` that differ from ``base`` (nested tables compared entry by entry)."""
+    out = {}
+    for key, value in data.items():
+        ref = base.get(key)
+        if isinstance(value, dict) and isinstance(ref, dict):
+            sub = _diff(value, ref)
+            if sub:
+                out[key] = sub
+        elif value != ref:
+            out[key] = value
+    return out
+
+
+def _merge(data: dict, overrides: dict) -> dict:
+    """``data`` with ``overrides`` merged in, nested tables entry by entry (neither argument is changed)."""
+    out = dict(data)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # `from app import charts` in the chart tests
+if str(ROOT) not in sys.path:  # `from app import jobs` in the dashboard tests
     sys.path.insert(0, str(ROOT))
 
 MAIN = ROOT / "app" / "main.py"
@@ -34,6 +34,25 @@ def new_app(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, page: str | None = 
         at.switch_page(page).run()
         assert not at.exception, at.exception
     return at
+
+
+def finish_jobs(at, timeout: float = TIMEOUT):
+    """Wait for every background job of the app (simulated studies, comparisons, toy MDPs), then rerun the page."""
+    from app import jobs
+
+    for job in jobs.all_jobs():
+        job.join(timeout)
+        assert not job.running, f"{job.kind} job {job.id} still running after {timeout} s"
+    at.run()
+    assert not at.exception, at.exception
+    return at
+
+
+def run_design(at):
+    """Click Run on Design & simulate and wait until the simulated study has ended."""
+    at.button(key="btn.run").click().run()
+    assert not at.exception, at.exception
+    return finish_jobs(at)
 
 
 def load_tiny(at) -> None:

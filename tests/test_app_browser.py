@@ -1,10 +1,15 @@
 """The dashboard in a real browser: ``streamlit run app/main.py`` driven by headless Chromium (Playwright).
 
-Sets up the tiny study through the UI (the tiny-demo preset), runs it, checks that the results appear
-without an exception or error element, measures the time to first render and the study's wall time
-through the UI, and saves a full-page screenshot of every page to ``tests/artifacts/`` (and, with
-``BOTS_UPDATE_SCREENSHOTS=1``, to the committed ``docs/screenshots/``). Skipped where Debian's
-Chromium (``/usr/bin/chromium``) or Playwright is absent.
+What only a browser shows: an edit on Design & simulate survives a trip to another page and back; a
+reload in the middle of a run finds the run again (its id is in the URL) with the design it ran; the
+tiny study runs through the UI and its results appear without an exception or error element; every
+page renders. It measures the time to first render and the study's wall time through the UI and
+saves a full-page screenshot of every page to ``tests/artifacts/`` (and, with
+``BOTS_UPDATE_SCREENSHOTS=1``, to the committed ``docs/screenshots/``).
+
+Needs Debian's Chromium (``/usr/bin/chromium``; ``apt-get install chromium``) and Playwright (the
+``[test]`` extra). Without them the test is skipped with its reason - except in CI (``CI`` set),
+where ``.ci/run`` installs Chromium and a missing browser is a failure.
 """
 
 from __future__ import annotations
@@ -26,9 +31,13 @@ CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = ROOT / "tests" / "artifacts"
 SCREENSHOTS = ROOT / "docs" / "screenshots"
 
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium (apt-get install "
-                                                              "chromium) - the browser test needs it")
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+IN_CI = bool(os.environ.get("CI"))
+if not IN_CI:  # on a developer's machine the test says what it needs; in CI a skip would hide a missing install
+    pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium (apt-get install "
+                                                                  "chromium) - the browser test needs it")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+else:
+    from playwright import sync_api
 
 
 def _free_port() -> int:
@@ -127,7 +136,17 @@ def _fill(page, label: str, value: str) -> None:
     _idle(page)
 
 
+def _value(page, key: str) -> str:
+    return _widget(page, key).locator("input").first.input_value()
+
+
+def _tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name).first.click()
+    page.wait_for_timeout(400)
+
+
 def test_dashboard_in_browser(server):
+    assert CHROMIUM.exists(), "no Chromium at /usr/bin/chromium: .ci/run installs it (apt-get install chromium)"
     timings = {"server_start_s": round(server["server_start_s"], 2)}
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM),
@@ -142,6 +161,18 @@ def test_dashboard_in_browser(server):
             _idle(page)
             _no_errors(page)
 
+            # an edit survives a page switch and the trip back (the form does not reset to zeros)
+            _tab(page, "Schedule")
+            _fill(page, "MRT participants (round 0)", "16")
+            _go(page, "Compare", "Compare methods and schedules")
+            _go(page, "Design & simulate", "Design & simulate a study")
+            _tab(page, "Schedule")
+            assert _value(page, "cfg.schedule.mrt_size") == "16"
+            assert _value(page, "cfg.schedule.shorthand") == "R14B10"
+            # the Check describes the design the form shows: 16 + 10 + 120 participants break the preset's budget of 140
+            page.get_by_text("budget = 140 disagrees with the schedule's participant total 146").first.wait_for(
+                timeout=30_000)
+
             # the tiny study through the UI: pick the preset, load it, run
             _pick(page, "design.preset", "tiny-demo.toml")
             page.get_by_role("button", name="Load preset").click()
@@ -149,25 +180,42 @@ def test_dashboard_in_browser(server):
             page.get_by_text("Valid design: TuRBO(qEI), 4 rounds (R4B3)").wait_for(timeout=30_000)
             t1 = time.perf_counter()
             page.get_by_role("button", name="Run simulated study").click()
-            page.get_by_text("Simulated study finished: 4 rounds").wait_for(timeout=120_000)
+            page.get_by_text("Simulated study finished: rounds 0-3").wait_for(timeout=120_000)
             timings["tiny_study_ui_s"] = round(time.perf_counter() - t1, 2)
             _idle(page)
             _no_errors(page)
             assert page.locator('[data-testid="stMetric"]', has_text="Study-average return").count() == 1
             assert page.locator('[data-testid="stPlotlyChart"]').count() >= 1
+            assert "run=" in page.url and "design=" in page.url
             _screenshot(page, "01-design-results")
-            page.get_by_role("tab", name="GP posterior").click()
-            page.wait_for_timeout(800)
+            _tab(page, "GP posterior")
             slider = page.get_by_role("slider").first  # from 'after the last round' to 'round 3': its trust region
             slider.focus()
             slider.press("ArrowLeft")
-            page.get_by_text("GP posterior mean over beta_1 and beta_2 (round 3)").first.wait_for(timeout=30_000)
+            page.get_by_text("GP posterior mean over β₁ and β₂ (round 3)").first.wait_for(timeout=30_000)
             _idle(page)
             _no_errors(page)
             _screenshot(page, "02-design-gp-posterior")
-            page.get_by_role("tab", name="Participants").click()
-            page.wait_for_timeout(800)
+            _tab(page, "Participants")
             _screenshot(page, "03-design-participants")
+
+            # a reload in the middle of a run: the run and its design are still there, and it finishes
+            _tab(page, "Schedule")
+            _fill(page, "Schedule shorthand", "R12B3")
+            page.get_by_text("Valid design: TuRBO(qEI), 12 rounds (R12B3)").wait_for(timeout=30_000)
+            page.get_by_role("button", name="Run simulated study").click()
+            page.get_by_text("running round").first.wait_for(timeout=60_000)
+            run_url = page.url
+            assert "run=" in run_url
+            page.reload()
+            page.get_by_role("heading", name="Design & simulate a study").wait_for(timeout=60_000)
+            page.get_by_text("Simulated study finished: rounds 0-11").or_(
+                page.get_by_text("running round").first).first.wait_for(timeout=60_000)
+            page.get_by_text("Simulated study finished: rounds 0-11").wait_for(timeout=180_000)
+            _idle(page)
+            _no_errors(page)
+            _tab(page, "Schedule")
+            assert _value(page, "cfg.schedule.shorthand") == "R12B3"  # the design came back with the reload
 
             _go(page, "Study plan", "Study plan")
             _no_errors(page)
@@ -185,8 +233,9 @@ def test_dashboard_in_browser(server):
             timings["tiny_compare_ui_s"] = round(time.perf_counter() - t2, 2)
             _idle(page)
             _no_errors(page)
+            assert page.get_by_role("button", name="Report (HTML)").count() == 1
             _screenshot(page, "05-compare")
-            page.get_by_role("tab", name="Toy MDPs").click()
+            _tab(page, "Toy MDPs")
             _fill(page, "Episodes", "20")
             page.get_by_role("button", name="Run toy MDP").click()
             page.get_by_text("Optimal return").first.wait_for(timeout=120_000)

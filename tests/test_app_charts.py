@@ -1,15 +1,15 @@
-"""Every figure builder of app/charts.py on a tiny run's data: a go.Figure with the expected traces."""
+"""Every figure builder of bots_engine/export/charts.py on a tiny run's data: a go.Figure with the expected traces."""
 
 from __future__ import annotations
 
 import datetime as dt
 
-import app_testing  # puts the repository root on sys.path for `app`
+import app_testing  # the tiny preset
 import numpy as np
 import plotly.graph_objects as go
 import pytest
 
-from app import charts
+from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.simulation import SteppedStudy
 
@@ -34,14 +34,20 @@ def test_returns_by_round(tiny_run):
     fig = charts.returns_by_round(rounds, [v.mean_return for v in views], [1.0] * 4, V.cumulative_average(views),
                                   [v.phase for v in views], {"TS(Fixed) study average": 980.0}, 1251.0)
     assert isinstance(fig, go.Figure)
-    assert _names(fig) == ["mean return of the round", "study-average return so far", "TS(Fixed) study average",
-                           "optimal ceiling"]
+    assert _names(fig) == ["mean return of the round", "MRT round", "Sobol round", "BO round",
+                           "study-average return so far", "TS(Fixed) study average", "optimal ceiling"]
     assert list(fig.data[0].y) == [v.mean_return for v in views]
-    assert fig.data[1].y[-1] == pytest.approx(run.result.metrics["study_average_return"])
-    assert list(fig.data[3].y) == [1251.0, 1251.0]
+    # the phase colours have a legend, and each legend marker is the colour of its points and error bars
+    for trace, phase in zip(fig.data[1:4], ("mrt", "sobol", "bo")):
+        assert trace.marker.color == charts.PHASE_COLORS[phase] == trace.error_y.color
+    assert list(fig.data[3].x) == [2, 3] and list(fig.data[3].y) == [views[2].mean_return, views[3].mean_return]
+    assert fig.data[4].y[-1] == pytest.approx(run.result.metrics["study_average_return"])
+    assert list(fig.data[6].y) == [1251.0, 1251.0]
     assert list(fig.layout.xaxis.ticktext) == ["0<br>MRT", "1<br>Sobol", "2<br>BO", "3<br>BO"]
+    assert "step count" in fig.layout.yaxis.title.text  # what a return is, where returns appear
     no_refs = charts.returns_by_round(rounds, [1, 2, 3, 4], None, [1, 2, 3, 4], ["mrt", "sobol", "bo", "bo"])
-    assert _names(no_refs) == ["mean return of the round", "study-average return so far"]
+    assert _names(no_refs) == ["mean return of the round", "MRT round", "Sobol round", "BO round",
+                               "study-average return so far"]
 
 
 def test_gp_slices_and_contour(tiny_run):
@@ -67,7 +73,11 @@ def test_gp_slices_and_contour(tiny_run):
                            "trust-region centre"]
     assert isinstance(fig.data[0], go.Contour) and np.asarray(fig.data[0].z).shape == (15, 15)
     assert list(fig.data[1].marker.color) == rnd.tolist()
+    assert list(fig.data[1].marker.colorbar.tickvals) == sorted(set(rnd.tolist()))  # whole rounds, not 0.5, 1.5
     assert fig.data[3].x[0] == tr.lower[0] and fig.data[3].x[1] == tr.upper[0]
+    # points at the bounds (beta = -100 or 0) are drawn whole: the axes reach a little beyond the cube
+    assert fig.layout.xaxis.range[0] < -100 < 0 < fig.layout.xaxis.range[1]
+    assert fig.layout.xaxis.title.text == "β₁" and fig.layout.yaxis.title.text == "β₂"
     plain = charts.gp_contour(surface)
     assert _names(plain) == ["posterior mean"]
 
@@ -80,9 +90,13 @@ def test_trust_region_and_proposals(tiny_run):
                                       [s.last_outcome for s in states], states[0].length_min, states[0].length_max)
     assert _names(fig) == ["side length", "restart below", "maximum"]
     assert list(fig.data[0].y) == [s.length for s in states]
+    # log-axis ticks at the lengths themselves, each labelled once ("0.8", not "2, 1, 5, 2, 0.1")
+    ticks = list(fig.layout.yaxis.tickvals)
+    assert ticks == sorted(set(ticks)) and {s.length for s in states} <= set(ticks)
+    assert list(fig.layout.yaxis.ticktext) == [f"{v:.3g}" for v in ticks]
     values, rounds, returns = V.evaluated_points(views)
     best = V.best_so_far(views)
-    fig = charts.proposals_over_rounds(rounds, values, V.space_of(cfg).names, returns, best)
+    fig = charts.proposals_over_rounds(rounds, values, V.space_of(cfg).labels, returns, best)
     assert _names(fig) == ["participant", "best so far"] * 3
     assert list(fig.data[0].x) == rounds.tolist() and list(fig.data[2].y) == values[:, 1].tolist()
 
@@ -101,13 +115,26 @@ def test_participant_and_cohort_days(tiny_run):
     assert set(counts.tolist()) == {t.actions.shape[0]}  # every participant is counted once a day
 
 
+def test_cohort_means_end_when_the_cohort_has_left():
+    """Mean h and d are of those still in: on days when nobody is left there is no mean (not a drop to 0)."""
+    present = np.array([[True, True, False, False], [True, False, False, False]])
+    h = np.array([[0.2, 0.3, 0.0, 0.0], [0.4, 0.0, 0.0, 0.0]])
+    acts = np.where(present, 1, -1)
+    fig = charts.cohort_days(acts, h, h, np.zeros((2, 4)), present, "cohort")
+    mean_h = next(t for t in fig.data if t.name == "mean habituation h")
+    np.testing.assert_allclose(np.asarray(mean_h.y, dtype=float)[:2], [0.3, 0.3])
+    assert np.isnan(np.asarray(mean_h.y, dtype=float)[2:]).all()
+
+
 def test_return_distributions(tiny_run):
     cfg, run, views = tiny_run
     fig = charts.return_distributions([v.round_index for v in views], [v.returns for v in views],
                                       [float(v.disengaged.mean()) for v in views], [v.phase for v in views])
-    assert [type(t) for t in fig.data] == [go.Violin] * 4 + [go.Bar]
+    assert [type(t) for t in fig.data] == [go.Violin] * 4 + [go.Scatter] * 3 + [go.Bar]
     assert list(fig.data[2].y) == views[2].returns.tolist()
-    assert list(fig.data[4].y) == [float(v.disengaged.mean()) for v in views]
+    assert all(t.spanmode == "hard" for t in fig.data[:4])  # the density stops at the data: no negative returns
+    assert _names(fig)[4:7] == ["MRT round", "Sobol round", "BO round"]  # the phase colours' legend
+    assert list(fig.data[7].y) == [float(v.disengaged.mean()) for v in views]
 
 
 def test_schedule_comparison_orders_by_rounds():
@@ -123,9 +150,9 @@ def test_schedule_comparison_orders_by_rounds():
 
 
 def test_toy_curves():
-    curves = {"ts": np.ones((2, 5)), "ts_behaviour": np.ones((2, 5)), "bots": np.arange(10.0).reshape(2, 5),
-              "bots_behaviour": np.zeros((2, 5)), "bots_beta": np.zeros((2, 7)), "q_learning": np.ones((2, 5)),
-              "q_learning_behaviour": np.ones((2, 5))}
+    curves = {"ts": np.ones((2, 5)), "ts_as_run": np.ones((2, 5)), "bots": np.arange(10.0).reshape(2, 5),
+              "bots_as_run": np.zeros((2, 5)), "bots_beta": np.zeros((2, 7)), "q_learning": np.ones((2, 5)),
+              "q_learning_as_run": np.ones((2, 5))}
     fig = charts.toy_curves(curves, 109.0, "MDP 2")
     assert len(fig.data) == 7
     assert _names(fig)[-1] == "optimal return" and "BOTS (episodes as run)" in _names(fig)

@@ -4,8 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import streamlit as st
-from app_testing import chart_titled, charts, fmt, load_tiny, metric, new_app, texts, tiny_config, title, trace_names
+from app_testing import (
+    chart_titled,
+    charts,
+    finish_jobs,
+    fmt,
+    load_tiny,
+    metric,
+    new_app,
+    texts,
+    tiny_config,
+    title,
+    trace_names,
+)
 
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.simulation import SteppedStudy, iterate_study, run_repetitions, run_study
@@ -16,6 +27,13 @@ from bots_engine.study.summary import summarise
 def _run(at) -> None:
     at.button(key="btn.run").click().run()
     assert not at.exception, at.exception
+    finish_jobs(at)
+
+
+def _run_of(at):
+    from app import jobs
+
+    return jobs.get(at.session_state["run"], "design")
 
 
 def test_tiny_study_matches_engine(monkeypatch, tmp_path):
@@ -26,13 +44,13 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     _run(at)
     cfg = tiny_config()
     expected = run_study(cfg)
-    assert any("Simulated study finished: 4 rounds." == s for s in texts(at.success))
+    assert any("Simulated study finished: rounds 0-3." == s for s in texts(at.success)), texts(at.success)
     assert metric(at, "Study-average return") == fmt(expected.metrics["study_average_return"])
     assert metric(at, "Final-round mean return") == fmt(expected.metrics["final_round_return"])
     assert metric(at, "Recommended-parameter return") == fmt(expected.recommended_return)
     assert metric(at, "Disengagement rate") == f"{expected.metrics['disengagement_rate']:.1%}"
     # every round as the engine runs it
-    run = at.session_state["design_run"]
+    run = _run_of(at)
     assert run.config == cfg and run.status == "finished"
     for got, want in zip(run.rounds, iterate_study(cfg), strict=True):
         np.testing.assert_array_equal(got.returns, want.returns)
@@ -47,7 +65,7 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     assert run.references["TS(Fixed) study average"] == pytest.approx(
         run_study(cfg.with_overrides(optimiser={"method": "ts-fixed"})).metrics["study_average_return"])
     titles = [title(f) for f in figs]
-    for start in ("GP posterior mean ± 2 sd through the best point", "GP posterior mean over beta_1 and beta_2",
+    for start in ("GP posterior mean ± 2 sd through the best point", "GP posterior mean over β₁ and β₂",
                   "TuRBO trust-region size by round", "Proposed parameter values by round", "Round 0: all 4 participants",
                   "Participant returns and disengagement by round"):
         assert any(t.startswith(start) for t in titles), (start, titles)
@@ -55,16 +73,17 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     # the GP that proposed round 3, with the trust region round 3 was drawn from, on the contour
     at.select_slider(key="design.gp_round").set_value("round 3").run()
     assert not at.exception
-    contour = trace_names(chart_titled(at, "GP posterior mean over beta_1 and beta_2 (round 3)"))
+    contour = trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 3)"))
     assert {"trust region", "trust-region centre", "proposed in this round", "evaluated (colour = round)"} <= set(contour)
 
 
-@pytest.mark.parametrize("key, value, field", [
-    ("cfg.schedule.mrt_size", 0, "schedule.mrt_size"),
-    ("cfg.schedule.shorthand", "R2B5", "schedule.batch_sizes"),
-    ("cfg.policy.beta_bounds.0", 5.0, "policy.beta_bounds"),
+@pytest.mark.parametrize("key, value, field, place", [
+    ("cfg.schedule.mrt_size", 0, "schedule.mrt_size", "Schedule › MRT participants (round 0)"),
+    ("cfg.schedule.shorthand", "R2B5", "schedule.batch_sizes", "Schedule › BO rounds"),
+    ("cfg.policy.beta_bounds.0", 5.0, "policy.beta_bounds", "Method & parameters › Bounds of each β"),
 ])
-def test_invalid_inputs_show_the_engine_message(monkeypatch, tmp_path, key, value, field):
+def test_invalid_inputs_show_the_engine_message(monkeypatch, tmp_path, key, value, field, place):
+    """The engine's message, with the field named by its tab and label in the form (not its config path)."""
     at = new_app(monkeypatch, tmp_path)
     if key.startswith("cfg.schedule.shorthand"):
         at.text_input(key=key).set_value(value).run()
@@ -79,28 +98,31 @@ def test_invalid_inputs_show_the_engine_message(monkeypatch, tmp_path, key, valu
         StudyConfig.from_dict(data)
     shown = texts(at.error)
     for problem in exc.value.problems:
-        assert problem in shown, (problem, shown)
-    assert any(p.startswith(field) for p in shown)
+        assert problem.startswith(field + ": ")
+        assert problem.replace(field, place, 1) in shown, (problem, shown)
+        assert "(got" not in problem or problem.count("got ") == 1  # the value is said once
+    assert not any(p.startswith(field) for p in shown)
     assert at.button(key="btn.run").disabled
 
 
 def test_stop_keeps_the_finished_rounds(monkeypatch, tmp_path):
-    """A Stop click between rounds (its callback runs before the next round): the two rounds stay, labelled."""
-    from app import state
+    """Stop clicked while round 1 runs: the run stops after it, rounds 0 and 1 stay, labelled as such."""
+    from app import jobs
 
     original = SteppedStudy.step
 
     def step_then_stop(self):
         res = original(self)
         if len(self.rounds) == 2:
-            state.stop_run()  # what the Stop button's callback does
+            for job in jobs.all_jobs():  # what the Stop button's callback does for the running study
+                job.request_stop()
         return res
 
     monkeypatch.setattr(SteppedStudy, "step", step_then_stop)
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
     _run(at)
-    assert any("stopped after round 2" in w for w in texts(at.warning))
+    assert any("stopped after round 1 (2 of 4 rounds finished" in w for w in texts(at.warning)), texts(at.warning)
     rounds = list(iterate_study(tiny_config()))[:2]
     assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
     assert metric(at, "Recommended-parameter return") == "n/a"
@@ -110,30 +132,54 @@ def test_stop_keeps_the_finished_rounds(monkeypatch, tmp_path):
     at.switch_page("views/method.py").run()
     at.switch_page("views/design.py").run()
     assert not at.exception
-    assert at.session_state["design_run"].rounds_done == 2
+    assert _run_of(at).rounds_done == 2
     assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
 
 
-def test_interrupted_run_continues(monkeypatch, tmp_path):
-    """Any click reruns the page mid-run; the run continues from the rounds it has, to the engine's result."""
+def test_the_run_goes_on_across_page_switches_and_a_new_session_finds_it(monkeypatch, tmp_path):
+    """The study runs on the server: clicks and page switches do not interrupt it, and a reload (a new session
+    with the run's id in the URL) shows it where it is."""
+    import threading
+
+    from app_testing import MAIN, TIMEOUT
+    from streamlit.testing.v1 import AppTest
+
+    from app import jobs
+
     original = SteppedStudy.step
-    interrupted = []
+    gate = threading.Event()
 
-    def step_then_rerun(self):
-        res = original(self)
-        if len(self.rounds) == 1 and not interrupted:
-            interrupted.append(True)
-            st.rerun()  # as Streamlit does when the user clicks elsewhere during the run
-        return res
+    def slow_step(self):
+        if len(self.rounds) == 2:
+            gate.wait(60)  # holds the run in round 2 until the test has looked
+        return original(self)
 
-    monkeypatch.setattr(SteppedStudy, "step", step_then_rerun)
+    monkeypatch.setattr(SteppedStudy, "step", slow_step)
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    _run(at)
-    assert interrupted
+    at.button(key="btn.run").click().run()
+    run_id = at.session_state["run"]
+    for page in ("views/compare.py", "views/plan.py", "views/design.py"):
+        at.switch_page(page).run()
+        assert not at.exception
+    assert at.query_params["run"] in (run_id, [run_id])
+    assert any("running round 2: 2 of 4 rounds finished" in m.value for m in at.markdown), texts(at.markdown)
+    fresh = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)  # the browser reloaded: a new session
+    fresh.query_params["run"] = run_id
+    fresh.run()
+    assert not fresh.exception
+    assert fresh.session_state["run"] == run_id
+    assert any("running round 2" in m.value for m in fresh.markdown)
+    gate.set()
+    finish_jobs(fresh)
+    assert jobs.get(run_id).status == "finished"
     expected = run_study(tiny_config())
-    assert metric(at, "Study-average return") == fmt(expected.metrics["study_average_return"])
-    assert metric(at, "Recommended-parameter return") == fmt(expected.recommended_return)
+    assert metric(fresh, "Study-average return") == fmt(expected.metrics["study_average_return"])
+    # an id this server does not know (it was restarted) is said so, not ignored
+    gone = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)
+    gone.query_params["run"] = "feedfeedfeed"
+    gone.run()
+    assert any("no longer on this server" in w for w in texts(gone.warning))
 
 
 def test_exception_in_a_round_is_one_readable_line(monkeypatch, tmp_path):
@@ -165,8 +211,8 @@ def test_repetitions_summary_matches_engine(monkeypatch, tmp_path):
     s = summarise(cfg, run_repetitions(cfg, 2, workers=1))
     want = f"{s.study_average_return.mean:,.1f} ± {s.study_average_return.se:,.1f}"
     assert metric(at, "Study-average return (mean ± SE)") == want
-    assert metric(at, "Study-average return (repetition 0)") == fmt(s.study_average_return.values[0])
-    assert at.session_state["design_run"].summary.study_average_return == s.study_average_return
+    assert metric(at, "Study-average return (first repetition)") == fmt(s.study_average_return.values[0])
+    assert _run_of(at).summary.study_average_return == s.study_average_return
 
 
 @pytest.mark.parametrize("method, reason", [("reinforce", "Deep-RL baselines"), ("ts-update", "TS baselines")])

@@ -6,28 +6,11 @@ import io
 
 import pandas as pd
 import pytest
-from app_testing import chart_titled, load_tiny, metric, new_app, table_with, texts, tiny_config
+from app_testing import chart_titled, load_tiny, metric, new_app, run_design, table_with, texts, tiny_config
 
 from bots_engine.config import StudyConfig
 from bots_engine.export.tables import decisions_table, rounds_table, study_plan
 from bots_engine.simulation import run_study
-
-
-@pytest.fixture
-def downloads(monkeypatch):
-    """Every file handed to a download button: ``{file name: bytes}``."""
-    from streamlit.runtime.memory_media_file_storage import MemoryMediaFileStorage
-
-    got: dict[str, bytes] = {}
-    original = MemoryMediaFileStorage.load_and_get_id
-
-    def spy(self, path_or_data, mimetype, kind, filename=None):
-        if filename is not None and isinstance(path_or_data, (bytes, str)):
-            got[filename] = path_or_data if isinstance(path_or_data, bytes) else path_or_data.encode("utf-8")
-        return original(self, path_or_data, mimetype, kind, filename)
-
-    monkeypatch.setattr(MemoryMediaFileStorage, "load_and_get_id", spy)
-    return got
 
 
 def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path):
@@ -48,7 +31,7 @@ def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path
 def test_plan_downloads_after_a_tiny_run(monkeypatch, tmp_path, downloads):
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    at.button(key="btn.run").click().run()
+    run_design(at)
     at.switch_page("views/plan.py").run()
     assert not at.exception and not at.error
     cfg = tiny_config()

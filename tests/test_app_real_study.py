@@ -8,12 +8,13 @@ from pathlib import Path
 from app_testing import TINY_PRESET, chart_titled, metric, new_app, table_with, texts, trace_names
 
 from bots_engine.storage import record, simulate_round, status
+from bots_engine.storage.store import study_file_name
 
 
 def _create(at, name: str) -> None:
     at.radio(key="study.source").set_value("Preset").run()
     at.selectbox(key="study.preset").set_value(TINY_PRESET)
-    at.text_input(key="study.new_name").set_value(name)
+    at.text_input(key="study.new_name").set_value(name).run()
     at.button(key="btn.study_create").click().run()
     assert not at.exception
 
@@ -42,13 +43,26 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/real_study.py")
     studies = tmp_path / "studies"
     assert at.text_input(key="study.folder").value == str(studies)
-    _create(at, "../escape/pilot 2027")  # a hostile name: reduced to a base name inside the folder
+    # a name with folder parts is refused, not silently cut down: the page says why before anything is made
+    at.text_input(key="study.new_name").set_value("pilot 2027/../x").run()
+    assert at.button(key="btn.study_create").disabled
+    assert any("folder separator" in c for c in texts(at.caption))
+    for hostile in ("../escape/pilot 2027", "a\\b", "..", "x/y.db"):
+        assert study_file_name(hostile)[0] is None
+    assert study_file_name("pilot-2027") == ("pilot-2027.db", "") and study_file_name("trial.db")[0] == "trial.db"
+    assert not list(tmp_path.rglob("*.db")) and not (tmp_path / "escape").exists()
+    # a name with a space: the page says what the file will be called, then makes it
+    at.text_input(key="study.new_name").set_value("pilot 2027").run()
+    assert any(c.startswith(f"The file will be {studies / 'pilot_2027.db'}") for c in texts(at.caption))
+    _create(at, "pilot 2027")
     db = studies / "pilot_2027.db"
-    assert db.is_file() and not (tmp_path / "escape").exists()
+    assert db.is_file()
     assert any("made safe" in s for s in texts(at.success))
     assert at.selectbox(key="study.open").value == "pilot_2027.db"
     assert metric(at, "Rounds recorded") == "0 of 4"
-    assert any("round 0" in i.lower() for i in texts(at.info))
+    # the next step points at this page's buttons, not at command lines
+    step = next(i for i in texts(at.info) if i.startswith("Next step"))
+    assert "Propose round 0" in step and "bots study" not in step
 
     _simulate(at)  # round 0 (MRT): proposed and simulated
     assert any(s.startswith("recorded round 0 (mrt)") for s in texts(at.success))
@@ -56,13 +70,14 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     info = status(db)
     assert metric(at, "Rounds recorded") == f"{info['rounds_recorded']} of {info['rounds_total']}" == "2 of 4"
     assert metric(at, "Participants used") == "8 of 14"
-    best = table_with(at, "GP mean return")
-    assert best["GP mean return"][0] == round(info["best"]["gp_mean"], 1)
-    lo, hi = info["best"]["gp_ci95"]
-    assert best["95% interval"][0] == f"[{lo:,.1f}, {hi:,.1f}]"
+    best = table_with(at, "mean return (estimate)")
+    iv = info["best"]["interval"]
+    assert best["mean return (estimate)"][0] == iv["estimate"]
+    assert (best["95% interval, low"][0], best["95% interval, high"][0]) == (iv["lower"], iv["upper"])
+    assert {"β₁", "β₂", "β₃"} <= set(best.columns)
     # the charts rebuilt from the store
     names = trace_names(chart_titled(at, "Mean return per round (recorded data)"))
-    assert names == ["mean return of the round", "study-average return so far"]
+    assert names == ["mean return of the round", "MRT round", "Sobol round", "study-average return so far"]
     assert chart_titled(at, "GP posterior mean ± 2 sd through the best point")
     assert chart_titled(at, "Participant returns and disengagement by round")
 
@@ -93,7 +108,7 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     assert any(s.startswith("recorded round 2 (bo)") for s in texts(at.success))
     assert metric(at, "Rounds recorded") == "3 of 4"
     at.select_slider(key="study.gp_round").set_value("round 2").run()
-    contour = trace_names(chart_titled(at, "GP posterior mean over beta_1 and beta_2 (round 2)"))
+    contour = trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 2)"))
     assert "trust region" in contour
 
 
@@ -102,7 +117,7 @@ def test_upload_toml_and_errors(monkeypatch, tmp_path):
     at.radio(key="study.source").set_value("Upload a TOML file").run()
     at.file_uploader(key="upload.toml").set_value(("bad.toml", b'name = "x"\n[schedule]\nmrt_size = 0\n',
                                                     "application/toml"))
-    at.text_input(key="study.new_name").set_value("bad")
+    at.text_input(key="study.new_name").set_value("bad").run()
     at.button(key="btn.study_create").click().run()
     assert not at.exception
     assert any("schedule.mrt_size: Input should be greater than or equal to 1" in e for e in texts(at.error))
@@ -110,7 +125,7 @@ def test_upload_toml_and_errors(monkeypatch, tmp_path):
 
     tiny = (Path(__file__).resolve().parent.parent / "presets" / TINY_PRESET).read_bytes()
     at.file_uploader(key="upload.toml").set_value(("ok.toml", tiny, "application/toml"))
-    at.text_input(key="study.new_name").set_value("from-upload")
+    at.text_input(key="study.new_name").set_value("from-upload").run()
     at.button(key="btn.study_create").click().run()
     assert (tmp_path / "studies" / "from-upload.db").is_file()
     # creating it again is refused by the store, with its message
@@ -119,7 +134,7 @@ def test_upload_toml_and_errors(monkeypatch, tmp_path):
 
     # a deep-RL method cannot run a real study: the engine's message
     at.file_uploader(key="upload.toml").set_value(("rl.toml", b'[optimiser]\nmethod = "dqn"\n', "application/toml"))
-    at.text_input(key="study.new_name").set_value("rl")
+    at.text_input(key="study.new_name").set_value("rl").run()
     at.button(key="btn.study_create").click().run()
     assert any("deep-RL baseline" in e for e in texts(at.error))
     assert sorted(p.name for p in (tmp_path / "studies").glob("*.db")) == ["from-upload.db"]

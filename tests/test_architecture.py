@@ -18,7 +18,7 @@ ENGINE = ROOT / "bots_engine"
 
 # lowest first; a module may import its own package and the packages of lower layers only
 LAYERS: list[set[str]] = [
-    {"methods"},
+    {"methods", "numerics", "provenance"},
     {"config"},
     {"environment", "policy"},
     {"optimisation"},
@@ -168,7 +168,7 @@ def test_engine_never_imports_the_ui():
         tree = ast.parse(path.read_text(encoding="utf-8"))
         names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-        assert not any(n.split(".")[0] in ("streamlit", "app", "plotly") for n in names), module
+        assert not any(n.split(".")[0] in ("streamlit", "app") for n in names), module
 
 
 def test_every_module_says_what_it_is_for():

@@ -83,8 +83,10 @@ def test_store_study_equals_in_memory_study(tmp_path, tiny_config):
     assert st["complete"] and st["participants_used"] == 14 and st["rounds_recorded"] == 4
     rec = reference.recommend()
     assert st["best"]["gp_mean"] == pytest.approx(rec.gp_mean)
-    lo, hi = st["best"]["gp_ci95"]
-    assert lo < st["best"]["gp_mean"] < hi
+    iv = st["best"]["interval"]
+    assert iv["lower"] < iv["estimate"] < iv["upper"] and iv["new_lower"] < iv["lower"] < iv["upper"] < iv["new_upper"]
+    assert iv["points"] == reference.X.shape[0] == 10
+    assert iv == reference.recommendation_interval(rec).to_dict()  # the same interval wherever it is computed
     with pytest.raises(StoreError, match="complete"):
         storage.next_round(path, tmp_path / "out")
 

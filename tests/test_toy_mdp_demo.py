@@ -50,13 +50,13 @@ def test_q_learning_reaches_90_percent_everywhere(demo):
         assert frac(demo[n], "q_learning") >= 0.9
 
 
-def test_summary_shape_and_behaviour_returns(demo):
+def test_summary_shape_and_as_run_returns(demo):
     s = demo[2]
     assert set(s["methods"]) == {"ts", "bots", "q_learning"}
     for m in s["methods"].values():
-        assert {"mean", "se", "behaviour_mean", "behaviour_se"} <= m.keys()
+        assert {"mean", "se", "as_run_mean", "as_run_se"} <= m.keys()
     # Q-learning's episodes still explore (epsilon > 0), so they return less than its greedy policy
-    assert s["methods"]["q_learning"]["behaviour_mean"] < s["methods"]["q_learning"]["mean"]
+    assert s["methods"]["q_learning"]["as_run_mean"] < s["methods"]["q_learning"]["mean"]
 
 
 def test_demo_is_deterministic():

@@ -1,26 +1,32 @@
-"""Compare: BOTS variants and every baseline across presets and schedules, cached on disk; the toy MDPs."""
+"""Compare: BOTS variants and every baseline across designs and schedules, cached on disk; the toy MDPs.
+
+Both tabs run as background jobs on the server (:mod:`app.runs`): the page shows their progress,
+they go on while the user looks elsewhere, and a reload finds them again (``?compare=`` and
+``?toy=`` in the URL).
+"""
 
 from __future__ import annotations
-
-import time
 
 import pandas as pd
 import streamlit as st
 
-from app import charts, state
+from app import jobs, panels, runs, state
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError
-from bots_engine.export.cache import cache_path, cached_summary, default_cache_dir, load_cached_summary
+from bots_engine.export import charts
+from bots_engine.export.cache import cache_path, default_cache_dir
+from bots_engine.export.report import Section, html_report
 from bots_engine.methods import METHOD_NAMES, get_method
-from bots_engine.study.summary import StudySummary, format_percent
+from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
+from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings
+from bots_engine.study.summary import StudySummary, format_number
 
 CURRENT = "current design (Design & simulate page)"
-CMP_KEY = "compare_job"
-TOY_KEY = "toy_result"
 
 st.title("Compare methods and schedules")
 st.caption("Run several designs and methods under the same participants and rounds, with repeated simulated studies. "
-           "Every result is stored on disk, so nothing is ever computed twice.")
+           "Every result is stored on disk, so nothing is ever computed twice. Returns are a participant's total "
+           "daily step count over the episode.")
 
 state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["turbo-qei", "ts-fixed"], "cmp.reps": 3,
                      "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0,
@@ -28,19 +34,19 @@ state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["tur
 tab_cmp, tab_toy = st.tabs(["Methods & schedules", "Toy MDPs"])
 
 
-# ----------------------------------------------------------------------------- jobs
-def _jobs() -> tuple[list[dict], list[str]]:
-    """(label, method, config) of every selected combination, and the problems met building them."""
+# ----------------------------------------------------------------------------- combinations
+def _combos() -> tuple[list[dict], list[str]]:
+    """(source, method, config, reps) of every selected combination, and the problems met building them."""
     sources = list(st.session_state.get("cmp.presets", []))
     methods = list(st.session_state.get("cmp.methods", []))
     reps = st.session_state.get("cmp.reps")
-    jobs, problems = [], []
+    combos, problems = [], []
     if not sources:
-        problems.append("choose at least one design (a preset or the current design)")
+        problems.append("Designs: choose at least one design (a preset or the current design)")
     if not methods:
-        problems.append("choose at least one method")
+        problems.append("Methods: choose at least one method")
     if not isinstance(reps, int) or not 1 <= reps <= 1000:
-        problems.append(f"repetitions: must be a whole number in 1..1000, got {reps!r}")
+        problems.append(f"Repetitions: must be a whole number in 1..1000, got {reps!r}")
     if problems:
         return [], problems
     for src in sources:
@@ -55,62 +61,71 @@ def _jobs() -> tuple[list[dict], list[str]]:
             except ConfigError as exc:
                 problems.append(f"{src} with {m}: " + "; ".join(exc.problems))
                 continue
-            jobs.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"), "method": m,
-                         "config": cfg, "reps": reps})
-    return jobs, problems
+            combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"), "method": m,
+                           "config": cfg, "reps": reps})
+    return combos, problems
 
 
 def _start() -> None:
-    jobs, problems = _jobs()
-    if problems:
-        st.session_state["cmp.problems_shown"] = problems
-        return
-    st.session_state[CMP_KEY] = {"jobs": jobs, "results": [], "status": "running", "message": "",
-                                 "started": time.time(), "cache_dir": str(default_cache_dir())}
+    combos, problems = _combos()
+    if not problems:
+        state.follow(state.COMPARE_KEY, jobs.register(runs.CompareJob(combos=combos,
+                                                                      cache_dir=str(default_cache_dir()))))
 
 
 def _stop() -> None:
-    job = st.session_state.get(CMP_KEY)
-    if job and job["status"] == "running":
-        job["status"] = "stopped"
+    job = state.job_of(state.COMPARE_KEY, "compare")
+    if job is not None:
+        job.request_stop()
 
 
-def _row(job: dict, s: StudySummary, cached: bool) -> dict:
-    return {"design": job["source"], "schedule": s.schedule, "rounds": job["config"].schedule.num_rounds,
-            "method": s.label, "reps": s.reps,
-            "study-average return": s.study_average_return.format(),
-            "recommended-parameter return": s.recommended_return.format(),
-            "disengagement": format_percent(s.disengagement_rate.mean),
-            "wall time (s)": round(float(s.wall_seconds), 2), "source": "cached" if cached else "computed",
-            "_mean": s.study_average_return.mean, "_se": s.study_average_return.se, "_optimal": s.optimal_return}
+def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFrame:
+    """One row per combination, every figure a number (mean, SE, 95% interval over the repetitions)."""
+    rows = []
+    for combo, s, cached in results:
+        ci = s.study_average_return.ci95 or (float("nan"), float("nan"))
+        rows.append({"design": combo["source"], "schedule": s.schedule, "rounds": combo["config"].schedule.num_rounds,
+                     "method": s.label, "prior mode": s.prior_mode, "reps": s.reps,
+                     "study-average return": s.study_average_return.mean, "SE": s.study_average_return.se,
+                     "95% low": ci[0], "95% high": ci[1], "post-MRT average": s.post_mrt_average_return.mean,
+                     "recommended-parameter return": s.recommended_return.mean,
+                     "recommended SE": s.recommended_return.se, "disengagement": s.disengagement_rate.mean,
+                     "optimal ceiling": s.optimal_return, "s per study": s.seconds_per_study,
+                     "source": "cached" if cached else "computed"})
+    return pd.DataFrame(rows)
 
 
-def _continue(job: dict) -> None:
-    holder = st.empty()
-    with holder.container(border=True):
-        bar = st.progress(len(job["results"]) / len(job["jobs"]), text="starting")
-        line = st.empty()
-    while job["status"] == "running" and len(job["results"]) < len(job["jobs"]):
-        k = len(job["results"])
-        j = job["jobs"][k]
-        cached = load_cached_summary(j["config"], j["reps"], job["cache_dir"]) is not None
-        line.markdown(f"{k + 1}/{len(job['jobs'])}: **{j['source']}** with **{j['method']}**, {j['reps']} repetitions"
-                      + (" (from the cache)" if cached else " ..."))
-        def progress(res, j=j, k=k) -> None:
-            line.markdown(f"{k + 1}/{len(job['jobs'])}: **{j['source']}** with **{j['method']}**: repetition "
-                          f"{res.repetition + 1} of {j['reps']} done")
+NUMBER = st.column_config.NumberColumn
+TABLE_FORMAT = {c: NUMBER(format="%.1f") for c in ("study-average return", "SE", "95% low", "95% high",
+                                                     "post-MRT average", "recommended-parameter return",
+                                                     "recommended SE", "optimal ceiling")}
+TABLE_FORMAT |= {"disengagement": NUMBER(format="percent"), "s per study": NUMBER(format="%.2f")}
 
-        try:
-            summary = cached_summary(j["config"], j["reps"], job["cache_dir"], workers=1, on_done=progress)
-        except Exception as exc:
-            job["status"], job["message"] = "failed", f"{j['source']} with {j['method']}: {state.one_line(exc)}"
-            break
-        job["results"].append(_row(j, summary, cached))
-        bar.progress(len(job["results"]) / len(job["jobs"]), text=f"{len(job['results'])} of {len(job['jobs'])} done")
-    if job["status"] == "running":
-        job["status"] = "finished"
-    holder.empty()
-    st.rerun()  # redraw the buttons with the finished state
+
+def _figure_points(table: pd.DataFrame) -> list[dict]:
+    by_design = table.duplicated(["method", "schedule"]).any()  # one schedule from two designs: one line each
+    return [{"method": r["method"] + (f" [{r['design']}]" if by_design else ""), "schedule": r["schedule"],
+             "rounds": r["rounds"], "mean": r["study-average return"], "se": r["SE"]} for _, r in table.iterrows()]
+
+
+def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
+    shown = table.copy()
+    for c in shown.columns:
+        if c in TABLE_FORMAT and c != "disengagement":
+            digits = 2 if c == "s per study" else 1
+            shown[c] = shown[c].map(lambda v, d=digits: format_number(v, d))
+    shown["disengagement"] = table["disengagement"].map(lambda v: f"{v:.1%}")
+    configs = "\n\n".join(f"# {c['source']} with {c['method']} ({c['reps']} repetitions, seed {c['config'].seed})\n"
+                          + c["config"].to_toml() for c in combos)
+    return html_report("BOTS study designer: comparison", [
+        Section("Results", "Study-average return over all participants of the study (MRT and Sobol included), mean "
+                "over repetitions with its standard error and 95% interval (Student's t). Returns are a participant's "
+                "total daily step count over the episode. Every repetition index gives every method the same seed.",
+                tables=[shown]),
+        Section("By schedule", "Schedules ordered by their number of rounds; bars are ± 1 SE.", figures=[figure]),
+        Section("The exact configs", "Each combination as `bots run` takes it: `bots run FILE --reps N` reproduces "
+                "its row.", code=configs),
+    ], subtitle=f"{len(table)} combinations")
 
 
 with tab_cmp:
@@ -126,68 +141,96 @@ with tab_cmp:
     with c2:
         st.multiselect("Methods", list(METHOD_NAMES), key="cmp.methods", format_func=lambda m: get_method(m).display,
                        help="each design is run with each method, with its other settings unchanged")
-        st.number_input("Repetitions", key="cmp.reps", step=1,
+        st.number_input("Repetitions", key="cmp.reps", step=1, min_value=1, max_value=1000,
                         help="independent simulated studies per design and method (the paper uses 10)")
-    jobs, problems = _jobs()
-    cached_n = sum(cache_path(j["config"], j["reps"]).exists() for j in jobs)
-    job = st.session_state.get(CMP_KEY)
-    running = bool(job) and job["status"] == "running"
-    b1, b2, _ = st.columns([2, 1, 5])
+    combos, problems = _combos()
+    job = state.job_of(state.COMPARE_KEY, "compare")
+    running = job is not None and job.running
+    b1, b2, b3 = st.columns([2, 1, 5])
     with b1:
         st.button("Run comparison", key="btn.cmp_run", type="primary", on_click=_start,
                   disabled=bool(problems) or running)
     with b2:
         st.button("Stop", key="btn.cmp_stop", on_click=_stop, disabled=not running,
-                  help="stop after the design and method in progress")
+                  help="stop after the repetition in progress; finished combinations stay in the cache")
     if problems:
         for p in problems:
             st.error(p)
     else:
-        st.caption(f"{len(jobs)} combination{'s' if len(jobs) != 1 else ''}, {cached_n} already in the cache "
-                   f"({default_cache_dir()}; set BOTS_CACHE_DIR to use another folder).")
+        cached = [c for c in combos if cache_path(c["config"], c["reps"]).exists()]
+        todo = [c for c in combos if c not in cached]
+        seconds = sum(runs.estimate_seconds(c["config"], c["reps"]) for c in todo)
+        with b3:
+            what = (f"all {len(cached)} already in the cache" if not todo else
+                    f"{len(cached)} already in the cache, the rest ≈ {jobs.format_duration(seconds)} on this machine")
+            st.caption(f"{len(combos)} combination{'s' if len(combos) != 1 else ''} × {combos[0]['reps']} repetitions: "
+                       f"{what}.")
+        st.caption(f"The cache ({default_cache_dir()}; set BOTS_CACHE_DIR for another folder) keeps every summary, keyed "
+                   "on the settings that change a result and the engine's version: designs that differ only in their "
+                   "name or calendar share results, and a changed engine never reuses old ones.")
+
     if running:
-        _continue(job)
-    job = st.session_state.get(CMP_KEY)
-    if job and job["results"]:
-        if job["status"] == "stopped":
-            st.warning(f"Stopped after {len(job['results'])} of {len(job['jobs'])} combinations; Run continues from the "
+        panels.job_progress(state.COMPARE_KEY, "compare", lambda j: f"{j.done} of {j.total} repetitions - {j.detail}")
+    elif job is not None:
+        if job.status == "stopped":
+            st.warning(f"Stopped after {len(job.results)} of {len(job.combos)} combinations; Run continues from the "
                        "cache.")
-        elif job["status"] == "failed":
-            st.error(job["message"])
-        rows = job["results"]
-        n_cached = sum(r["source"] == "cached" for r in rows)
-        st.success(f"{len(rows)} result{'s' if len(rows) != 1 else ''}: {n_cached} cached, "
-                   f"{len(rows) - n_cached} computed now.")
-        table = pd.DataFrame(rows).drop(columns=["_mean", "_se", "_optimal", "rounds"])
-        st.dataframe(table, hide_index=True, key="df.cmp.table")
-        optimal = next((r["_optimal"] for r in rows if r["_optimal"] is not None), None)
-        pairs = [(r["method"], r["schedule"]) for r in rows]
-        by_design = len(set(pairs)) < len(pairs)  # one schedule from two designs: one line per design and method
-        points = [{"method": r["method"] + (f" [{r['design']}]" if by_design else ""), "schedule": r["schedule"],
-                   "rounds": r["rounds"], "mean": r["_mean"], "se": r["_se"]} for r in rows]
-        st.plotly_chart(charts.schedule_comparison(points, optimal), key="chart.cmp.schedules")
-        st.caption("As in the paper's Figure 1: schedules ordered by their number of rounds; bands are ± 1 standard "
-                   "error over repetitions; the green line is the optimal ceiling of the dynamics.")
-    elif job and job["status"] == "failed":
-        st.error(job["message"])
+        elif job.status == "failed":
+            st.error(f"The comparison failed: {job.message}")
+        if job.results:
+            table = results_table(job.results)
+            n_cached = int((table["source"] == "cached").sum())
+            st.success(f"{len(table)} result{'s' if len(table) != 1 else ''}: {n_cached} cached, "
+                       f"{len(table) - n_cached} computed now.")
+            st.dataframe(table.drop(columns=["rounds"]), hide_index=True, key="df.cmp.table", column_config=TABLE_FORMAT)
+            optimal = next((v for v in table["optimal ceiling"] if v is not None and v == v), None)
+            fig = charts.schedule_comparison(_figure_points(table), optimal)
+            st.plotly_chart(fig, key="chart.cmp.schedules")
+            st.caption("As in the paper's Figure 1: schedules ordered by their number of rounds; bands are ± 1 standard "
+                       "error over repetitions; the green line is the optimal ceiling of the dynamics.")
+            d1, d2, _ = st.columns([1, 1, 3])
+            d1.download_button("Table (CSV)", table.to_csv(index=False).encode("utf-8"), file_name="comparison.csv",
+                               mime="text/csv", key="dl.cmp.csv")
+            d2.download_button("Report (HTML)", report_html(table, fig, job.combos).encode("utf-8"),
+                               file_name="comparison.html", mime="text/html", key="dl.cmp.html",
+                               help="the table, the chart and the exact configs in one file that opens offline")
 
 
 # ----------------------------------------------------------------------------- toy MDPs
-@st.cache_data(show_spinner=False, max_entries=32)
-def _toy(number: int, episodes: int, reps: int, seed: int, q_decay: float):
-    from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
-
-    settings = ToyDemoSettings(episodes=episodes, repetitions=reps, seed=seed,
-                               q_learning=QLearningConfig(epsilon_decay_rate=q_decay))
-    return toy_mdp_demo(number, settings, workers=1)
-
-
 TOY_TEXT = {
     1: "MDP 1: alternating between the two actions is optimal; TS, BOTS and Q-learning should all reach it.",
-    2: "MDP 2: the optimum first takes a small reward, then the large one; TS fails, BOTS and Q-learning reach it.",
+    2: "MDP 2: the optimum first takes a small reward, then the large one; TS fails, BOTS and Q-learning reach it "
+       "(100 of the optimum's 109 is the best a policy that ignores the day can do: 92%).",
     3: "MDP 3: the best action depends on the start state; state-independent biases cannot express it, so TS and "
-       "BOTS fail while Q-learning succeeds.",
+       "BOTS fail while Q-learning succeeds (100 of 109, 92%, is the best a policy that ignores the day can do).",
 }
+
+
+def _toy_start() -> None:
+    n, e, r, s, q = (st.session_state.get(k) for k in ("toy.mdp", "toy.episodes", "toy.reps", "toy.seed", "toy.q_decay"))
+    try:
+        settings = ToyDemoSettings(episodes=int(e), repetitions=int(r), seed=int(s),
+                                   q_learning=QLearningConfig(epsilon_decay_rate=float(q)))
+    except ConfigError as exc:
+        st.session_state["_toy_problem"] = "; ".join(exc.problems)
+        return
+    st.session_state.pop("_toy_problem", None)
+    state.follow(state.TOY_KEY, jobs.register(runs.ToyJob(number=int(n), settings=settings)))
+
+
+def _toy_stop() -> None:
+    job = state.job_of(state.TOY_KEY, "toy")
+    if job is not None:
+        job.request_stop()
+
+
+def _reach(fraction: float) -> str:
+    if fraction >= 0.99:
+        return "reaches the optimum"
+    if fraction >= 0.9:
+        return f"comes close ({fraction:.0%} of it)"
+    return f"stays well below ({fraction:.0%} of it)"
+
 
 with tab_toy:
     st.markdown("Three deterministic two-action MDPs (episode length 100) show where TS, BOTS and tabular Q-learning "
@@ -206,29 +249,38 @@ with tab_toy:
                         help="per episode: ε = 0.01 + 0.99·exp(-rate·episode). Default 0.02; the paper's 0.1 "
                              "often locks MDP 3 into the myopic policy before its value has propagated.")
     st.caption(TOY_TEXT[st.session_state["toy.mdp"]])
-    if st.button("Run toy MDP", key="btn.toy_run", type="primary"):
-        n, e, r, s, q = (st.session_state[k] for k in ("toy.mdp", "toy.episodes", "toy.reps", "toy.seed", "toy.q_decay"))
-        with st.spinner(f"Running MDP {n}: {e} episodes x {r} repetition(s) of TS, BOTS and Q-learning ..."):
-            try:
-                t0 = time.perf_counter()
-                st.session_state[TOY_KEY] = {"result": _toy(int(n), int(e), int(r), int(s), float(q)),
-                                             "seconds": time.perf_counter() - t0}
-            except ConfigError as exc:
-                st.session_state[TOY_KEY] = {"error": "; ".join(exc.problems)}
-            except Exception as exc:
-                st.session_state[TOY_KEY] = {"error": state.one_line(exc)}
-    toy = st.session_state.get(TOY_KEY)
-    if toy and "error" in toy:
-        st.error(toy["error"])
-    elif toy:
-        res = toy["result"]
+    toy = state.job_of(state.TOY_KEY, "toy")
+    toy_running = toy is not None and toy.running
+    t1, t2, _ = st.columns([2, 1, 5])
+    t1.button("Run toy MDP", key="btn.toy_run", type="primary", on_click=_toy_start, disabled=toy_running)
+    t2.button("Stop", key="btn.toy_stop", on_click=_toy_stop, disabled=not toy_running,
+              help="stop after the episode in progress (a stopped run shows no result)")
+    problem = st.session_state.get("_toy_problem")
+    if problem:
+        st.error(problem)
+    if toy_running:
+        panels.job_progress(state.TOY_KEY, "toy",
+                            lambda j: f"MDP {j.number}: {j.detail} (BOTS episodes; TS and Q-learning are quick)")
+    elif toy is not None and toy.status == "stopped":
+        st.warning(f"The toy-MDP run was stopped after {toy.done} of {toy.total} episodes.")
+    elif toy is not None and toy.status == "failed":
+        st.error(toy.message)
+    elif toy is not None and toy.result is not None:
+        res = toy.result
         summ = res.summary()
         st.plotly_chart(charts.toy_curves(res.curves, res.optimal,
                                           f"MDP {res.mdp}: mean return per episode ({summ['reps']} repetitions)"),
                         key="chart.toy.curves")
-        rows = [{"method": charts.TOY_LABELS.get(k, k), "score (mean ± SE)": f"{v['mean']:,.1f} ± {v['se']:,.1f}",
-                 "% of optimal": f"{v['fraction_of_optimal']:.0%}",
-                 "episodes as run (mean ± SE)": f"{v['behaviour_mean']:,.1f} ± {v['behaviour_se']:,.1f}"}
-                for k, v in summ["methods"].items()]
-        st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.toy.summary")
-        st.caption(f"Optimal return {summ['optimal']:,.1f}. Score: {summ['score']}. ({toy['seconds']:.1f} s)")
+        rows = [{"method": charts.TOY_LABELS.get(k, k), "score": v["mean"], "SE": v["se"],
+                 "share of optimal": v["fraction_of_optimal"], "episodes as run": v["as_run_mean"],
+                 "as-run SE": v["as_run_se"]} for k, v in summ["methods"].items()]
+        st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.toy.summary",
+                     column_config={"score": NUMBER(format="%.1f"), "SE": NUMBER(format="%.1f"),
+                                    "share of optimal": NUMBER(format="percent"),
+                                    "episodes as run": NUMBER(format="%.1f"), "as-run SE": NUMBER(format="%.1f")})
+        verdicts = "; ".join(f"{charts.TOY_LABELS[k]} {_reach(summ['methods'][k]['fraction_of_optimal'])}"
+                             for k in TOY_METHODS)
+        st.caption(f"Optimal return {format_number(summ['optimal'])}: {verdicts}. Score: the mean return over the last "
+                   "20% of episodes of the policy each method has learned by then (TS its carried posterior, BOTS its "
+                   "recommended bias, Q-learning its greedy policy); 'episodes as run' are the returns of the episodes "
+                   f"actually run, exploration included. ({toy.seconds:.1f} s)")

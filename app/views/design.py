@@ -1,24 +1,31 @@
-"""Design & simulate: every part of a study config, validated by the engine, run round by round."""
+"""Design & simulate: every part of a study config, validated by the engine, simulated round by round.
+
+The simulated study runs as a background job on the server (:class:`app.runs.DesignRun`): it goes
+on while the user looks at other pages, a reload finds it again through ``?run=`` in the URL, and
+the design itself lives in the URL too (``?design=``), so a reload or a shared link reopens it.
+"""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import charts, form, panels, state
+from app import form, jobs, panels, runs, state
+from bots_engine.config import ConfigError, StudyConfig
+from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import get_method
-from bots_engine.simulation import run_study
-from bots_engine.study.summary import format_number, format_percent, summarise
+from bots_engine.study.summary import format_number, format_percent
 
 st.title("Design & simulate a study")
 st.caption("Set up a multi-round study, check it, and simulate it: every round's cohort is simulated with the JITAI "
-           "model, the GP and trust region are updated, and the next round is proposed - as in a real study.")
+           "model, the GP and trust region are updated, and the next round is proposed - as in a real study. "
+           "Returns are a participant's total daily step count over the episode.")
 
-form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
+link_problem = st.session_state.pop(state.LINK_PROBLEM_KEY, None)
+if link_problem:
+    st.warning(link_problem)
 
 
 def _load_preset() -> None:
@@ -30,28 +37,49 @@ def _load_preset() -> None:
         st.session_state["_preset_message"] = ("error", f"Preset {name}: {state.one_line(exc)}")
 
 
-c1, c2, c3 = st.columns([3, 1, 3])
+def _load_upload() -> None:
+    up = st.session_state.get("upload.design")
+    if up is None:
+        st.session_state["_preset_message"] = ("error", "Choose a design file (TOML) to open first.")
+        return
+    try:
+        form.load_config_into_form(StudyConfig.from_toml_text(up.getvalue(), up.name))
+        st.session_state["_preset_message"] = ("ok", f"Opened the design {up.name}.")
+    except ConfigError as exc:
+        st.session_state["_preset_message"] = ("error", "The design was not opened (the form is unchanged): "
+                                               + "; ".join(exc.problems))
+
+
+c1, c2, c3 = st.columns([3, 3, 2])
 with c1:
     st.selectbox("Preset", state.preset_names(), key="design.preset",
                  help="ready-made designs from the presets/ folder: the paper's default and the Figure-1 schedules")
-with c2:
-    st.write("")
     st.button("Load preset", key="btn.load_preset", on_click=_load_preset, help="fill the whole form from the preset")
-with c3:
-    msg = st.session_state.pop("_preset_message", None)
-    if msg:
-        (st.success if msg[0] == "ok" else st.error)(msg[1])
+with c2:
+    st.file_uploader("Open a design (TOML)", type=["toml"], key="upload.design",
+                     help="a design saved from this page or the Study plan page, or any config `bots run` takes")
+    st.button("Open the uploaded design", key="btn.load_upload", on_click=_load_upload)
+msg = st.session_state.pop("_preset_message", None)
+if msg:
+    (st.success if msg[0] == "ok" else st.error)(msg[1])
 
 form.render_form()
 config, problems = form.build_config()
 state.set_design(config, problems)
+
+with c3:
+    shown = config or state.design_config()
+    st.download_button("Save this design (TOML)", shown.to_toml().encode("utf-8"), key="dl.design.toml",
+                       file_name=f"{''.join(ch if ch.isalnum() or ch in '-_' else '_' for ch in shown.name)}.toml",
+                       mime="application/toml", help="the whole design; Open it here again, or run it with `bots run`")
+    st.caption("Share or bookmark this design: the address bar holds it (reopening the link restores the form).")
 
 st.subheader("Check")
 if problems:
     st.error(f"The design is not valid ({len(problems)} problem{'s' if len(problems) > 1 else ''}); fix "
              f"{'them' if len(problems) > 1 else 'it'} to run:")
     for p in problems:
-        st.error(p)
+        st.error(form.readable(p))
 else:
     s = config.schedule
     st.success(f"Valid design: {get_method(config.optimiser.method).label}, "
@@ -61,101 +89,66 @@ else:
 
 # ----------------------------------------------------------------------------- run controls
 def _start() -> None:
-    cfg, errs = form.build_config()
+    cfg, _ = form.build_config()
     if cfg is not None:
         state.start_run(cfg)
 
 
 run = state.current_run()
-running = run is not None and run.status == "running"
-b1, b2, b3, _ = st.columns([2, 1, 1, 4])
+if run is None and st.session_state.get(state.RUN_KEY) is None and state.RUN_KEY in st.query_params:
+    st.warning(f"The simulated study {st.query_params[state.RUN_KEY]!r} of this link is no longer on this server "
+               "(it was restarted): run the design again.")
+running = run is not None and run.running
+b1, b2, b3, b4 = st.columns([2, 1, 1, 4])
 with b1:
     st.button("Run simulated study", key="btn.run", type="primary", on_click=_start, disabled=bool(problems) or running,
-              help="simulate the study round by round; the results stay when you stop it or switch pages")
+              help="simulate the study round by round on the server; it goes on while you look at other pages, and a "
+                   "reload of the page finds it again")
 with b2:
     st.button("Stop", key="btn.stop", on_click=state.stop_run, disabled=not running,
               help="stop after the round (or repetition) in progress; finished rounds are kept")
 with b3:
     st.button("Clear results", key="btn.clear", on_click=state.clear_run, disabled=run is None or running)
+with b4:
+    if config is not None and not running:
+        st.caption(f"Takes about {jobs.format_duration(runs.estimate_seconds(config))} on this machine "
+                   f"({config.repetitions} repetition{'s' if config.repetitions > 1 else ''}).")
 
 
-def _status_line(run: state.DesignRun, res) -> str:
-    return (f"Round {res.round_index + 1}/{run.num_rounds} ({charts.PHASE_LABELS.get(res.phase, res.phase)}, "
-            f"{res.proposal.size} participants): mean return {res.mean_return:,.1f}, study average so far "
-            f"{res.cumulative_mean_return:,.1f} - elapsed {run.elapsed:,.1f} s")
+def _status_line(run: runs.DesignRun) -> str:
+    rounds = run.rounds
+    if not rounds:
+        return f"{run.detail} - elapsed {run.elapsed:,.1f} s"
+    res = rounds[-1]
+    return (f"Round {res.round_index} finished ({charts.PHASE_LABELS.get(res.phase, res.phase)}, {res.proposal.size} "
+            f"participants): mean return {format_number(res.mean_return)}, study average so far "
+            f"{format_number(res.cumulative_mean_return)} - now {run.detail} - elapsed {run.elapsed:,.1f} s")
 
 
-def _fail(run: state.DesignRun, exc: BaseException, where: str | None = None) -> None:
-    text = state.one_line(exc)
-    run.status, run.message, run.finished_at = "failed", text if where is None else f"{where}: {text}", time.time()
-
-
-def _continue(run: state.DesignRun) -> None:
-    """Advance the run to its end; every finished round is already stored in session state when the UI updates.
-
-    Streamlit interrupts this loop whenever the user clicks anything; the next run of the page picks it
-    up where it stopped (the SteppedStudy keeps its place), unless Stop was clicked.
-    """
-    holder = st.empty()
-    with holder.container(border=True):
-        title = st.empty()
-        total = run.num_rounds + max(0, run.reps - 1)
-        bar = st.progress(min(1.0, (run.rounds_done + len(run.rep_results)) / total), text=run.label())
-        line = st.empty()
-        live = st.empty()
-    title.markdown(f"**Simulating {run.config.name}** - {run.label()}")
-    while run.status == "running" and not run.stepper.done:
-        try:
-            res = run.stepper.step()
-        except Exception as exc:
-            _fail(run, exc)
-            break
-        title.markdown(f"**Simulating {run.config.name}** - {run.label()}")
-        bar.progress(min(1.0, run.rounds_done / total), text=f"round {run.rounds_done} of {run.num_rounds} done")
-        line.markdown(_status_line(run, res))
+@st.fragment(run_every=1.0)
+def _progress() -> None:
+    """Redrawn every second while the run goes on; when it has ended, the whole page is drawn again."""
+    run = state.current_run()
+    if run is None or not run.running:
+        st.rerun()
+    with st.container(border=True):
+        st.markdown(f"**Simulating {run.config.name}** - {run.label()}")
+        st.progress(run.fraction, text=f"{run.done} of {run.total} steps (rounds, then repetitions)"
+                    + (f" - about {jobs.format_duration(run.eta_seconds())} left" if run.eta_seconds() else ""))
+        st.markdown(_status_line(run))
         vs = V.round_views(run.rounds)
-        live.plotly_chart(charts.returns_by_round([v.round_index for v in vs], [v.mean_return for v in vs], None,
-                                                  V.cumulative_average(vs), [v.phase for v in vs],
-                                                  title="Mean return per round (live)"))
-    if run.status == "running" and run.stepper.done and run.stepper.result is None:
-        line.markdown("Scoring the recommended parameters on fresh simulated participants and running the TS "
-                      "baselines for reference ...")
-        try:
-            run.stepper.finish()  # kept in run.stepper.result
-            final_gp = run.stepper.final_gp()
-            references = state.baseline_levels(run.config)
-            optimal = state.optimal_for(run.config)
-        except Exception as exc:
-            _fail(run, exc, "scoring the recommendation")
-        else:
-            run.final_gp, run.references, run.optimal = final_gp, references, optimal
-    while run.status == "running" and len(run.rep_results) < run.reps - 1:
-        r = len(run.rep_results) + 1
-        title.markdown(f"**Simulating {run.config.name}** - {run.label()}")
-        line.markdown(f"Repetition {r + 1} of {run.reps} (repetition 0 ran round by round) - elapsed "
-                      f"{run.elapsed:,.1f} s")
-        try:
-            res = run_study(run.config, r)
-        except Exception as exc:
-            _fail(run, exc, f"repetition {r}")
-            break
-        run.rep_results.append(res)
-        bar.progress(min(1.0, (run.num_rounds + len(run.rep_results)) / total),
-                     text=f"repetition {len(run.rep_results) + 1} of {run.reps} done")
-    if run.status == "running":
-        if run.reps > 1:
-            run.summary = summarise(run.config, [run.stepper.result, *run.rep_results], run.elapsed)
-        run.status, run.finished_at = "finished", time.time()
-    holder.empty()
-    st.rerun()  # redraw the page (buttons included) with the finished state
+        if vs:
+            st.plotly_chart(charts.returns_by_round([v.round_index for v in vs], [v.mean_return for v in vs], None,
+                                                    V.cumulative_average(vs), [v.phase for v in vs],
+                                                    title="Mean return per round (live)"), key="chart.design.live")
 
 
 if running:
-    _continue(run)
+    _progress()
 
 
 # ----------------------------------------------------------------------------- results
-def _participants_tab(run: state.DesignRun) -> None:
+def _participants_tab(run: runs.DesignRun) -> None:
     rounds = run.rounds
     c1, c2 = st.columns(2)
     state.valid_choice("design.part_round", [r.round_index for r in rounds])
@@ -178,18 +171,19 @@ def _participants_tab(run: state.DesignRun) -> None:
         days = np.nonzero(t.present[b])[0]
         gone = bool(t.disengaged[b])
         fig = charts.participant_days(days, t.actions[b, days], t.habituation[b, days], t.disengagement[b, days],
-                                      t.rewards[b, days], f"Participant {who} (round {ri}): return {t.returns[b]:,.1f}"
+                                      t.rewards[b, days], f"Participant {who} (round {ri}): return "
+                                      f"{format_number(t.returns[b])}"
                                       + (f", disengaged on day {days[-1]}" if gone else ""), threshold)
         if res.proposal.values is not None:
-            names = V.space_of(run.config).names
-            st.caption("Parameters: " + ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, res.proposal.values[b])))
+            labels = V.space_of(run.config).labels
+            st.caption("Parameters: " + ", ".join(f"{n} = {v:.3g}" for n, v in zip(labels, res.proposal.values[b])))
     st.plotly_chart(fig, key="chart.design.participants")
 
 
-def _repetitions_tab(run: state.DesignRun) -> None:
+def _repetitions_tab(run: runs.DesignRun) -> None:
     if run.reps == 1:
-        st.info("One repetition was run. Set Repetitions above 1 to see the mean and standard error over independent "
-                "simulated studies.")
+        st.info("One repetition was run. Set Repetitions above 1 to see the mean, standard error and 95% interval over "
+                "independent simulated studies.")
         return
     results = [r for r in [run.stepper.result, *run.rep_results] if r is not None]
     rows = [{"repetition": r.repetition, "study-average return": r.metrics["study_average_return"],
@@ -198,18 +192,24 @@ def _repetitions_tab(run: state.DesignRun) -> None:
              "disengagement rate": r.metrics["disengagement_rate"], "seconds": r.wall_seconds} for r in results]
     if run.summary is not None:
         s = run.summary
+        ci = s.study_average_return.ci95
         cols = st.columns(4)
         panels.summary_metrics(cols, [
-            ("Study-average return (mean ± SE)", s.study_average_return.format(), f"over {s.reps} repetitions"),
+            ("Study-average return (mean ± SE)", s.study_average_return.format(),
+             f"over {s.reps} repetitions; 95% interval of the mean [{format_number(ci[0])}, {format_number(ci[1])}] "
+             "(Student's t)" if ci else f"over {s.reps} repetitions"),
             ("Recommended-parameter return", s.recommended_return.format(), None),
             ("Final-round return", s.final_round_return.format(), None),
             ("Disengagement rate", format_percent(s.disengagement_rate.mean), None)])
     else:
         st.warning(f"{len(results)} of {run.reps} repetitions finished; the summary needs all of them.")
-    st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.design.reps")
+    st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.design.reps",
+                 column_config={c: st.column_config.NumberColumn(format="%.1f") for c in rows[0] if "return" in c}
+                 | {"disengagement rate": st.column_config.NumberColumn(format="percent"),
+                    "seconds": st.column_config.NumberColumn(format="%.1f")})
 
 
-if run is not None:
+if run is not None and not running:
     st.subheader("Results")
     label = run.label()
     if run.status == "finished":
@@ -221,34 +221,34 @@ if run is not None:
     if config is not None and run.config != config:
         st.info(f"These results are for the design as it was when Run was clicked ({run.config.optimiser.method}, "
                 f"{run.config.schedule.label}); the form has changed since.")
-    if run.rounds:
+    rounds = run.rounds
+    if rounds:
         partial = run.stepper.partial_result()
         m = partial.metrics
         result = run.stepper.result
         many = run.reps > 1
+        optimal = runs.optimal_for(run.config)
         cols = [*st.columns(3), *st.columns(3)]
         panels.summary_metrics(cols, [
-            ("Study-average return" + (" (repetition 0)" if many else ""), format_number(m["study_average_return"]),
-             "mean return over every participant of the study so far, MRT and Sobol included"),
-            ("Final-round mean return", format_number(m["final_round_return"]), "mean return of the last round run"),
+            ("Study-average return" + (" (first repetition)" if many else ""), format_number(m["study_average_return"]),
+             "mean return (total daily step count over the episode) over every participant of the study so far, MRT "
+             "and Sobol included"),
+            ("Final-round mean return", format_number(m["final_round_return"]),
+             f"mean return of the last round run (round {rounds[-1].round_index})"),
             ("Recommended-parameter return", format_number(result.recommended_return) if result else "n/a",
              "mean return of the final recommendation on fresh simulated participants (after the last round)"),
-            ("Disengagement rate", f"{m['disengagement_rate']:.1%}", "share of participants who left the study"),
-            ("Optimal ceiling", format_number(run.optimal if result else state.optimal_for(run.config)),
+            ("Disengagement rate", format_percent(m["disengagement_rate"]), "share of participants who left the study"),
+            ("Optimal ceiling", format_number(optimal),
              "exact optimum of these dynamics with C observed (n/a where not defined)"),
-            ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end (or to now)"),
+            ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end"),
         ])
-        if result is not None and result.recommendation is not None and result.recommendation.gp_mean is not None:
-            names = V.space_of(run.config).names
-            rec = result.recommendation
-            st.caption("Recommended parameters: " + ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, rec.values))
-                       + f" (GP mean {rec.gp_mean:,.1f} ± {1.96 * rec.gp_sd:,.1f})")
-        views = V.round_views(run.rounds)
+        if result is not None and result.recommendation is not None:
+            panels.recommendation_caption(run.config, result.recommendation, run.interval)
+        views = V.round_views(rounds)
         tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants",
                         "Distributions", "Repetitions"])
         with tabs[0]:
-            panels.returns_chart(views, run.references, run.optimal if result else state.optimal_for(run.config),
-                                 "design")
+            panels.returns_chart(views, run.references, optimal, "design")
         with tabs[1]:
             panels.gp_section(run.config, views, "design", run.final_gp)
         with tabs[2]:

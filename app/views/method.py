@@ -85,6 +85,18 @@ st.markdown(
     "restarts (the data are kept). **TuRBO(qEI)** picks the batch by qEI inside the box; **TuRBO(TS)** by Thompson "
     "sampling from the GP on candidates inside it; **BO(qEI)** uses the whole cube; **Sobol** is quasi-random search.")
 
+st.subheader("The recommendation and its interval")
+st.markdown(
+    "After the last round the engine recommends the evaluated parameter vector with the highest GP posterior mean. "
+    "The interval it reports there is for the **mean return of participants given those parameters**, and it is not "
+    "the GP's own band: with the 10-30 points of a study's first rounds the methods' GP fits almost no observation "
+    "noise and passes through single participants' returns (its band shrinks to a few steps), and the best of many "
+    "noisy points is biased upwards (the winner's curse). The reported interval comes from a GP whose noise is "
+    "bounded below by half of a nearest-neighbour estimate of the noise, and a bootstrap of picking the best point; "
+    "in simulated studies it covered the true mean 92% of the time right after the Sobol round and 98-100% at the end "
+    "of a study (the GP's own band: 2% and 68-87%). One new participant's return varies far more; it has its own, "
+    "wider interval.")
+
 st.subheader("Every method the engine runs")
 st.table(pd.DataFrame([{"method": m.label, "name (CLI, TOML)": m.name, "family": FAMILY_LABELS[m.family],
                         "trust region": "yes" if m.trust_region else "", "what it does": m.help,
@@ -108,3 +120,33 @@ st.markdown("REINFORCE, DQN and PPO spend the same participants in the same roun
             "every schedule: REINFORCE (one update per round) barely leaves its random start, DQN needs many short "
             "rounds, and PPO comes closest when there are many small rounds. Without a budget DQN and PPO reach "
             "about 3000, but only after 100-150 *sequential* episodes, i.e. years of study time.")
+
+st.header("7. Glossary")
+GLOSSARY = [
+    ("return", "steps (summed)", "a participant's total reward over the episode: the sum of the daily step counts s' "
+     "(a day without a message still counts its baseline steps; the day a participant disengages counts 0)"),
+    ("study-average return", "steps per participant", "the mean return over every participant of the study, MRT and "
+     "Sobol rounds included - the primary metric, because every participant is treated"),
+    ("post-MRT average", "steps per participant", "the same mean without round 0 (the MRT), as the paper's figures "
+     "report it"),
+    ("recommended-parameter return", "steps per participant", "the mean return of the recommended parameters on fresh "
+     "simulated participants, after the last round"),
+    ("mean return at parameters", "steps per participant", "what participants given those parameters return on "
+     "average; its 95% interval says where that mean lies, not where one participant's return will"),
+    ("optimal ceiling", "steps per participant", "the exact optimum of the dynamics (dynamic programming), for "
+     "deterministic dynamics with the true context observed"),
+    ("episode", "days", "the time one participant is followed (L, default 50 days); a round lasts one episode"),
+    ("round", "-", "one cohort run in parallel; numbered 0..R-1: round 0 the MRT, round 1 the Sobol batch, BO rounds "
+     "from round 2 (RxBy: x rounds in all, BO rounds of y participants)"),
+    ("MRT", "participants", "micro-randomised trial: round 0, uniformly random messages, whose data give the prior"),
+    ("habituation h", "0 to 1", "how used to messages a participant is; a message's effect is scaled by 1 - h"),
+    ("disengagement risk d", "0 to 1", "grows with wrong messages; the participant leaves when it reaches the threshold"),
+    ("β₁, β₂, β₃", "steps", "xTS action biases: added to each message's sampled utility (negative = send less)"),
+    ("σ_Y, σ_Y0..σ_Y3", "steps", "xTS reward-noise sd: how quickly each arm's posterior narrows"),
+    ("prior mode", "-", "fixed: the MRT prior in every round; update: refitted to all data before each round"),
+    ("trust region", "share of the cube", "TuRBO's search box around the best point; its side halves after failures"),
+    ("SE", "as the metric", "standard error of a mean over repetitions: sd / sqrt(repetitions)"),
+    ("95% interval", "as the metric", "over repetitions: mean ± t(0.975, n-1) SE; at a recommendation: see §4"),
+    ("repetition", "-", "one independent simulated study of the same design with its own seed stream"),
+]
+st.table(pd.DataFrame(GLOSSARY, columns=["term", "unit", "meaning"]))

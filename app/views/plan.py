@@ -5,7 +5,8 @@ from __future__ import annotations
 import pandas as pd
 import streamlit as st
 
-from app import charts, state
+from app import state
+from bots_engine.export import charts
 from bots_engine.export.tables import (
     decisions_table,
     participants_table,
@@ -59,7 +60,8 @@ slug = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in config.name) 
 
 d1, d2 = st.columns(2)
 with d1:
-    st.download_button("Study plan (CSV)", plan_df.to_csv(index=False).encode("utf-8"), file_name=f"{slug}-plan.csv",
+    st.download_button("Study plan (CSV)", plan_df.to_csv(index=False, float_format="%.6g").encode("utf-8"),
+                       file_name=f"{slug}-plan.csv",
                        mime="text/csv", key="dl.plan.plan",
                        help="one row per participant slot: round, phase, cohort dates"
                             + (" and the simulated run's parameter values" if run_matches else ""))

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import io
 import tempfile
-import tomllib
 import zipfile
 from pathlib import Path
 
 import pandas as pd
 import streamlit as st
 
-from app import charts, panels, state
+from app import panels, state
 from bots_engine.config import ConfigError, StudyConfig
+from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
 from bots_engine.storage.ingest import MAX_FILE_BYTES
-from bots_engine.storage.store import is_within, safe_file_name
+from bots_engine.storage.store import is_within, study_file_name
 
 MSG_KEY = "real_message"  # (kind, text) shown once after an action
 REPORT_KEY = "real_report"  # (db path, IngestReport) of the last record / simulate
@@ -78,14 +78,12 @@ def _round_files(path: str, mtime: int, size: int) -> tuple[int, str, bytes, byt
 def _create() -> None:
     folder = _folder()
     raw = str(st.session_state.get("study.new_name") or "").strip()
-    if not raw:
-        _say("error", "Give the new study file a name.")
+    name, problem = study_file_name(raw)
+    if name is None:
+        _say("error", problem)
         return
-    name = safe_file_name(raw, default="study.db")
-    if not name.endswith(".db"):
-        name += ".db"
     path = folder / name
-    if not is_within(path, folder):  # safe_file_name keeps base names only; this is a second lock
+    if not is_within(path, folder):  # a second lock: the file must stay inside the folder
         _say("error", f"Refusing {raw!r}: the study file must be inside {folder}.")
         return
     source = st.session_state.get("study.source")
@@ -96,11 +94,8 @@ def _create() -> None:
             if up is None:
                 _say("error", "Choose a TOML file to upload first.")
                 return
+            StudyConfig.from_toml_text(up.getvalue(), up.name)  # a clear message for anything that is not a config
             text = up.getvalue().decode("utf-8")
-            try:
-                StudyConfig.from_dict(tomllib.loads(text))
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError([f"{up.name}: not valid TOML ({exc})"]) from None
             with tempfile.TemporaryDirectory() as tmp:
                 src = Path(tmp) / "config.toml"
                 src.write_text(text, encoding="utf-8")
@@ -121,8 +116,8 @@ def _propose(db: Path) -> None:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             files = next_round(db, tmp)
-        _say("ok", f"Round {files.round_index} ({files.phase}) proposed for participants {files.slots.start}.."
-                   f"{files.slots.stop - 1}: download its files below.")
+        _say("ok", f"Round {files.round_index} ({charts.PHASE_LABELS.get(files.phase, files.phase)}) proposed for "
+                   f"participants {files.slots.start}-{files.slots.stop - 1}: download its files below.")
     except (StoreError, ConfigError, OSError) as exc:
         _say("error", state.one_line(exc))
 
@@ -190,6 +185,21 @@ def _show_report(db: Path) -> None:
             st.warning(w)
 
 
+def _next_step(info: dict) -> str:
+    """What to do next, pointing at this page's own buttons (the CLI commands are in ``bots study status``)."""
+    if info["complete"]:
+        return "the study is complete: download its data with 'Prepare an export' at the bottom of the page."
+    pending = info["pending_round"]
+    if pending is not None:
+        r = next(r for r in info["rounds"] if r["round"] == pending)
+        return (f"round {pending} ({charts.PHASE_LABELS.get(r['phase'], r['phase'])}) is running with participants "
+                f"{r['slots'][0]}-{r['slots'][1]}: give the study app its assignments.csv and prior.json (below); when "
+                "their episodes end, upload the decision log under 'Record the round's decision log' - or rehearse "
+                f"the round with 'Simulate round {pending}'.")
+    nxt = info["rounds_recorded"]
+    return (f"propose round {nxt} with 'Propose round {nxt}' below (or rehearse it with 'Simulate round {nxt}').")
+
+
 # ----------------------------------------------------------------------------- page
 st.text_input("Study folder", key="study.folder",
               help="where study files (*.db) are kept; new files are created here and never outside it "
@@ -225,8 +235,14 @@ with c_new:
         st.caption(f"Current design: {cfg.name}, {cfg.optimiser.method}, {cfg.schedule.label}, "
                    f"{cfg.schedule.total_participants} participants.")
     st.text_input("New study file name", key="study.new_name", placeholder="e.g. pilot-2027",
-                  help="letters, digits, '.', '-' and '_'; anything else becomes '_', folders are dropped; .db is added")
-    st.button("Create study file", key="btn.study_create", on_click=_create, type="primary")
+                  help="letters, digits, '.', '-' and '_'; other characters become '_'; .db is added")
+    planned, why = study_file_name(st.session_state.get("study.new_name"))
+    if planned:
+        st.caption(f"The file will be {folder / planned}" + (" (it exists already)" if (folder / planned).exists()
+                                                               else "") + ".")
+    elif st.session_state.get("study.new_name"):
+        st.caption(why)
+    st.button("Create study file", key="btn.study_create", on_click=_create, type="primary", disabled=planned is None)
 
 db = _db_path()
 if db is not None and db.is_file():
@@ -248,19 +264,18 @@ if db is not None and db.is_file():
                 help="the highest single participant's return in the Sobol / BO / TS rounds")
     best = info["best"]
     if best is not None:
-        lo, hi = best["gp_ci95"] if best["gp_ci95"] else (None, None)
-        st.markdown("**Best parameters so far** (the evaluated point with the highest GP posterior mean)")
-        st.dataframe(pd.DataFrame([{**{k: round(v, 4) for k, v in best["values"].items()},
-                                    "GP mean return": round(best["gp_mean"], 1),
-                                    "95% interval": f"[{lo:,.1f}, {hi:,.1f}]" if lo is not None else "n/a"}]),
-                     hide_index=True, key="df.study.best")
-    st.info(f"Next step: {info['next_step']}")
+        panels.best_parameters_table(info["space"], best)
+    st.info(f"Next step: {_next_step(info)}")
     if info["rounds"]:
         st.dataframe(pd.DataFrame([{"round": r["round"], "phase": charts.PHASE_LABELS.get(r["phase"], r["phase"]),
-                                    "participants": f"{r['slots'][0]}..{r['slots'][1]}", "status": r["status"],
+                                    "participants": f"{r['slots'][0]}-{r['slots'][1]}", "status": r["status"],
                                     "mean return": r["mean_return"], "log file": r["source"],
                                     "proposed": r["proposed"], "recorded": r["recorded"]} for r in info["rounds"]]),
-                     hide_index=True, key="df.study.rounds")
+                     hide_index=True, key="df.study.rounds", use_container_width=True,
+                     column_config={"mean return": st.column_config.NumberColumn(format="%.1f"),
+                                    "log file": st.column_config.TextColumn(width="medium"),
+                                    "proposed": st.column_config.TextColumn(width="medium"),
+                                    "recorded": st.column_config.TextColumn(width="medium")})
 
     st.subheader("This round")
     if info["complete"]:

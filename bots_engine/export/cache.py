@@ -1,10 +1,18 @@
 """A disk cache of study summaries, so that comparisons are never recomputed.
 
 A summary (:func:`bots_engine.study.summary.summarise` of ``run_repetitions(config, reps)``) is
-stored as JSON under ``cache_dir / "<key>.json"``, where ``key`` is a sha256 of the config's JSON
-and the number of repetitions. Simulated studies are reproducible bit for bit from their config, so
-a stored summary is exactly what a rerun would give - as long as the engine's code has not
-changed: delete the folder (or point ``BOTS_CACHE_DIR`` elsewhere) after upgrading bots-engine.
+stored as JSON under ``cache_dir / "<key>.json"``. The key is a sha256 of
+
+* the config's *simulation* settings (:func:`simulation_settings`): everything that changes a
+  simulated result, without the cosmetic fields - the study's name, its start date and the days
+  between rounds (calendar only), the budget check and the repetitions field - so two presets that
+  differ only in name share their results;
+* the number of repetitions;
+* the engine's fingerprint (:func:`engine_fingerprint`): the package version and a hash of every
+  source file of ``bots_engine``, so a changed engine never serves a result it would not compute.
+
+Simulated studies are reproducible bit for bit from these, so a stored summary is exactly what a
+rerun would give. Entries of other engine versions stay on disk but are never read.
 
 The folder is ``$BOTS_CACHE_DIR`` when set, else ``~/.cache/bots-study-designer``. Files are
 written atomically (temporary file + rename); an unreadable or mismatching file is ignored and
@@ -20,11 +28,12 @@ import time
 from pathlib import Path
 
 from ..config import StudyConfig
+from ..provenance import engine_fingerprint
 from ..simulation.parallel import run_repetitions
 from ..study.summary import StudySummary, summarise
 
 ENV_VAR = "BOTS_CACHE_DIR"
-CACHE_FORMAT = 2  # 2: summaries are StudySummary dicts (every metric with n, per_rep and ci95)
+CACHE_FORMAT = 3  # 3: keyed on the simulation settings and the engine fingerprint
 
 
 def default_cache_dir() -> Path:
@@ -33,10 +42,23 @@ def default_cache_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "bots-study-designer"
 
 
+COSMETIC = {"": ("name", "repetitions"), "schedule": ("start_date", "days_between_rounds", "budget")}
+
+
+def simulation_settings(config: StudyConfig) -> dict:
+    """The config as a dict without the fields that do not change a simulated result (:data:`COSMETIC`)."""
+    data = config.to_dict()
+    for section, names in COSMETIC.items():
+        target = data if not section else data.get(section, {})
+        for name in names:
+            target.pop(name, None)
+    return data
+
+
 def cache_key(config: StudyConfig, reps: int) -> str:
-    """sha256 (hex) of the config's JSON (keys sorted) and the number of repetitions."""
-    text = json.dumps({"format": CACHE_FORMAT, "config": config.to_dict(), "reps": int(reps)}, sort_keys=True,
-                      separators=(",", ":"))
+    """sha256 (hex) of the simulation settings, the number of repetitions and the engine fingerprint."""
+    text = json.dumps({"format": CACHE_FORMAT, "config": simulation_settings(config), "reps": int(reps),
+                       "engine": engine_fingerprint()}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -64,7 +86,8 @@ def store_summary(config: StudyConfig, reps: int, summary: StudySummary, cache_d
     """Write ``summary`` for ``(config, reps)`` into the cache (atomically); returns the file."""
     path = cache_path(config, reps, cache_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"key": path.stem, "format": CACHE_FORMAT, "reps": int(reps), "config": config.to_dict(),
+    doc = {"key": path.stem, "format": CACHE_FORMAT, "reps": int(reps), "engine": engine_fingerprint(),
+           "config": config.to_dict(),
            "stored": time.strftime("%Y-%m-%dT%H:%M:%S"), "summary": summary.to_dict()}
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")

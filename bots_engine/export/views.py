@@ -127,7 +127,8 @@ def posterior_slices(snap: GPSnapshot, space: ParameterSpace, center_unit: np.nd
         x = np.repeat(center[None], grid.size, axis=0)
         x[:, j] = grid
         mean, sd = posterior_mean_sd(model, x)
-        out.append({"name": name, "x": space.lower[j] + grid * (space.upper[j] - space.lower[j]), "mean": mean,
+        out.append({"name": name, "label": space.labels[j],
+                    "x": space.lower[j] + grid * (space.upper[j] - space.lower[j]), "mean": mean,
                     "sd": sd, "center": float(center_values[j]), "center_mean": float(c_mean[0]),
                     "center_sd": float(c_sd[0])})
     return out
@@ -152,7 +153,8 @@ def posterior_surface(snap: GPSnapshot, space: ParameterSpace, i: int, j: int, c
     mean, sd = posterior_mean_sd(model, x)
     return {"x": space.lower[i] + g * (space.upper[i] - space.lower[i]),
             "y": space.lower[j] + g * (space.upper[j] - space.lower[j]),
-            "mean": mean.reshape(gx.shape), "sd": sd.reshape(gx.shape), "names": (space.names[i], space.names[j])}
+            "mean": mean.reshape(gx.shape), "sd": sd.reshape(gx.shape), "names": (space.names[i], space.names[j]),
+            "labels": (space.labels[i], space.labels[j])}
 
 
 def evaluated_points(views: list[RoundView], up_to_round: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

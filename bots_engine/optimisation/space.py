@@ -17,6 +17,16 @@ import numpy as np
 
 from ..config import NUM_ACTIONS, PolicyConfig
 
+PARAMETER_LABELS: dict[str, str] = {
+    "beta_1": "β₁", "beta_2": "β₂", "beta_3": "β₃", "sigma": "σ_Y",
+    **{f"sigma_{a}": f"σ_Y{a}" for a in range(NUM_ACTIONS)},
+}
+"""The one display name of each parameter (charts, tables, the form); files and TOML keep the plain names."""
+
+
+def parameter_label(name: str) -> str:
+    return PARAMETER_LABELS.get(name, name)
+
 
 @dataclass(frozen=True)
 class ParameterSpace:
@@ -29,6 +39,11 @@ class ParameterSpace:
     @property
     def dim(self) -> int:
         return len(self.names)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Display names (``β₁``, ``σ_Y0``, ...) in the order of :attr:`names`."""
+        return tuple(parameter_label(n) for n in self.names)
 
     def from_unit(self, unit: np.ndarray) -> np.ndarray:
         return self.lower + np.clip(np.asarray(unit, dtype=float), 0.0, 1.0) * (self.upper - self.lower)

@@ -26,6 +26,7 @@ from collections.abc import Iterator
 from ..baselines.rl_study import make_agent, rl_rounds, score_agent
 from ..config import StudyConfig
 from ..methods import get_method
+from ..numerics import with_engine_threads
 from ..optimisation.gp import GPSnapshot
 from ..study.core import Study
 from ..study.results import RoundResult, StudyResult, finish_study
@@ -64,6 +65,7 @@ class SteppedStudy:
         """The finished study once :meth:`finish` has run, else None."""
         return self._result
 
+    @with_engine_threads
     def step(self) -> RoundResult:
         """Run the next round and return it (``RuntimeError`` when every round has run)."""
         if self.done:
@@ -76,6 +78,7 @@ class SteppedStudy:
         self.rounds.append(res)
         return res
 
+    @with_engine_threads
     def finish(self) -> StudyResult:
         """Score the recommendation and return the :class:`StudyResult` (idempotent)."""
         if self._result is not None:

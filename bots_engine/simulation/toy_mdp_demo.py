@@ -14,7 +14,7 @@ the question the demonstration asks is which optimum each method can *find*: TS 
 episode (its policy is its carried posterior, so this is its own episode return), BOTS by one
 fresh episode of its recommended bias (the evaluated bias with the highest GP posterior mean),
 Q-learning by its greedy policy. The returns of the episodes actually run (exploration included:
-TuRBO's restarts, epsilon's floor) are kept as ``*_behaviour`` and reported beside the scores.
+TuRBO's restarts, epsilon's floor) are kept as ``*_as_run`` and reported beside the scores.
 
 The linear TS features are ``[1, one-hot state without its first entry]`` and the reward-noise sd
 is ``noise_sd`` (1: the rewards are deterministic, of order 10). The bias bounds default to the
@@ -35,6 +35,7 @@ from ..baselines.q_learning import QLearner, QLearningConfig
 from ..config import ConfigError, GPConfig, OptimiserConfig, TrustRegionConfig
 from ..environment.toy_mdps import ToyMDP, ToyMDPCohort, toy_mdp
 from ..methods import get_method
+from ..numerics import with_engine_threads
 from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
 from ..optimisation.gp import fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.turbo import init_trust_region, trust_region_bounds, update_trust_region
@@ -115,12 +116,13 @@ def run_ts(mdp: ToyMDP, settings: ToyDemoSettings, rng: np.random.Generator) -> 
 
 
 def run_bots(mdp: ToyMDP, settings: ToyDemoSettings, seed: int, rng: np.random.Generator,
-             eval_rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             eval_rng: np.random.Generator, on_episode=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """BOTS over ``beta_1``, one episode per round after a Sobol round of ``sobol_size``.
 
     Returns per episode: the episode's own return, the return of the recommendation after it (the
     evaluated bias with the highest GP posterior mean, run for one fresh episode on ``eval_rng``),
-    and the bias the episode used.
+    and the bias the episode used. ``on_episode(k)`` is called after episode ``k`` (progress; it may
+    raise to stop the run).
     """
     lo, hi = settings.beta_bounds
     prior = broad_prior(mdp, settings)
@@ -157,6 +159,8 @@ def run_bots(mdp: ToyMDP, settings: ToyDemoSettings, seed: int, rng: np.random.G
         region = update_trust_region(region, ret, 1)
         model = fit()
         learned[k] = evaluate(model)
+        if on_episode is not None:
+            on_episode(k)
     return Y, learned, to_beta(X)
 
 
@@ -170,17 +174,18 @@ def run_q_learning(mdp: ToyMDP, settings: ToyDemoSettings, rng: np.random.Genera
     return greedy, behaviour
 
 
-def _one_repetition(args: tuple[int, ToyDemoSettings, int]) -> dict[str, np.ndarray]:
+@with_engine_threads
+def _one_repetition(args: tuple[int, ToyDemoSettings, int], on_episode=None) -> dict[str, np.ndarray]:
     number, settings, rep = args
     mdp = toy_mdp(number)
     seed = lambda stream: round_seed(settings.seed, rep, number, stream)  # noqa: E731
     bots, bots_learned, bots_beta = run_bots(mdp, settings, seed(STREAM_BOTS) % 2**31,
                                              np.random.default_rng(seed(STREAM_BOTS)),
-                                             np.random.default_rng(seed(STREAM_BOTS_EVAL)))
+                                             np.random.default_rng(seed(STREAM_BOTS_EVAL)), on_episode)
     greedy, behaviour = run_q_learning(mdp, settings, np.random.default_rng(seed(STREAM_Q)))
     ts = run_ts(mdp, settings, np.random.default_rng(seed(STREAM_TS)))
-    return {"ts": ts, "ts_behaviour": ts, "bots": bots_learned, "bots_behaviour": bots, "bots_beta": bots_beta,
-            "q_learning": greedy, "q_learning_behaviour": behaviour}
+    return {"ts": ts, "ts_as_run": ts, "bots": bots_learned, "bots_as_run": bots, "bots_beta": bots_beta,
+            "q_learning": greedy, "q_learning_as_run": behaviour}
 
 
 @dataclass
@@ -206,20 +211,29 @@ class ToyDemoResult:
         """``{"mdp", "optimal", "methods": {"ts"|"bots"|"q_learning": {"mean", "se", ...}}, ...}``."""
         methods = {}
         for name in METHOD_NAMES:
-            behaviour = self._mean_se(f"{name}_behaviour")
-            methods[name] = {**self._mean_se(name), "behaviour_mean": behaviour["mean"], "behaviour_se": behaviour["se"]}
+            as_run = self._mean_se(f"{name}_as_run")
+            methods[name] = {**self._mean_se(name), "as_run_mean": as_run["mean"], "as_run_se": as_run["se"]}
         for m in methods.values():
             m["fraction_of_optimal"] = m["mean"] / self.optimal
         return {"mdp": self.mdp, "optimal": self.optimal, "methods": methods, "episodes": self.settings.episodes,
                 "reps": self.settings.repetitions, "seed": self.settings.seed,
                 "score": ("mean return over the last 20% of episodes of the policy each method has learned by then: "
                           "TS its carried posterior (= its episodes), BOTS its recommended bias, Q-learning its greedy "
-                          "policy; behaviour_* = the returns of the episodes actually run")}
+                          "policy; as_run = the returns of the episodes actually run, exploration included")}
 
 
-def toy_mdp_demo(number: int, settings: ToyDemoSettings = ToyDemoSettings(), workers: int | None = None) -> ToyDemoResult:
-    """Run the demonstration on MDP ``number`` (1, 2 or 3); repetitions run in worker processes."""
+def toy_mdp_demo(number: int, settings: ToyDemoSettings = ToyDemoSettings(), workers: int | None = None,
+                 on_progress=None) -> ToyDemoResult:
+    """Run the demonstration on MDP ``number`` (1, 2 or 3); repetitions run in worker processes.
+
+    With ``on_progress(repetition, episode)`` the repetitions run one after another in this process
+    and it is called after every BOTS episode (the slow part); it may raise to stop the run.
+    """
     mdp = toy_mdp(number)
-    reps = map_in_processes(_one_repetition, [(number, settings, r) for r in range(settings.repetitions)], workers)
+    jobs = [(number, settings, r) for r in range(settings.repetitions)]
+    if on_progress is None:
+        reps = map_in_processes(_one_repetition, jobs, workers)
+    else:
+        reps = [_one_repetition(job, lambda k, r=job[2]: on_progress(r, k)) for job in jobs]
     curves = {name: np.stack([r[name] for r in reps]) for name in reps[0]}
     return ToyDemoResult(number, mdp.optimal_return(), settings, curves)

@@ -8,29 +8,15 @@ study state) and every ingested decision log as received. Nothing is written out
 from __future__ import annotations
 
 import json
-import platform
-import sqlite3
 from pathlib import Path
 
 from ..config import feature_names
 from ..optimisation.space import make_space
+from ..provenance import versions
 from .codec import dumps
 from .files import inside, write_csv, write_text
 from .lifecycle import assignment_table
 from .store import SCHEMA_VERSION, StudyRow, StudyStore, safe_file_name, utc_now
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages that determine a study's numbers."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version(), "sqlite": sqlite3.sqlite_version}
-    for pkg in ("bots-engine", "torch", "botorch", "gpytorch", "numpy", "scipy", "pandas"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
 
 
 def export(db_path: str | Path, out_dir: str | Path) -> list[Path]:

@@ -108,9 +108,13 @@ def cmd_status(args: argparse.Namespace) -> int:
     best = st["best"]
     if best is not None:
         values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
-        ci = best["gp_ci95"]
-        ci_text = f" [95% interval {format_number(ci[0])} .. {format_number(ci[1])}]" if ci else ""
-        print(f"best parameters so far: {values}; GP mean return {format_number(best['gp_mean'])}{ci_text}")
+        print(f"best parameters so far: {values}")
+        iv = best["interval"]
+        if iv is not None:
+            print(f"  mean return of participants given them: {format_number(iv['estimate'])}, 95% interval "
+                  f"{format_number(iv['lower'])} .. {format_number(iv['upper'])} (corrected for picking the best of "
+                  f"{iv['points']} evaluated points); one new participant's return: {format_number(iv['new_lower'])} "
+                  f".. {format_number(iv['new_upper'])}")
     print(f"next: {st['next_step']}")
     return 0
 

@@ -362,7 +362,8 @@ def status(db_path: str | Path) -> dict:
 
     Keys: ``name, db, seed, method, space, schedule, rounds_total, rounds_recorded, rounds`` (one
     dict per proposed round), ``participants_used, participants_budget, pending_round, complete,
-    best`` (``Study.recommend()``: parameter ``values``, ``gp_mean``, ``gp_sd``, ``gp_ci95``;
+    best`` (``Study.recommend()``: parameter ``values``, the methods' ``gp_mean`` and ``gp_sd``, and
+    ``interval``: the honest 95% interval of the mean return there, ``Study.recommendation_interval``;
     None before any BO data), ``best_observed`` (highest single return) and ``next_step`` (words).
     """
     with _open(db_path, readonly=True) as store:
@@ -400,12 +401,11 @@ def _best(study: Study) -> dict | None:
     if study.X.shape[0] == 0:
         return None
     rec = study.recommend()
+    interval = study.recommendation_interval(rec)
     names = list(study.space.names)
-    best = {"values": dict(zip(names, map(float, rec.values))), "beta": rec.beta.tolist(),
-            "sigma": rec.noise_sd.tolist(), "gp_mean": rec.gp_mean, "gp_sd": rec.gp_sd, "gp_ci95": None}
-    if rec.gp_mean is not None and rec.gp_sd is not None:
-        best["gp_ci95"] = [rec.gp_mean - 1.96 * rec.gp_sd, rec.gp_mean + 1.96 * rec.gp_sd]
-    return best
+    return {"values": dict(zip(names, map(float, rec.values))), "beta": rec.beta.tolist(),
+            "sigma": rec.noise_sd.tolist(), "gp_mean": rec.gp_mean, "gp_sd": rec.gp_sd,
+            "interval": None if interval is None else interval.to_dict()}
 
 
 def _best_observed(store: StudyStore) -> dict | None:

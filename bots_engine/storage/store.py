@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ConfigError, StudyConfig
+from ..provenance import package_version
 from ..study.core import RoundProposal
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
 
@@ -98,16 +99,6 @@ class StoreError(Exception):
 def utc_now() -> str:
     """The current UTC time, ISO 8601 with a ``Z`` suffix (second resolution)."""
     return dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
-
-
-def package_version() -> str:
-    """The installed bots-engine version (``"unknown"`` when run from a source tree)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("bots-engine")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 @dataclass(frozen=True)
@@ -497,3 +488,19 @@ def safe_file_name(name: str, default: str = "log.csv", max_length: int = 120) -
     cleaned = "".join(ch if (ch.isascii() and ch.isalnum()) or ch in "._-" else "_" for ch in base)
     cleaned = cleaned.lstrip(".")[:max_length]
     return cleaned if cleaned.strip("_") else default
+
+
+def study_file_name(raw: str) -> tuple[str | None, str]:
+    """The file a new study's name becomes (``pilot-2027`` -> ``pilot-2027.db``), or None and why it is refused.
+
+    Folder separators and ``..`` are refused rather than silently dropped; other characters outside
+    letters, digits, ``.``, ``-`` and ``_`` become ``_`` (and the page says so before the file is made).
+    """
+    raw = str(raw or "").strip()
+    if not raw:
+        return None, "Give the new study file a name."
+    if "/" in raw or "\\" in raw or ".." in raw:
+        return None, (f"{raw!r} is not a file name: it contains a folder separator or '..'. Use letters, digits, "
+                      "'.', '-' and '_' (the file goes into the study folder above).")
+    name = safe_file_name(raw, default="study.db")
+    return (name if name.endswith(".db") else name + ".db"), ""

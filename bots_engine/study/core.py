@@ -31,14 +31,17 @@ import torch
 
 from ..config import NUM_ACTIONS, StudyConfig
 from ..methods import MethodSpec, get_method
+from ..numerics import with_engine_threads
 from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
+from ..optimisation.interval import ReturnInterval, recommendation_interval
 from ..optimisation.space import ParameterSpace, make_space
 from ..optimisation.turbo import TrustRegionState, init_trust_region, trust_region_bounds, update_trust_region
 from ..policy.thompson import GaussianPrior, fit_linear_prior
 
 PHASE_MRT, PHASE_SOBOL, PHASE_BO, PHASE_TS = "mrt", "sobol", "bo", "ts"
 PHASE_RL = "rl"  # a round of a deep-RL baseline (bots_engine.baselines.rl_study)
+INTERVAL_STREAM = 3  # seed stream of the recommendation's interval bootstrap
 
 
 def round_seed(seed: int, repetition: int, round_index: int, stream: int) -> int:
@@ -124,6 +127,12 @@ class RoundOutcome:
 
 @dataclass
 class Recommendation:
+    """The parameters a designer would deploy: the evaluated point with the highest GP posterior mean.
+
+    ``gp_mean`` / ``gp_sd`` are the methods' GP at that point (its own view; its sd is no interval
+    of the mean return - see :meth:`Study.recommendation_interval`); ``point`` indexes ``Study.X``.
+    """
+
     values: np.ndarray
     unit: np.ndarray | None
     gp_mean: float | None
@@ -131,6 +140,7 @@ class Recommendation:
     prior: GaussianPrior
     beta: np.ndarray
     noise_sd: np.ndarray
+    point: int | None = None
 
 
 @dataclass
@@ -192,6 +202,7 @@ class Study:
         return self.mrt_prior
 
     # ------------------------------------------------------------------ ask
+    @with_engine_threads
     def ask(self) -> RoundProposal:
         if self.done:
             raise RuntimeError("the study is complete; there is no next round")
@@ -323,6 +334,7 @@ class Study:
         return study
 
     # ------------------------------------------------------------------ recommendation
+    @with_engine_threads
     def recommend(self) -> Recommendation:
         """The parameters a designer would deploy after the study."""
         prior = self.current_prior() if self.round_index > 0 else self.broad_prior()
@@ -337,4 +349,17 @@ class Study:
         k = int(np.argmax(mean))
         values = self.space.from_unit(self.X[k])
         beta, noise = self.space.xts_settings(values[None])
-        return Recommendation(values, self.X[k].copy(), float(mean[k]), float(sd[k]), prior, beta[0], noise[0])
+        return Recommendation(values, self.X[k].copy(), float(mean[k]), float(sd[k]), prior, beta[0], noise[0], k)
+
+    @with_engine_threads
+    def recommendation_interval(self, rec: Recommendation | None = None) -> ReturnInterval | None:
+        """The honest 95% interval of the mean return at the recommended parameters (None before any BO data).
+
+        See :mod:`bots_engine.optimisation.interval`: a noise-floored GP and a bootstrap of picking the
+        best point; seeded from ``(seed, repetition, round, stream 3)``, so it is reproducible.
+        """
+        rec = self.recommend() if rec is None else rec
+        if rec.point is None:
+            return None
+        seed = round_seed(self.config.seed, self.repetition, self.round_index, INTERVAL_STREAM)
+        return recommendation_interval(self.X, self.Y, rec.point, self.config.optimiser.gp, seed, rec.gp_mean)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from ..config import StudyConfig
+from ..numerics import with_engine_threads
 from ..optimisation.gp import GPSnapshot, fit_gp, snapshot
 from .core import PHASE_MRT, Recommendation, RoundOutcome, RoundProposal, Study, round_seed
 from .episode import CohortTrajectory, run_cohort
@@ -70,6 +71,7 @@ def score_recommendation(config: StudyConfig, rec: Recommendation, repetition: i
     return float(traj.returns.mean())
 
 
+@with_engine_threads
 def final_gp_snapshot(study: Study) -> GPSnapshot | None:
     """Snapshot of the GP ``study.recommend()`` fits on the study's current data (None when it fits none).
 

@@ -1,8 +1,10 @@
-"""Every plotly figure of the dashboard, as pure functions: data in, ``go.Figure`` out.
+"""Every plotly figure of the dashboard and the reports, as pure functions: data in, ``go.Figure`` out.
 
-No streamlit here and no method logic: the numbers come from ``bots_engine`` (the pages hand
-them over as arrays, lists and dicts). Reference lines (baselines, the optimal ceiling) are drawn
-as named traces, so they appear in the legend and can be toggled.
+No streamlit here and no method logic: the numbers come from the rest of the engine (the pages and
+the report hand them over as arrays, lists and dicts), so every figure can be tested without a
+browser. Reference lines (baselines, the optimal ceiling) are drawn as named traces, so they
+appear in the legend and can be toggled. Returns are a participant's total daily step count over
+the episode; the axis titles say so.
 """
 
 from __future__ import annotations
@@ -65,13 +67,18 @@ def returns_by_round(rounds: Sequence[int], mean: Sequence[float], se: Sequence[
     """
     fig = go.Figure()
     rounds = list(rounds)
-    colors = [PHASE_COLORS.get(p, "#1f77b4") for p in phases]
-    text = [PHASE_LABELS.get(p, p) for p in phases]
-    fig.add_trace(go.Scatter(
-        x=rounds, y=list(mean), mode="lines+markers", name="mean return of the round",
-        error_y=None if se is None else dict(type="data", array=list(se), visible=True, thickness=1),
-        marker=dict(color=colors, size=9), line=dict(color="#1f77b4"), text=text,
-        hovertemplate="round %{x} (%{text}): %{y:,.1f}<extra></extra>"))
+    mean, phases = list(mean), list(phases)
+    fig.add_trace(go.Scatter(x=rounds, y=mean, mode="lines", name="mean return of the round",
+                             line=dict(color="#1f77b4"), hoverinfo="skip"))
+    for phase in dict.fromkeys(phases):  # one marker trace per phase: the phase colours get a legend
+        idx = [k for k, p in enumerate(phases) if p == phase]
+        color = PHASE_COLORS.get(phase, "#1f77b4")
+        fig.add_trace(go.Scatter(
+            x=[rounds[k] for k in idx], y=[mean[k] for k in idx], mode="markers",
+            name=f"{PHASE_LABELS.get(phase, phase)} round", marker=dict(color=color, size=10),
+            error_y=None if se is None else dict(type="data", array=[se[k] for k in idx], visible=True, thickness=1,
+                                                  color=color),
+            hovertemplate=f"round %{{x}} ({PHASE_LABELS.get(phase, phase)}): %{{y:,.1f}}<extra></extra>"))
     fig.add_trace(go.Scatter(x=rounds[:len(cumulative)], y=list(cumulative), mode="lines+markers",
                              name="study-average return so far", line=dict(color="#ff7f0e", width=3),
                              hovertemplate="after round %{x}: %{y:,.1f}<extra></extra>"))
@@ -84,8 +91,8 @@ def returns_by_round(rounds: Sequence[int], mean: Sequence[float], se: Sequence[
     if 0 < len(rounds) <= 30:
         fig.update_xaxes(tickmode="array", tickvals=rounds,
                          ticktext=[f"{r}<br>{PHASE_LABELS.get(p, p)}" for r, p in zip(rounds, phases)])
-    fig.update_xaxes(title="round")
-    fig.update_yaxes(title="return (total reward over the episode)")
+    fig.update_xaxes(title="round (0 = the MRT)")
+    fig.update_yaxes(title="return (total daily step count over the episode)")
     return _layout(fig, title)
 
 
@@ -100,7 +107,7 @@ def gp_slices(slices: Sequence[Mapping], points: Sequence[tuple[np.ndarray, np.n
     n = len(slices)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols)) if n else 1
-    fig = make_subplots(rows=rows, cols=max(cols, 1), subplot_titles=[s["name"] for s in slices],
+    fig = make_subplots(rows=rows, cols=max(cols, 1), subplot_titles=[s.get("label", s["name"]) for s in slices],
                         shared_yaxes=True, horizontal_spacing=0.04, vertical_spacing=0.15)
     for k, s in enumerate(slices):
         r, c = k // cols + 1, k % cols + 1
@@ -114,7 +121,8 @@ def gp_slices(slices: Sequence[Mapping], points: Sequence[tuple[np.ndarray, np.n
                                  showlegend=first, hoverinfo="skip"), row=r, col=c)
         fig.add_trace(go.Scatter(x=x, y=mean, mode="lines", line=dict(color="#1f77b4", width=2), name="posterior mean",
                                  legendgroup="mean", showlegend=first,
-                                 hovertemplate=f"{s['name']} = %{{x:.3g}}: %{{y:,.1f}}<extra></extra>"), row=r, col=c)
+                                 hovertemplate=f"{s.get('label', s['name'])} = %{{x:.3g}}: %{{y:,.1f}}<extra></extra>"),
+                      row=r, col=c)
         if points is not None and k < len(points) and len(points[k][0]):
             px, py = points[k]
             fig.add_trace(go.Scatter(x=px, y=py, mode="markers", marker=dict(color="rgba(90,90,90,0.45)", size=6),
@@ -124,7 +132,7 @@ def gp_slices(slices: Sequence[Mapping], points: Sequence[tuple[np.ndarray, np.n
                                  marker=dict(color="#d62728", size=11, symbol="star"), name="best point",
                                  legendgroup="best", showlegend=first,
                                  hovertemplate="best point: %{x:.3g}, mean %{y:,.1f}<extra></extra>"), row=r, col=c)
-    fig.update_yaxes(title="expected return", row=1, col=1)
+    fig.update_yaxes(title="mean return at these parameters", row=1, col=1)
     return _layout(fig, title, legend="right", height=330 * rows + 60)
 
 
@@ -138,7 +146,7 @@ def gp_contour(surface: Mapping, points: np.ndarray | None = None, point_rounds:
     ``point_rounds``; ``region`` = ``(lower (2,), upper (2,))`` of the TuRBO trust region, drawn as a
     box around ``center``; ``proposed`` ``(m, 2)``: the batch proposed in that round.
     """
-    xname, yname = surface["names"]
+    xname, yname = surface.get("labels", surface["names"])
     fig = go.Figure()
     fig.add_trace(go.Contour(x=surface["x"], y=surface["y"], z=surface["mean"], colorscale="Viridis",
                              name="posterior mean", colorbar=dict(title="mean", x=1.0, len=0.9),
@@ -151,7 +159,9 @@ def gp_contour(surface: Mapping, points: np.ndarray | None = None, point_rounds:
             x=points[:, 0], y=points[:, 1], mode="markers", name="evaluated (colour = round)", customdata=custom,
             text=[f"round {int(r)}" for r in rounds],
             marker=dict(color=rounds, colorscale="Reds", cmin=float(np.min(rounds)) - 1.0, cmax=float(np.max(rounds)),
-                        size=10, line=dict(color="black", width=1), colorbar=dict(title="round", x=1.12, len=0.9)),
+                        size=10, line=dict(color="black", width=1),
+                        colorbar=dict(title="round", x=1.12, len=0.9, tickmode="array",
+                                      tickvals=sorted({int(r) for r in rounds}))),
             hovertemplate="%{text}<br>%{x:.3g}, %{y:.3g}" + ("<br>return %{customdata:,.1f}" if custom is not None else "")
                           + "<extra></extra>"))
     if proposed is not None and len(proposed):
@@ -164,8 +174,8 @@ def gp_contour(surface: Mapping, points: np.ndarray | None = None, point_rounds:
         if center is not None:
             fig.add_trace(go.Scatter(x=[center[0]], y=[center[1]], mode="markers", name="trust-region centre",
                                      marker=dict(symbol="star", size=14, color="#d62728")))
-    fig.update_xaxes(title=xname, range=[float(np.min(surface["x"])), float(np.max(surface["x"]))])
-    fig.update_yaxes(title=yname, range=[float(np.min(surface["y"])), float(np.max(surface["y"]))])
+    fig.update_xaxes(title=xname, range=_padded(surface["x"]))
+    fig.update_yaxes(title=yname, range=_padded(surface["y"]))
     return _layout(fig, title, legend="bottom", height=580)
 
 
@@ -182,7 +192,9 @@ def trust_region_lengths(rounds: Sequence[int], lengths: Sequence[float], events
         if length_max is not None:
             _hline(fig, min(rounds), max(rounds), length_max, "maximum", "#7f7f7f", "dash")
     fig.update_xaxes(title="round", dtick=1)
-    fig.update_yaxes(title="trust-region side length", type="log")
+    ticks = sorted({float(v) for v in [*lengths, length_min, length_max] if v is not None and v > 0})
+    fig.update_yaxes(title="side length (share of the cube)", type="log", tickmode="array", tickvals=ticks,
+                     ticktext=[f"{v:.3g}" for v in ticks])
     return _layout(fig, "TuRBO trust-region size by round", height=320)
 
 
@@ -255,9 +267,10 @@ def cohort_days(actions: np.ndarray, habituation: np.ndarray, disengagement: np.
     fig.add_trace(go.Bar(x=days, y=gone, name="left the study", marker=dict(color="#f2f2f2", pattern_shape="/",
                                                                              line=dict(color="#999999", width=1))),
                   row=1, col=1)
-    n_in = np.maximum(present.sum(axis=0), 1)
-    h = np.where(present, habituation, 0.0).sum(axis=0) / n_in
-    d = np.where(present, disengagement, 0.0).sum(axis=0) / n_in
+    n_in = present.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # nobody left on a day: no mean (the line ends)
+        h = np.where(n_in > 0, np.where(present, habituation, 0.0).sum(axis=0) / n_in, np.nan)
+        d = np.where(n_in > 0, np.where(present, disengagement, 0.0).sum(axis=0) / n_in, np.nan)
     fig.add_trace(go.Scatter(x=days, y=h, mode="lines", name="mean habituation h", line=dict(color="#9467bd")),
                   row=2, col=1)
     fig.add_trace(go.Scatter(x=days, y=d, mode="lines", name="mean disengagement risk d", line=dict(color="#d62728")),
@@ -265,7 +278,7 @@ def cohort_days(actions: np.ndarray, habituation: np.ndarray, disengagement: np.
     if threshold is not None:
         _hline(fig, 0, L - 1, threshold, "disengagement threshold", "#7f7f7f", "dot", row=2, col=1)
     fig.add_trace(go.Scatter(x=days, y=reward.mean(axis=0), mode="lines+markers", name="mean reward",
-                             line=dict(color="#1f77b4")), row=3, col=1)
+                             line=dict(color="#1f77b4"), marker=dict(color="#1f77b4")), row=3, col=1)
     fig.update_layout(barmode="stack", legend_traceorder="normal")
     fig.update_yaxes(range=[0, 1.05], row=2, col=1)
     fig.update_xaxes(title="day of the episode", row=3, col=1)
@@ -283,11 +296,16 @@ def return_distributions(rounds: Sequence[int], returns: Sequence[np.ndarray], d
         fig.add_trace(go.Violin(x=np.full(len(ret), r), y=ret, name=f"round {r} ({PHASE_LABELS.get(ph, ph)})",
                                 box_visible=True, meanline_visible=True, points="all", jitter=0.3, pointpos=0,
                                 line_color=color, fillcolor=_rgba(color, 0.25), marker=dict(size=4),
+                                spanmode="hard",  # the density ends at the lowest and highest return observed
                                 showlegend=False, scalemode="width", width=0.8), row=1, col=1)
+    for ph in dict.fromkeys(phases):  # legend entries for the phase colours
+        fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name=f"{PHASE_LABELS.get(ph, ph)} round",
+                                 marker=dict(color=PHASE_COLORS.get(ph, "#1f77b4"), size=10, symbol="square")),
+                      row=1, col=1)
     fig.add_trace(go.Bar(x=list(rounds), y=list(disengagement), name="disengaged",
                          marker_color=[PHASE_COLORS.get(p, "#1f77b4") for p in phases], showlegend=False,
                          hovertemplate="round %{x}: %{y:.0%}<extra></extra>"), row=2, col=1)
-    fig.update_yaxes(title="return", row=1, col=1)
+    fig.update_yaxes(title="return (daily steps, summed)", rangemode="tozero", row=1, col=1)
     fig.update_yaxes(title="share", tickformat=".0%", rangemode="tozero", row=2, col=1)
     fig.update_xaxes(title="round", dtick=1, row=2, col=1)
     return _layout(fig, title, height=620)
@@ -321,20 +339,20 @@ def schedule_comparison(rows: Sequence[Mapping], optimal: float | None = None,
         _hline(fig, xs[0], xs[-1], float(optimal), "optimal ceiling", OPTIMAL_COLOR)
     fig.update_xaxes(title="schedule (rounds in all, participants per BO round)", type="category",
                      categoryorder="array", categoryarray=xs)
-    fig.update_yaxes(title="study-average return (mean ± 1 SE over repetitions)")
+    fig.update_yaxes(title="study-average return (mean ± 1 SE)")
     return _layout(fig, title, legend="right", height=480)
 
 
 def toy_curves(curves: Mapping[str, np.ndarray], optimal: float, title: str) -> go.Figure:
-    """Mean return per episode of each toy-MDP method (``*_behaviour`` dashed) and the optimal return."""
+    """Mean return per episode of each toy-MDP method (``*_as_run`` dotted) and the optimal return."""
     fig = go.Figure()
     keys = [k for k in curves if not k.endswith("_beta")]
-    base = [k for k in keys if not k.endswith("_behaviour")]
+    base = [k for k in keys if not k.endswith("_as_run")]
     episodes = 0
     for k, name in enumerate(base):
         color = PALETTE[k % len(PALETTE)]
         label = TOY_LABELS.get(name, name)
-        for key, dash, suffix in ((name, "solid", " (policy learned so far)"), (f"{name}_behaviour", "dot",
+        for key, dash, suffix in ((name, "solid", " (policy learned so far)"), (f"{name}_as_run", "dot",
                                                                                " (episodes as run)")):
             if key not in curves:
                 continue
@@ -346,7 +364,7 @@ def toy_curves(curves: Mapping[str, np.ndarray], optimal: float, title: str) -> 
     if episodes:
         _hline(fig, 1, episodes, float(optimal), "optimal return", OPTIMAL_COLOR)
     fig.update_xaxes(title="episode")
-    fig.update_yaxes(title="return (mean over repetitions)")
+    fig.update_yaxes(title="return of the episode (mean over repetitions)")
     return _layout(fig, title, legend="right", height=460)
 
 
@@ -371,6 +389,13 @@ def plan_timeline(rounds: Sequence[Mapping], title: str = "Study timeline") -> g
     fig.update_xaxes(type="date", title="date")
     fig.update_yaxes(categoryorder="array", categoryarray=labels[::-1], title=None)
     return _layout(fig, title, height=max(260, 28 * len(rounds) + 120), barmode="overlay")
+
+
+def _padded(values, share: float = 0.03) -> list[float]:
+    """An axis range a little wider than the values, so markers at the bounds are drawn whole."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    pad = (hi - lo) * share or 1.0
+    return [lo - pad, hi + pad]
 
 
 def _as_date(x) -> dt.date:

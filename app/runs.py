@@ -1,0 +1,232 @@
+"""The dashboard's background jobs: a simulated study (Design & simulate), a comparison (Compare), the toy MDPs.
+
+Each is a :class:`app.jobs.Job`: it runs in its own thread on the server, keeps every finished
+round (or combination, or repetition) as it goes, and stops between units when asked. The pages
+only read these objects. No streamlit import: the engine calls happen here, in plain Python.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.jobs import Job
+from bots_engine.config import DynamicsConfig, StudyConfig
+from bots_engine.environment.oracle import optimal_return
+from bots_engine.export.cache import cached_summary, load_cached_summary
+from bots_engine.simulation import SteppedStudy, run_study
+from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+from bots_engine.study.summary import StudySummary, summarise
+
+
+@functools.lru_cache(maxsize=64)
+def _ceiling(dynamics_json: str, episode_length: int) -> float | None:
+    return optimal_return(DynamicsConfig.model_validate_json(dynamics_json), episode_length)
+
+
+def optimal_for(config: StudyConfig) -> float | None:
+    """The exact optimum of the design's dynamics (None where the engine defines none)."""
+    return _ceiling(config.dynamics.model_dump_json(), config.schedule.episode_length)
+
+
+@functools.lru_cache(maxsize=64)
+def _baseline_average(config_json: str, method: str) -> float:
+    cfg = StudyConfig.from_json(config_json).with_overrides(optimiser={"method": method})
+    return float(run_study(cfg, 0).metrics["study_average_return"])
+
+
+def baseline_levels(config: StudyConfig) -> dict[str, float]:
+    """Study-average return of repetition 0 of the same design run with TS(Fixed) and TS(Update)."""
+    payload = config.to_json()
+    return {"TS(Fixed) study average": _baseline_average(payload, "ts-fixed"),
+            "TS(Update) study average": _baseline_average(payload, "ts-update")}
+
+
+# ----------------------------------------------------------------------------- how long a study takes here
+_PACE: list[float] = []  # measured / estimated seconds of the studies this server has run, the latest last
+
+
+def study_seconds_model(config: StudyConfig) -> float:
+    """A rough model of one simulated study's seconds on a 2-core machine of this class (one thread).
+
+    Fitted by eye to the benchmark figures (``benchmarks/results``): about 0.9 ms per participant-day
+    of simulation; a BO round 0.09 s plus 5.5 ms per proposed point (more for more parameters); a
+    deep-RL round 0.05-0.09 s of learning.
+    """
+    from bots_engine.methods import get_method
+
+    s = config.schedule
+    spec = get_method(config.optimiser.method)
+    seconds = 0.2 + 0.0009 * s.total_participants * s.episode_length / 50
+    if spec.family == "bots":
+        dims = {"beta": 1.0, "beta+sigma": 1.1, "beta+sigma_a": 1.25}[config.policy.space]
+        seconds += dims * sum(0.09 + 0.0055 * b for b in s.batch_sizes)
+    elif spec.family == "rl":
+        seconds += {"reinforce": 0.005, "ppo": 0.06, "dqn": 0.08}.get(spec.name, 0.08) * s.num_rounds
+    else:
+        seconds += 0.006 * s.num_rounds
+    return seconds
+
+
+def estimate_seconds(config: StudyConfig, repetitions: int | None = None) -> float:
+    """Seconds for ``repetitions`` (default: the config's) studies, the model scaled by this server's measured pace."""
+    pace = float(np.median(_PACE[-20:])) if _PACE else 1.0
+    reps = config.repetitions if repetitions is None else repetitions
+    return study_seconds_model(config) * reps * pace
+
+
+def record_pace(config: StudyConfig, seconds_per_study: float) -> None:
+    """Learn how fast this server is from a study it has just run."""
+    if seconds_per_study > 0:
+        _PACE.append(seconds_per_study / study_seconds_model(config))
+        del _PACE[:-50]
+
+
+@dataclass
+class DesignRun(Job):
+    """A simulated study: repetition 0 round by round, then the other repetitions, then the reference lines.
+
+    Rounds are numbered 0..R-1 everywhere (round 0 is the MRT); ``rounds_done`` counts the finished
+    ones, so the last finished round is ``rounds_done - 1``.
+    """
+
+    kind: str = "design"
+    config: StudyConfig | None = None
+    reps: int = 1
+    stepper: SteppedStudy | None = None
+    rep_results: list = field(default_factory=list)  # StudyResult of repetitions 1..reps-1
+    summary: StudySummary | None = None
+    references: dict = field(default_factory=dict)  # label -> study-average return of the TS baselines
+    optimal: float | None = None
+    final_gp: object | None = None
+    interval: object | None = None  # ReturnInterval of the first repetition's recommendation
+    downloads: dict = field(default_factory=dict)  # CSV bytes of the result tables, keyed by name and progress
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.stepper = SteppedStudy(self.config, 0)
+        self.reps = int(self.config.repetitions)
+        self.total = self.stepper.num_rounds + max(0, self.reps - 1)
+
+    @property
+    def rounds(self) -> list:
+        return list(self.stepper.rounds)
+
+    @property
+    def rounds_done(self) -> int:
+        return len(self.stepper.rounds)
+
+    @property
+    def num_rounds(self) -> int:
+        return self.stepper.num_rounds
+
+    def work(self) -> None:
+        n = self.num_rounds
+        while not self.stepper.done:
+            self.checkpoint()
+            self.detail = f"round {self.rounds_done} of rounds 0-{n - 1}"
+            self.stepper.step()
+            self.done = self.rounds_done
+        self.checkpoint()
+        self.detail = "scoring the recommended parameters on fresh participants and running the TS baselines"
+        result = self.stepper.finish()
+        self.final_gp = self.stepper.final_gp()
+        if self.stepper.study is not None and result.recommendation is not None:
+            self.interval = self.stepper.study.recommendation_interval(result.recommendation)
+        self.references = baseline_levels(self.config)
+        self.optimal = optimal_for(self.config)
+        for r in range(1, self.reps):
+            self.checkpoint()
+            self.detail = f"repetition {r + 1} of {self.reps} (repetition 1 ran round by round)"
+            self.rep_results.append(run_study(self.config, r))
+            self.done = n + len(self.rep_results)
+        if self.reps > 1:
+            self.summary = summarise(self.config, [self.stepper.result, *self.rep_results], self.elapsed)
+        record_pace(self.config, self.stepper.result.wall_seconds)
+
+    def results(self) -> list:
+        """StudyResult of every repetition run so far (repetition 0 possibly partial)."""
+        if not self.stepper.rounds:
+            return []
+        return [self.stepper.partial_result(), *self.rep_results]
+
+    def label(self) -> str:
+        k, n = self.rounds_done, self.num_rounds
+        rounds = f"{k} of {n} rounds finished (rounds 0-{n - 1}, round 0 the MRT)"
+        if self.status == "running":
+            if k < n:
+                return f"running round {k}: {rounds}"
+            return f"running: repetition {len(self.rep_results) + 2} of {self.reps}" if self.reps > 1 else \
+                "running: scoring the recommendation"
+        if self.status == "stopped":
+            if k < n:
+                return f"stopped after round {k - 1} ({rounds})" if k else "stopped before round 0 finished"
+            return (f"stopped after repetition {len(self.rep_results) + 1} of {self.reps} "
+                    "(all rounds of the first repetition finished)")
+        if self.status == "failed":
+            return f"failed in round {k}: {self.message}" if k < n else f"failed: {self.message}"
+        return f"finished: rounds 0-{n - 1}" + (f", {self.reps} repetitions" if self.reps > 1 else "")
+
+
+@dataclass
+class CompareJob(Job):
+    """Designs × methods, each a set of repetitions read from the result cache or computed (then stored there)."""
+
+    kind: str = "compare"
+    combos: list = field(default_factory=list)  # dicts: source, method, config, reps
+    cache_dir: str = ""
+    results: list = field(default_factory=list)  # (combo, StudySummary, cached) in the order of ``combos``
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.total = sum(c["reps"] for c in self.combos) or 1
+
+    def work(self) -> None:
+        for k, combo in enumerate(self.combos):
+            self.checkpoint()
+            cfg, reps = combo["config"], combo["reps"]
+            label = f"{k + 1} of {len(self.combos)}: {combo['source']} with {combo['method']}"
+            cached = load_cached_summary(cfg, reps, self.cache_dir)
+            if cached is None:
+                self.detail = f"{label}, repetition 1 of {reps}"
+
+                def progress(res, label=label, reps=reps) -> None:
+                    self.done += 1
+                    self.detail = f"{label}, repetition {min(res.repetition + 2, reps)} of {reps}"
+                    self.checkpoint()
+
+                summary = cached_summary(cfg, reps, self.cache_dir, workers=1, on_done=progress)
+                record_pace(cfg, summary.seconds_per_study)
+            else:
+                summary = cached
+                self.done += reps
+            self.results.append((combo, summary, cached is not None))
+
+
+@dataclass
+class ToyJob(Job):
+    """The toy-MDP demonstration, with progress after every BOTS episode."""
+
+    kind: str = "toy"
+    number: int = 1
+    settings: ToyDemoSettings | None = None
+    result: object | None = None
+    seconds: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.total = self.settings.repetitions * self.settings.episodes
+
+    def work(self) -> None:
+        t0 = time.perf_counter()
+
+        def progress(rep: int, episode: int) -> None:
+            self.done = rep * self.settings.episodes + episode + 1
+            self.detail = f"repetition {rep + 1} of {self.settings.repetitions}, episode {episode + 1}"
+            self.checkpoint()
+
+        self.result = toy_mdp_demo(self.number, self.settings, workers=1, on_progress=progress)
+        self.seconds = time.perf_counter() - t0

@@ -1,0 +1,50 @@
+"""The engine's numerical policy: how many CPU threads its computations use, whoever calls them.
+
+The GP algebra, the acquisition optimisation and the cohort simulation work on small matrices
+(hundreds of points, a handful of parameters). On such sizes extra threads cost far more in
+start-up and contention than they save - one thread made a dashboard study 8-12 times faster than
+the default - and threaded reductions can round differently from one thread count to the next. So
+every engine entry point that computes (``Study.ask``, ``Study.recommend``, one round or the
+finishing of a simulated study) runs under :func:`engine_threads`: torch and the BLAS / OpenMP
+libraries numpy uses are limited to :data:`ENGINE_THREADS` thread(s) for the duration of the call
+and restored afterwards. Parallelism comes from worker processes instead (one per core).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
+
+import torch
+from threadpoolctl import threadpool_limits
+
+ENGINE_THREADS = 1
+
+F = TypeVar("F", bound=Callable)
+
+
+@contextmanager
+def engine_threads(threads: int = ENGINE_THREADS) -> Iterator[None]:
+    """Run the block with ``threads`` torch and BLAS/OpenMP threads, restoring the caller's settings after."""
+    previous = torch.get_num_threads()
+    if previous != threads:
+        torch.set_num_threads(threads)
+    try:
+        with threadpool_limits(limits=threads):
+            yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)
+
+
+def with_engine_threads(fn: F) -> F:
+    """Decorator: ``fn`` runs under :func:`engine_threads` (re-entrant: nested calls keep the same limit)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with engine_threads():
+            return fn(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]

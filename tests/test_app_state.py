@@ -1,0 +1,62 @@
+"""What survives in the dashboard: every page's inputs across page switches, as the browser would show them."""
+
+from __future__ import annotations
+
+import pytest
+from app_testing import new_app
+
+KEPT_PREFIXES = ("cfg.", "cmp.", "toy.", "study.", "design.")
+
+
+def _shown(widget):
+    """The value the browser shows for a widget redrawn in this run: the value Streamlit sends, else the default.
+
+    Streamlit sends a widget's value only when it was set through ``st.session_state`` in the run that
+    draws it (``set_value``); otherwise a freshly mounted widget shows its default - which is what a
+    user saw after a page switch before the fix.
+    """
+    proto = widget.proto
+    if getattr(proto, "set_value", False):
+        return widget.value
+    return "<default>"
+
+
+def _value_widgets(at) -> list:
+    found = []
+    for kind in ("number_input", "text_input", "checkbox", "selectbox", "multiselect", "radio", "date_input"):
+        found += [w for w in at.get(kind) if isinstance(w.key, str) and w.key.startswith(KEPT_PREFIXES)]
+    return found
+
+
+EDITS = {
+    "views/design.py": [("number_input", "cfg.schedule.mrt_size", 16), ("text_input", "cfg.schedule.shorthand", "R8B5"),
+                        ("checkbox", "cfg.schedule.budget.on", True), ("number_input", "cfg.schedule.budget", 56),
+                        ("number_input", "cfg.dynamics.context_noise", 0.7), ("text_input", "cfg.name", "pilot")],
+    "views/compare.py": [("multiselect", "cmp.methods", ["bo-qei", "ts-update"]), ("number_input", "cmp.reps", 4),
+                         ("number_input", "toy.episodes", 30), ("selectbox", "toy.mdp", 3)],
+    "views/real_study.py": [("text_input", "study.new_name", "pilot-2027"), ("radio", "study.source", "Preset")],
+}
+
+
+@pytest.mark.parametrize("page", list(EDITS))
+def test_every_input_survives_a_page_switch(monkeypatch, tmp_path, page):
+    at = new_app(monkeypatch, tmp_path, page=page)
+    for kind, key, value in EDITS[page]:
+        getattr(at, kind)(key=key).set_value(value).run()
+        assert not at.exception, at.exception
+    before = {w.key: w.value for w in _value_widgets(at)}
+    assert len(before) >= len(EDITS[page])
+    for other in ("views/plan.py", "views/method.py", "views/compare.py", "views/design.py"):
+        if other != page:
+            at.switch_page(other).run()
+            assert not at.exception, at.exception
+    at.switch_page(page).run()
+    assert not at.exception, at.exception
+    after = {w.key: w for w in _value_widgets(at)}
+    for _kind, key, value in EDITS[page]:
+        assert after[key].value == value, key
+    lost = {k: (before[k], _shown(w)) for k, w in after.items() if k in before and _shown(w) != before[k]}
+    assert not lost, f"inputs the browser would show reset after a page switch: {lost}"
+    if page == "views/design.py":
+        assert at.button(key="btn.run").disabled is False  # the kept design is still a valid one
+        assert any("8 rounds (R8B5)" in s.value for s in at.success), [s.value for s in at.success]
