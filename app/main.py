@@ -36,6 +36,7 @@ pages = {
     "Plan a study": [
         design,
         st.Page(PAGES / "compare.py", title="Compare", icon=":material/compare_arrows:", url_path="compare"),
+        st.Page(PAGES / "scenarios.py", title="Scenarios", icon=":material/grid_view:", url_path="scenarios"),
         st.Page(PAGES / "plan.py", title="Study plan", icon=":material/calendar_month:", url_path="plan"),
         st.Page(PAGES / "method.py", title="Method", icon=":material/menu_book:", url_path="method"),
     ],

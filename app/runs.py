@@ -230,3 +230,36 @@ class ToyJob(Job):
 
         self.result = toy_mdp_demo(self.number, self.settings, workers=1, on_progress=progress)
         self.seconds = time.perf_counter() - t0
+
+
+@dataclass
+class SweepJob(Job):
+    """A scenario sweep run on a Dask cluster from the Scenarios page; its results land in ``folder``."""
+
+    kind: str = "sweep"
+    sweep: object | None = None  # bots_engine.sweeps.spec.Sweep
+    folder: str = ""
+    client: object | None = None  # the process's Dask client
+    where: str = ""
+    skipped: int = 0
+    dashboard: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.total = len({t.key for t in self.sweep.tasks}) or 1
+
+    def work(self) -> None:
+        from bots_engine.sweeps.runner import run_sweep
+
+        def started(p) -> None:
+            self.skipped, self.dashboard = p.skipped, p.dashboard
+            self.done = p.skipped
+            self.detail = f"{p.skipped} already done; running {p.total} on {self.where}"
+
+        def progress(p) -> None:
+            self.done = p.skipped + p.done
+            self.detail = f"{p.done} of {p.total} run on {self.where}" + (f", {p.failed} failed" if p.failed else "")
+
+        run_sweep(self.sweep, self.folder, client=self.client, on_start=started, on_progress=progress,
+                  stop=lambda: self.stop_requested)
+        self.done = self.total

@@ -28,6 +28,8 @@ LINK_PROBLEM_KEY = "_link_problem"  # why the URL's design could not be opened (
 RUN_KEY = "run"  # the id of the simulated study this session follows (also in the URL: ?run=...)
 COMPARE_KEY = "compare"  # the comparison job
 TOY_KEY = "toy"  # the toy-MDP job
+SWEEP_KEY = "sweep"  # the scenario-sweep job
+SWEEPS_ENV = "BOTS_SWEEPS_DIR"
 FORM_STORE = "_widget_values"
 WIDGET_PREFIXES = ("cfg.", "cmp.", "toy.", "study.", "design.")  # value widgets only (not buttons, uploads, charts)
 
@@ -147,7 +149,7 @@ def follow(key: str, job) -> None:
 
 def keep_job_ids_in_url() -> None:
     """Page switches clear the URL's query: put back the ids of the jobs this session follows."""
-    for key in (RUN_KEY, COMPARE_KEY, TOY_KEY):
+    for key in (RUN_KEY, COMPARE_KEY, TOY_KEY, SWEEP_KEY):
         job_id = st.session_state.get(key)
         if job_id and st.query_params.get(key) != job_id:
             st.query_params[key] = job_id
@@ -182,3 +184,7 @@ def optimal_for(config: StudyConfig) -> float | None:
 
 def studies_folder_default() -> str:
     return os.environ.get(STUDIES_ENV) or "studies"
+
+
+def sweeps_folder_default() -> str:
+    return os.environ.get(SWEEPS_ENV) or "sweeps"

@@ -5,7 +5,9 @@
     bots simulate [CONFIG.toml] --actions 0,2,3,... [--seed S] [--json]
     bots mdp {1,2,3} [--episodes N] [--reps K] [--json FILE]   # toy MDPs: TS, BOTS, Q-learning vs optimal
     bots oracle [CONFIG.toml]
-    bots validate CONFIG.toml
+    bots validate CONFIG.toml [--scenario NAME|FILE]   # --scenario on run/validate/oracle/plan too
+    bots sweep SWEEP.toml --out DIR [--workers N | --scheduler ADDRESS]
+    bots report DIR --out report.html
     bots plan [CONFIG.toml] [--out plan.csv]          # without --out: the CSV on stdout
 
 CONFIG is a study TOML file (see ``presets/``); without it the built-in default study is used.
@@ -30,6 +32,10 @@ class ArgumentError(ConfigError):
 
 def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
     cfg = load_config(getattr(args, "config", None))
+    if getattr(args, "scenario", None):
+        from .sweeps.scenarios import load_scenario
+
+        cfg = load_scenario(args.scenario).apply(cfg)
     over: dict = {}
     if getattr(args, "method", None):
         over.setdefault("optimiser", {})["method"] = args.method
@@ -111,12 +117,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_oracle(args: argparse.Namespace) -> int:
+    from .environment.ceiling import ceiling
     from .environment.oracle import oracle
 
     cfg = _config_with_overrides(args)
     res = oracle(cfg.dynamics, cfg.schedule.episode_length)
     if res.optimal_return is None:
-        print(f"optimal return: not available ({res.reason})")
+        est = ceiling(cfg.dynamics, cfg.schedule.episode_length, seed=cfg.seed)
+        print(f"optimal return: no exact value ({res.reason}); ceiling estimate {est.value:,.1f} ± {est.se:,.1f} "
+              f"[{est.method}]")
         return 0
     print(f"optimal return: {res.optimal_return:.3f}  [{res.reason}]")
     print(f"best fixed habituation-threshold policy: {res.threshold_policy_return:.3f} "
@@ -191,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             sp.add_argument("config", metavar="CONFIG.toml", nargs="?", default=None,
                             help="study config (default: the built-in default study)")
+        sp.add_argument("--scenario", metavar="NAME|FILE",
+                        help="a dynamics scenario laid over the config (a name in presets/scenarios/ or a TOML file)")
 
     r = sub.add_parser("run", help="simulate whole studies and write their results")
     with_config(r)
@@ -238,8 +249,25 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", help="CSV file to write (default, or '-': print the CSV)")
     pl.set_defaults(func=cmd_plan)
     from .storage.cli import add_study_commands
+    from .sweeps.cli import add_sweep_commands
+
     add_study_commands(sub)
+    add_sweep_commands(sub, _guard)
     return p
+
+
+def _guard(fn):
+    """Files that cannot be read or written become one message and exit status 2 (a ConfigError is caught in main)."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except OSError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+
+    run.__name__ = fn.__name__
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,6 +50,11 @@ class MethodSpec:
     paper: bool = True
 
     @property
+    def searches_space(self) -> bool:
+        """Sobol and BO methods search the xTS parameter space; TS and deep RL do not."""
+        return self.family in ("sobol", "bots")
+
+    @property
     def fits_gp(self) -> bool:
         """BO rounds fit the GP to propose; Sobol search does not."""
         return self.family == "bots"

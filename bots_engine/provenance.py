@@ -24,12 +24,25 @@ def package_version() -> str:
         return "unknown"
 
 
+# the parts of the engine that determine a simulated result (not the tables, reports, stores or the CLI around them)
+NUMERIC_SOURCES = ("config.py", "methods.py", "numerics.py", "environment", "policy", "optimisation", "study",
+                   "baselines", "simulation", "sweeps/tasks.py")
+
+
 @functools.lru_cache(maxsize=1)
 def engine_fingerprint() -> str:
-    """``<version>+<hash>``: the package version and a sha256 of every source file of ``bots_engine`` (once per process)."""
+    """``<version>+<hash>``: the package version and a sha256 of the sources that compute results (once per process).
+
+    The hash covers :data:`NUMERIC_SOURCES` only, so a change to a report or a chart does not make
+    stored results look stale, while any change to what is simulated or optimised does.
+    """
     root = Path(__file__).resolve().parent
+    files = []
+    for name in NUMERIC_SOURCES:
+        target = root / name
+        files += sorted(target.rglob("*.py")) if target.is_dir() else [target]
     digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
+    for path in files:
         digest.update(path.relative_to(root).as_posix().encode("utf-8") + b"\0" + path.read_bytes() + b"\0")
     return f"{package_version()}+{digest.hexdigest()[:16]}"
 

@@ -243,6 +243,25 @@ def test_dashboard_in_browser(server):
             _no_errors(page)
             _screenshot(page, "06-compare-toy-mdps")
 
+            # a scenario sweep on a local Dask cluster, from the page: the table and the heatmap appear
+            _go(page, "Scenarios", "Scenarios: which design holds up?")
+            for name in ("figure1-r4b60.toml", "figure1-r14b10.toml"):
+                _widget(page, "sweep.designs").get_by_role("button", name=f"Remove {name}").click()
+                _idle(page)
+            _pick(page, "sweep.designs", "tiny-demo.toml")
+            page.keyboard.press("Escape")
+            _fill(page, "Repetitions", "1")
+            _fill(page, "Local workers", "2")
+            _fill(page, "Sweeps folder", str(server["log"].parent / "sweeps"))
+            t3 = time.perf_counter()
+            page.get_by_role("button", name="Run the sweep").click()
+            page.get_by_text("6 of 6 distinct tasks done").first.wait_for(timeout=180_000)
+            timings["tiny_sweep_ui_s"] = round(time.perf_counter() - t3, 2)
+            _idle(page)
+            _no_errors(page)
+            assert page.get_by_text("share of each scenario's ceiling").count() >= 1
+            _screenshot(page, "09-scenarios")
+
             _go(page, "Method", "Method")
             _no_errors(page)
             _screenshot(page, "07-method")

@@ -25,7 +25,8 @@ LAYERS: list[set[str]] = [
     {"study"},
     {"baselines", "storage"},
     {"simulation"},
-    {"export", "sweeps"},
+    {"export"},
+    {"sweeps"},
     {"cli"},
 ]
 LAYER_OF = {pkg: k for k, layer in enumerate(LAYERS) for pkg in layer}

@@ -151,7 +151,8 @@ def test_oracle_prints_optimal_return(tiny_toml, tmp_path, capsys):
     stoch = tmp_path / "stoch.toml"
     stoch.write_text('[dynamics]\nvariant = "stochastic"\n', encoding="utf-8")
     assert main(["oracle", str(stoch)]) == 0
-    assert "not available" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "no exact value" in out and "Monte Carlo lower bound" in out and " ± " in out
 
 
 def test_plan_one_row_per_slot(tmp_path, capsys):

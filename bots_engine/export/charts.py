@@ -313,7 +313,8 @@ def return_distributions(rounds: Sequence[int], returns: Sequence[np.ndarray], d
 
 # ----------------------------------------------------------------------------- comparisons
 def schedule_comparison(rows: Sequence[Mapping], optimal: float | None = None,
-                        title: str = "Study-average return by schedule") -> go.Figure:
+                        title: str = "Study-average return by schedule",
+                        x_title: str = "schedule (rounds in all, participants per BO round)") -> go.Figure:
     """The paper's Figure 1: schedule on x (ordered by rounds), one line per method with ± 1 SE bands.
 
     ``rows``: dicts with ``method`` (label), ``schedule`` (label), ``rounds`` (sort key), ``mean`` and ``se``.
@@ -337,8 +338,7 @@ def schedule_comparison(rows: Sequence[Mapping], optimal: float | None = None,
                                  hovertemplate=f"{m}, %{{x}}: %{{y:,.1f}} ± %{{customdata:,.1f}}<extra></extra>"))
     if optimal is not None and xs:
         _hline(fig, xs[0], xs[-1], float(optimal), "optimal ceiling", OPTIMAL_COLOR)
-    fig.update_xaxes(title="schedule (rounds in all, participants per BO round)", type="category",
-                     categoryorder="array", categoryarray=xs)
+    fig.update_xaxes(title=x_title, type="category", categoryorder="array", categoryarray=xs)
     fig.update_yaxes(title="study-average return (mean ± 1 SE)")
     return _layout(fig, title, legend="right", height=480)
 
@@ -400,3 +400,70 @@ def _padded(values, share: float = 0.03) -> list[float]:
 
 def _as_date(x) -> dt.date:
     return x if isinstance(x, dt.date) else dt.date.fromisoformat(str(x))
+
+
+# ----------------------------------------------------------------------------- scenario studies
+def robustness_heatmap(z: np.ndarray, designs: Sequence[str], scenarios: Sequence[str],
+                       text: Sequence[Sequence[str]] | None = None, best: Sequence[int] | None = None,
+                       robust: int | None = None, title: str = "Share of each scenario's ceiling") -> go.Figure:
+    """Design (rows) × scenario (columns) heatmap of ``z`` (e.g. the share of the scenario's ceiling reached).
+
+    ``text``: each cell's label; ``best[j]``: the row of the best design in scenario ``j`` (its cell
+    gets a star); ``robust``: the max-min robust design's row ("◆ robust" in its label).
+    """
+    z = np.asarray(z, dtype=float)
+    labels = [f"{d}  ◆ robust" if k == robust else d for k, d in enumerate(designs)]
+    if text is not None and best is not None:
+        text = [list(row) for row in text]
+        for j, i in enumerate(best):
+            if i is not None:
+                text[i][j] = f"★ {text[i][j]}"
+    finite = z[np.isfinite(z)]
+    fig = go.Figure(go.Heatmap(z=z, x=list(scenarios), y=labels, colorscale="Viridis",
+                               zmin=float(finite.min()) if finite.size else 0.0,
+                               zmax=float(finite.max()) if finite.size else 1.0,
+                               colorbar=dict(title="share", tickformat=".0%"),
+                               text=text, texttemplate="%{text}" if text is not None else None,
+                               hovertemplate="%{y}<br>%{x}: %{z:.1%}<extra></extra>"))
+    fig.update_yaxes(autorange="reversed", title=None)
+    fig.update_xaxes(title="scenario")
+    return _layout(fig, title, legend="bottom", height=max(320, 60 * len(designs) + 200))
+
+
+def convergence(series: Mapping[str, Sequence[float]], title: str = "Monte Carlo convergence") -> go.Figure:
+    """The running mean (± 1 SE) of each series against the number of repetitions it is based on."""
+    fig = go.Figure()
+    for k, (name, values) in enumerate(series.items()):
+        v = np.asarray(values, dtype=float)
+        if v.size == 0:
+            continue
+        n = np.arange(1, v.size + 1)
+        mean = np.cumsum(v) / n
+        var = np.array([np.var(v[:i], ddof=1) if i > 1 else np.nan for i in n])
+        se = np.sqrt(var / n)
+        color = PALETTE[k % len(PALETTE)]
+        fig.add_trace(go.Scatter(x=np.concatenate([n, n[::-1]]), y=np.concatenate([mean + se, (mean - se)[::-1]]),
+                                 fill="toself", fillcolor=_rgba(color, 0.15), line=dict(width=0), hoverinfo="skip",
+                                 showlegend=False, legendgroup=name))
+        fig.add_trace(go.Scatter(x=n, y=mean, mode="lines+markers", name=name, line=dict(color=color),
+                                 legendgroup=name, hovertemplate=f"{name}, %{{x}} reps: %{{y:,.1f}}<extra></extra>"))
+    fig.update_xaxes(title="repetitions", dtick=1 if max((len(v) for v in series.values()), default=0) <= 20 else None)
+    fig.update_yaxes(title="study-average return estimate (± 1 SE)")
+    return _layout(fig, title, legend="right", height=420)
+
+
+def axis_curves(rows: Sequence[Mapping], field: str, title: str) -> go.Figure:
+    """The outcome against a design field (MRT size, budget, rounds): one line per series, ± 1 SE bars.
+
+    ``rows``: dicts with ``series``, ``x`` (the field's value), ``mean`` and ``se``.
+    """
+    fig = go.Figure()
+    for k, name in enumerate(dict.fromkeys(r["series"] for r in rows)):
+        pts = [r for r in rows if r["series"] == name]
+        color = PALETTE[k % len(PALETTE)]
+        fig.add_trace(go.Scatter(x=[str(r["x"]) for r in pts], y=[r["mean"] for r in pts], mode="lines+markers",
+                                 name=name, line=dict(color=color), marker=dict(color=color),
+                                 error_y=dict(type="data", array=[r["se"] for r in pts], visible=True, color=color)))
+    fig.update_xaxes(title=field, type="category")
+    fig.update_yaxes(title="study-average return (mean ± 1 SE)")
+    return _layout(fig, title, legend="right", height=420)

@@ -1,0 +1,159 @@
+"""A sweep's operating characteristics: the tables a protocol or a grant needs, from the stored task results.
+
+* :func:`tasks_table` - one row per task of the grid: where it sits, its status and metrics;
+* :func:`summary_table` - one row per design point × scenario × method × space: the study-average
+  return (mean, SE, 95% interval over repetitions), the paired gain over the reference method
+  (TS(Update) by default: mean, SE, 95% interval and the share of repetitions it wins), the
+  scenario's ceiling and the share of it reached, the recommended parameters' return on fresh
+  participants, the disengagement rate and the study's calendar duration;
+* :func:`per_round_table` - the mean return of each round, averaged over repetitions.
+
+Common random numbers: every task of repetition ``r`` has the sweep's seed and ``r``, so at the same
+design point and scenario every BOTS and TS method meets the *same MRT cohort* (round 0: same
+participants, same random messages), every BOTS method of the same space the *same Sobol round*
+(round 1: same points, same participants), and every method the same fresh participants scoring
+its recommendation; later rounds share the random streams but not the draws, because the methods
+act differently. Paired differences (method minus reference at the same repetition) therefore
+cancel the MRT's and the Sobol round's noise. The tables are built in the grid's order from the
+stored numbers only, so they are identical whatever ran them.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..config import DynamicsConfig
+from ..environment.ceiling import Ceiling, ceiling
+from ..study.summary import MeanSE
+from .spec import Sweep
+from .store import SweepResults
+from .tasks import METRICS
+
+SHARED_DRAWS = ("at a design point and scenario, repetition r of every BOTS and TS method runs the same MRT cohort; "
+                "every BOTS method of the same space the same Sobol round; every method's recommendation is scored "
+                "on the same fresh participants. Later rounds share random streams, not draws.")
+
+
+@functools.lru_cache(maxsize=256)
+def _ceiling(dynamics_json: str, episode_length: int) -> Ceiling:
+    return ceiling(DynamicsConfig.model_validate_json(dynamics_json), episode_length)
+
+
+def ceiling_of(config) -> Ceiling:
+    """The scenario ceiling of a task's config (exact DP or a Monte Carlo lower bound; cached)."""
+    return _ceiling(config.dynamics.model_dump_json(), config.schedule.episode_length)
+
+
+def tasks_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
+    """One row per task in grid order; metrics empty where the task has not finished (status ``pending``)."""
+    records = []
+    for task in sweep.tasks:
+        row = rows.get(task.key)
+        rec = task.row()
+        rec["status"] = "pending" if row is None else row["status"]
+        for m in (*METRICS, "participants", "duration_days"):
+            rec[m] = row["metrics"].get(m) if row is not None and row["metrics"] else np.nan
+        rec["error"] = row["error"] if row is not None and row["status"] == "failed" else ""
+        records.append(rec)
+    table = pd.DataFrame(records)
+    table["axis_value"] = pd.Series([t.axis_value for t in sweep.tasks], dtype=object)  # 5 stays 5, not 5.0
+    return table
+
+
+GROUP = ["design", "entry", "axis_field", "axis_value", "scenario", "method", "space"]
+
+
+def summary_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
+    """One row per design point × scenario × method × space (see the module docstring)."""
+    tasks = tasks_table(sweep, rows)
+    done = tasks[tasks["status"] == "done"]
+    reference = sweep.spec.reference
+    task_of = {}
+    for t in sweep.tasks:
+        task_of.setdefault((t.design, t.scenario, t.method, t.space), t)
+    out = []
+    for (design, scenario, method, space), group in tasks.groupby(["design", "scenario", "method", "space"],
+                                                                  sort=False):
+        first = task_of[(design, scenario, method, space)]
+        ok = done[(done["design"] == design) & (done["scenario"] == scenario) & (done["method"] == method)
+                  & (done["space"] == space)]
+        cfg = first.config
+        ceil = ceiling_of(cfg)
+        rec = {"design": design, "entry": first.entry, "axis_field": first.axis_field,
+               "axis_value": first.axis_value, "scenario": scenario, "method": method, "space": space,
+               "reps_done": int(len(ok)), "reps_failed": int((group["status"] == "failed").sum()),
+               "reps_planned": int(len(group))}
+        study = MeanSE.of(ok["study_average_return"].tolist()) if len(ok) else None
+        rec |= _mean_columns("study_average_return", study)
+        rec["post_mrt_average_return"] = float(ok["post_mrt_average_return"].mean()) if len(ok) else np.nan
+        rec |= _mean_columns("recommended_return", MeanSE.of(ok["recommended_return"].tolist()) if len(ok) else None)
+        rec["disengagement_rate"] = float(ok["disengagement_rate"].mean()) if len(ok) else np.nan
+        rec["duration_days"] = int(cfg.schedule.duration_days)
+        rec["ceiling"], rec["ceiling_se"], rec["ceiling_method"] = ceil.value, ceil.se, ceil.method
+        rec["share_of_ceiling"] = rec["study_average_return"] / ceil.value if len(ok) else np.nan
+        rec["gap_to_ceiling"] = ceil.value - rec["study_average_return"] if len(ok) else np.nan
+        rec |= _paired(done, design, scenario, method, space, reference)
+        out.append(rec)
+    return pd.DataFrame(out)
+
+
+def _mean_columns(name: str, m: MeanSE | None) -> dict:
+    if m is None:
+        return {name: np.nan, f"{name}_se": np.nan, f"{name}_lo95": np.nan, f"{name}_hi95": np.nan}
+    ci = m.ci95 or (np.nan, np.nan)
+    return {name: m.mean, f"{name}_se": m.se, f"{name}_lo95": ci[0], f"{name}_hi95": ci[1]}
+
+
+def _paired(done: pd.DataFrame, design: str, scenario: str, method: str, space: str, reference: str | None) -> dict:
+    """Method minus reference, repetition by repetition, at the same design point and scenario."""
+    empty = {"gain_over_reference": np.nan, "gain_se": np.nan, "gain_lo95": np.nan, "gain_hi95": np.nan,
+             "win_share": np.nan, "paired_reps": 0}
+    if reference is None or method == reference:
+        return empty
+    mine = done[(done["design"] == design) & (done["scenario"] == scenario) & (done["method"] == method)
+                & (done["space"] == space)].set_index("rep")["study_average_return"]
+    ref = done[(done["design"] == design) & (done["scenario"] == scenario) & (done["method"] == reference)]
+    ref = ref.groupby("rep")["study_average_return"].first()
+    common = mine.index.intersection(ref.index)
+    if not len(common):
+        return empty
+    diff = (mine.loc[common] - ref.loc[common]).to_numpy(dtype=float)
+    m = MeanSE.of(diff)
+    ci = m.ci95 or (np.nan, np.nan)
+    return {"gain_over_reference": m.mean, "gain_se": m.se, "gain_lo95": ci[0], "gain_hi95": ci[1],
+            "win_share": float(np.mean(diff > 0)), "paired_reps": int(len(common))}
+
+
+def per_round_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
+    """Mean return of each round, averaged over the finished repetitions, per design × scenario × method × space."""
+    collected: dict[tuple, list[list[float]]] = {}
+    for task in sweep.tasks:
+        row = rows.get(task.key)
+        if row is not None and row["status"] == "done":
+            collected.setdefault((task.design, task.scenario, task.method, task.space), []).append(row["per_round"])
+    out = []
+    for (design, scenario, method, space), series in collected.items():
+        arr = np.asarray(series, dtype=float)
+        for r, value in enumerate(arr.mean(axis=0)):
+            out.append({"design": design, "scenario": scenario, "method": method, "space": space, "round": r,
+                        "mean_return": float(value), "reps": int(arr.shape[0])})
+    return pd.DataFrame(out)
+
+
+def write_tables(sweep: Sweep, results: SweepResults, folder: str | Path) -> list[Path]:
+    """``tasks.csv``, ``summary.csv`` and ``per_round.csv`` in ``folder`` (written atomically)."""
+    rows = results.rows()
+    folder = Path(folder)
+    paths = []
+    for name, table in (("tasks", tasks_table(sweep, rows)), ("summary", summary_table(sweep, rows)),
+                        ("per_round", per_round_table(sweep, rows))):
+        path = folder / f"{name}.csv"
+        tmp = path.with_name(path.name + ".tmp")
+        table.to_csv(tmp, index=False)
+        tmp.replace(path)
+        paths.append(path)
+    return paths

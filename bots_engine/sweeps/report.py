@@ -1,0 +1,202 @@
+"""The operating-characteristics report of a sweep: one self-contained HTML file, and its table as CSV.
+
+``build_report(folder)`` reads the sweep folder (the sweep file kept in its results and the stored
+task results) and returns the HTML: the summary table per scenario × design × method (study-average
+return with SE and 95% interval, paired gain over the reference with its interval and win share,
+share of and gap to the scenario's ceiling, the recommendation's return, disengagement, calendar
+duration); a Figure-1-style chart per scenario; curves against a varied design field; a design ×
+scenario heatmap of the share of each scenario's ceiling, with the best design per scenario and
+the max-min robust design marked; a Monte Carlo convergence plot; the failed tasks; and what
+reproduces it all - the sweep file, every resolved config, the seeds, the engine and package
+versions. It opens offline (plotly is embedded).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..export import charts
+from ..export.report import Section, html_report
+from ..methods import get_method
+from ..provenance import engine_fingerprint
+from ..study.summary import format_number
+from .analysis import SHARED_DRAWS, summary_table, tasks_table
+from .spec import Sweep, sweep_from_dict
+from .store import open_results
+
+
+def load_sweep(folder: str | Path) -> tuple[Sweep, dict[str, dict]]:
+    """The sweep stored in a results folder, expanded again, and its stored task results."""
+    import tomllib
+
+    with open_results(folder) as results:
+        meta = results.meta()
+        rows = results.rows()
+    text = meta.get("sweep_toml")
+    if not text:
+        raise FileNotFoundError(f"{folder}: the results hold no sweep file")
+    base = Path(meta.get("sweep_base") or folder)
+    sweep = sweep_from_dict(tomllib.loads(text), base, meta.get("sweep_source") or f"{folder}/sweep", text)
+    return sweep, rows
+
+
+def _series_label(row) -> str:
+    label = get_method(row["method"]).label
+    return label if row["space"] == "-" else f"{label}, {row['space']}"
+
+
+def _mean_se(mean: float, se: float, n: int) -> str:
+    return format_number(mean) if n < 2 else f"{format_number(mean)} ± {format_number(se)}"
+
+
+def _interval(lo: float, hi: float) -> str:
+    return "-" if np.isnan(lo) or np.isnan(hi) else f"{format_number(lo)} to {format_number(hi)}"
+
+
+def report_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """The summary as people read it: formatted numbers, one row per scenario × design × method × space."""
+    out = pd.DataFrame({
+        "scenario": summary["scenario"], "design": summary["design"],
+        "method": [get_method(m).label for m in summary["method"]], "space": summary["space"],
+        "reps": summary["reps_done"].astype(str) + " of " + summary["reps_planned"].astype(str),
+        "study-average return": [_mean_se(m, s, n) for m, s, n in zip(summary["study_average_return"],
+                                                                      summary["study_average_return_se"],
+                                                                      summary["reps_done"])],
+        "95% interval": [_interval(a, b) for a, b in
+                         zip(summary["study_average_return_lo95"], summary["study_average_return_hi95"])],
+        "gain over reference": [("-" if np.isnan(g) else f"{g:+,.1f}" + ("" if np.isnan(a) else
+                                                                          f" ({_interval(a, b)})"))
+                                for g, a, b in zip(summary["gain_over_reference"], summary["gain_lo95"],
+                                                   summary["gain_hi95"])],
+        "wins": ["-" if np.isnan(w) else f"{w:.0%}" for w in summary["win_share"]],
+        "share of ceiling": ["-" if np.isnan(v) else f"{v:.1%}" for v in summary["share_of_ceiling"]],
+        "gap to ceiling": [format_number(v) for v in summary["gap_to_ceiling"]],
+        "recommended return": [_mean_se(m, s, n) for m, s, n in zip(summary["recommended_return"],
+                                                                    summary["recommended_return_se"],
+                                                                    summary["reps_done"])],
+        "disengaged": ["-" if np.isnan(v) else f"{v:.1%}" for v in summary["disengagement_rate"]],
+        "days": summary["duration_days"],
+    })
+    return out
+
+
+def heatmap_data(summary: pd.DataFrame, method: str, space: str) -> tuple[np.ndarray, list, list, list, int | None]:
+    """``(z, designs, scenarios, best row per scenario, max-min robust row)`` of one method and space."""
+    sub = summary[(summary["method"] == method) & (summary["space"] == space)]
+    designs = list(dict.fromkeys(sub["design"]))
+    scenarios = list(dict.fromkeys(sub["scenario"]))
+    z = np.full((len(designs), len(scenarios)), np.nan)
+    for _, r in sub.iterrows():
+        z[designs.index(r["design"]), scenarios.index(r["scenario"])] = r["share_of_ceiling"]
+    best = [int(np.nanargmax(z[:, j])) if np.isfinite(z[:, j]).any() else None for j in range(len(scenarios))]
+    complete = np.isfinite(z).all(axis=1)  # only designs measured in every scenario can be the max-min one
+    worst = np.array([z[i].min() if complete[i] else -np.inf for i in range(len(designs))])
+    robust = int(np.argmax(worst)) if complete.any() else None
+    return z, designs, scenarios, best, robust
+
+
+def build_report(folder: str | Path) -> str:
+    """The HTML report of the sweep in ``folder`` (see the module docstring)."""
+    sweep, rows = load_sweep(folder)
+    summary = summary_table(sweep, rows)
+    tasks = tasks_table(sweep, rows)
+    spec = sweep.spec
+    sections = [Section("What was run", (
+        f"{spec.description}\n\n" if spec.description else "") + (
+        f"{len(sweep.points)} design point(s) × {len(sweep.scenarios)} scenario(s) × {len(spec.all_methods)} method(s) "
+        f"× {len(spec.spaces)} space(s), {spec.repetitions} repetition(s) each, seed {spec.seed}: {len(tasks)} tasks, "
+        f"{int((tasks['status'] == 'done').sum())} done, {int((tasks['status'] == 'failed').sum())} failed, "
+        f"{int((tasks['status'] == 'pending').sum())} not run. Returns are a participant's total daily step count "
+        f"over the episode; the study-average return is over every participant, MRT and Sobol included. "
+        f"Gains are paired against {get_method(spec.reference).label if spec.reference else 'nothing'} at the same "
+        f"repetition. Common random numbers: {SHARED_DRAWS}"),
+        tables=[pd.DataFrame([{"scenario": s.name, "what it assumes": s.description} for s in sweep.scenarios])])]
+    sections.append(Section("Operating characteristics", "Mean ± SE over repetitions, the 95% interval of the mean "
+                            "(Student's t), the paired gain over the reference with its 95% interval and the share of "
+                            "repetitions it wins, and the share of the scenario's ceiling reached.",
+                            tables=[report_table(summary)]))
+    ceilings = summary.drop_duplicates("scenario")[["scenario", "ceiling", "ceiling_se", "ceiling_method"]]
+    sections.append(Section("Each scenario's ceiling", "The best return reachable under the scenario's dynamics: "
+                            "exact where the DP applies, else a Monte Carlo lower bound with its standard error.",
+                            tables=[ceilings.assign(ceiling=ceilings["ceiling"].map(format_number),
+                                                    ceiling_se=ceilings["ceiling_se"].map(format_number))]))
+    summary = summary.assign(series=[_series_label(r) for _, r in summary.iterrows()])
+    order = {p.label: k for k, p in enumerate(sweep.points)}
+    figs = []
+    for scenario in dict.fromkeys(summary["scenario"]):
+        sub = summary[summary["scenario"] == scenario]
+        points = [{"method": r["series"], "schedule": r["design"], "rounds": order[r["design"]],
+                   "mean": r["study_average_return"], "se": r["study_average_return_se"]}
+                  for _, r in sub.iterrows() if np.isfinite(r["study_average_return"])]
+        if points:
+            figs.append(charts.schedule_comparison(points, float(sub["ceiling"].iloc[0]),
+                                                   title=f"{scenario}: study-average return by design",
+                                                   x_title="design (in the sweep's order)"))
+    sections.append(Section("By scenario", "One chart per scenario: designs in the sweep's order, one line per method; "
+                            "bars ± 1 SE; the green line is the scenario's ceiling.", figures=figs))
+    axis_of = {p.label: p.axis_value for p in sweep.points}
+    for entry in dict.fromkeys(p.entry for p in sweep.points if p.axis_field):
+        sub = summary[summary["entry"] == entry]
+        field = sub["axis_field"].iloc[0]
+        rows_ = [{"series": f"{r['series']} | {r['scenario']}", "x": axis_of[r["design"]],
+                  "mean": r["study_average_return"], "se": r["study_average_return_se"]} for _, r in sub.iterrows()]
+        sections.append(Section(f"{entry}: the outcome against {field}", "", figures=[
+            charts.axis_curves(rows_, field, f"{entry}: study-average return against {field}")]))
+    heat = []
+    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
+        if method == spec.reference and len(spec.all_methods) > 1:
+            continue
+        z, designs, scenarios, best, robust = heatmap_data(summary, method, space)
+        if z.size and np.isfinite(z).any():
+            text = [[("-" if not np.isfinite(v) else f"{v:.0%}") for v in row] for row in z]
+            label = get_method(method).label + ("" if space == "-" else f", {space}")
+            heat.append(charts.robustness_heatmap(z, designs, scenarios, text, best, robust,
+                                                  title=f"{label}: share of each scenario's ceiling"))
+    sections.append(Section("Which design holds up", "Each cell: the study-average return as a share of that "
+                            "scenario's ceiling. ★ marks the best design in each scenario; '◆ robust' marks the "
+                            "design whose worst scenario is best (max-min).", figures=heat))
+    done = tasks[tasks["status"] == "done"]
+    series = {}
+    for (design, scenario, method, space), g in done.groupby(["design", "scenario", "method", "space"], sort=False):
+        series[f"{design} | {scenario} | {get_method(method).label}{'' if space == '-' else ', ' + space}"] = \
+            g.sort_values("rep")["study_average_return"].tolist()
+    if len(series) > 12:  # the twelve least settled estimates
+        series = dict(sorted(series.items(), key=lambda kv: -np.std(kv[1]) / np.sqrt(max(1, len(kv[1]))))[:12])
+    sections.append(Section("Monte Carlo convergence", "The estimate after each repetition, ± 1 SE: where the lines have "
+                            "settled, more repetitions would not change the conclusions.",
+                            figures=[charts.convergence(series)]))
+    failed = tasks[tasks["status"] == "failed"]
+    sections.append(Section("Failed tasks", "None." if failed.empty else f"{len(failed)} task(s) raised; the sweep went "
+                            "on without them and they are run again the next time the sweep runs.",
+                            tables=[] if failed.empty else [failed[["design", "scenario", "method", "space", "rep",
+                                                                    "error"]]]))
+    configs = []
+    for point in sweep.points:
+        for scenario in sweep.scenarios:
+            cfg = scenario.apply(point.config)
+            configs.append(f"# design {point.label!r}, scenario {scenario.name!r} (each method and space overrides "
+                           f"optimiser.method and policy.space; seed {spec.seed}, repetitions 0..{spec.repetitions - 1})\n"
+                           + cfg.to_toml())
+    sections.append(Section("Reproduce", f"`bots sweep SWEEP.toml --out DIR` with this sweep file reruns every task (the "
+                            f"engine {engine_fingerprint()} computed these numbers); `bots run CONFIG.toml --seed "
+                            f"{spec.seed} --reps {spec.repetitions}` with a config below and its method reruns one row.",
+                            code=sweep.text + "\n\n" + "\n\n".join(configs)))
+    return html_report(f"Scenario study: {spec.name}", sections,
+                       subtitle=f"sweep {folder}; {len(tasks)} tasks; seed {spec.seed}")
+
+
+def write_report(folder: str | Path, out: str | Path) -> tuple[Path, Path]:
+    """Write the HTML report to ``out`` and the formatted table beside it as CSV; returns both paths."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    html = build_report(folder)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(html, encoding="utf-8")
+    tmp.replace(out)
+    sweep, rows = load_sweep(folder)
+    csv = out.with_suffix(".csv")
+    summary_table(sweep, rows).to_csv(csv, index=False)
+    return out, csv

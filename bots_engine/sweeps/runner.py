@@ -1,0 +1,178 @@
+"""Run a sweep's tasks on Dask distributed - a LocalCluster on this machine, or any cluster by its address.
+
+    result = run_sweep(read_sweep("presets/sweeps/smoke.toml"), "runs/smoke")            # local, one worker per core
+    result = run_sweep(sweep, "runs/smoke", scheduler="tcp://10.0.0.5:8786")           # an existing cluster
+
+By default a ``LocalCluster`` is started: worker *processes*, one thread each (the engine's numerics
+are single-threaded by design), one worker per core or ``workers``, listening on 127.0.0.1 only.
+With ``scheduler`` the same code runs on an existing Dask cluster (``dask scheduler`` and ``dask
+worker`` by hand, dask-jobqueue on a batch system, Kubernetes) whose workers have this bots-engine
+installed; nothing else changes. Tasks that are already in the sweep folder are skipped; each task
+is recorded the moment it finishes (:mod:`.store`), so a killed sweep resumes where it was. A task
+that raises is recorded as failed with its error and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..config import ConfigError
+from .analysis import write_tables
+from .spec import Sweep
+from .store import SweepResults
+from .tasks import run_task
+
+DEATH_TIMEOUT_S = 20  # local workers whose sweep process has died stop on their own after this
+
+
+@dataclass
+class Progress:
+    """Where a running sweep stands (handed to ``on_progress`` after every finished task)."""
+
+    done: int  # tasks finished in this run
+    total: int  # tasks to run in this run
+    skipped: int  # tasks found finished in the folder
+    failed: int
+    elapsed: float
+    dashboard: str | None = None
+
+    @property
+    def eta_seconds(self) -> float | None:
+        return None if self.done == 0 else self.elapsed / self.done * (self.total - self.done)
+
+
+@dataclass
+class SweepOutcome:
+    folder: Path
+    tasks: int  # tasks in the grid
+    unique: int  # distinct tasks (identical settings share one)
+    skipped: int  # found finished
+    ran: int
+    failed: int
+    seconds: float
+    workers: int
+    dashboard: str | None
+    tables: list[Path] = field(default_factory=list)
+    task_seconds: float = 0.0  # the tasks' own time, summed
+
+
+def local_cluster(workers: int):
+    """A LocalCluster on 127.0.0.1: ``workers`` processes, one thread each, that stop when their parent dies.
+
+    Worker processes are *spawned*, and a spawned child re-imports the parent's ``__main__`` - a
+    script (a Streamlit page, a test) that must not run in a worker; it is hidden while they start
+    (the tasks need nothing from it: :func:`.tasks.run_task` is a module of the installed package).
+    """
+    import sys
+    import types
+
+    from dask.distributed import LocalCluster
+
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, death_timeout=DEATH_TIMEOUT_S)
+    finally:
+        sys.modules["__main__"] = main
+
+
+def _client(workers: int | None, scheduler: str | None, todo: int):
+    from dask.distributed import Client
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError([f"--scheduler {scheduler}: no Dask scheduler answered within 10 s ({exc}); start one "
+                               "with `dask scheduler` (and workers with `dask worker ADDRESS`)"]) from None
+        return client, None, len(client.scheduler_info().get("workers", {})) or 1
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigError([f"--workers: must be 1 or more, got {n}"])
+    n = max(1, min(n, os.cpu_count() or 1, todo))
+    cluster = local_cluster(n)
+    return Client(cluster), cluster, n
+
+
+def run_sweep(sweep: Sweep, folder: str | Path, workers: int | None = None, scheduler: str | None = None,
+              on_progress: Callable[[Progress], None] | None = None, client=None,
+              stop: Callable[[], bool] | None = None, on_start: Callable[[Progress], None] | None = None) -> SweepOutcome:
+    """Run every task of ``sweep`` that ``folder`` does not hold yet, then write its tables there.
+
+    ``client`` is an existing ``dask.distributed.Client`` to use (the dashboard keeps one per
+    process); ``on_start(progress)`` is called once the cluster is up (its dashboard address known),
+    ``on_progress(progress)`` after every finished task; ``stop()`` returning True ends the run
+    (what has finished is recorded).
+    """
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    results = SweepResults(folder)
+    try:
+        results.save_sweep(sweep.spec.name, sweep.text, sweep.source, str(sweep.base))
+        done = results.done_keys()
+        unique = list(dict.fromkeys(t.key for t in sweep.tasks))
+        by_key = {t.key: t for t in sweep.tasks}
+        todo = [k for k in unique if k not in done]
+        skipped = len(unique) - len(todo)
+        ran = failed = 0
+        task_seconds = 0.0
+        n_workers, dashboard, cluster, own = 0, None, None, client is None
+        if todo:
+            if client is None:
+                client, cluster, n_workers = _client(workers, scheduler, len(todo))
+            else:
+                n_workers = len(client.scheduler_info().get("workers", {})) or 1
+            dashboard = getattr(client, "dashboard_link", None)
+            if on_start is not None:
+                on_start(Progress(0, len(todo), skipped, 0, time.perf_counter() - t0, dashboard))
+            try:
+                ran, failed, task_seconds = _run(client, results, by_key, todo, skipped, t0, dashboard, on_progress,
+                                                 stop)
+            finally:
+                if own:
+                    client.close()
+                    if cluster is not None:
+                        cluster.close()
+        elif on_start is not None:
+            on_start(Progress(0, 0, skipped, 0, time.perf_counter() - t0, None))
+        tables = write_tables(sweep, results, folder)
+    finally:
+        results.close()
+    return SweepOutcome(folder, len(sweep.tasks), len(unique), skipped, ran, failed, time.perf_counter() - t0,
+                        n_workers, dashboard, tables, task_seconds)
+
+
+def _run(client, results: SweepResults, by_key: dict, todo: list[str], skipped: int, t0: float, dashboard,
+         on_progress, stop) -> tuple[int, int, float]:
+    from dask.distributed import as_completed
+
+    futures = {client.submit(run_task, by_key[k].config.to_json(), by_key[k].repetition, key=f"bots-task-{k}",
+                             pure=False): k for k in todo}
+    ran = failed = 0
+    task_seconds = 0.0
+    queue = as_completed(list(futures))
+    for fut in queue:
+        key = futures[fut]
+        try:
+            outcome = fut.result()
+        except Exception as exc:  # the task raised: recorded with its error, the sweep goes on
+            results.record(key, None, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+            failed += 1
+        else:
+            results.record(key, outcome)
+            task_seconds += float(outcome.get("seconds", 0.0))
+        ran += 1
+        if on_progress is not None:
+            on_progress(Progress(ran, len(todo), skipped, failed, time.perf_counter() - t0, dashboard))
+        if stop is not None and stop():
+            for other in futures:
+                if not other.done():
+                    other.cancel()
+            break
+    return ran, failed, task_seconds

@@ -1,0 +1,75 @@
+"""Scenarios page under AppTest: a tiny sweep on a local Dask cluster, a CLI sweep folder opened, bad inputs."""
+
+from __future__ import annotations
+
+import io
+
+import pandas as pd
+from app_testing import TINY_PRESET, finish_jobs, new_app, table_with, texts
+
+from bots_engine.sweeps.runner import run_sweep
+from bots_engine.sweeps.spec import read_sweep
+
+
+def _tiny(at, tmp_path, reps: int = 1) -> None:
+    at.multiselect(key="sweep.designs").set_value([TINY_PRESET])
+    at.multiselect(key="sweep.scenarios").set_value(["default", "weak-tailoring"])
+    at.multiselect(key="sweep.methods").set_value(["ts-fixed"])
+    at.number_input(key="sweep.reps").set_value(reps)
+    at.number_input(key="sweep.workers").set_value(1)
+    at.text_input(key="sweep.folder").set_value(str(tmp_path / "sweeps"))
+    at.text_input(key="sweep.name").set_value("page").run()
+    assert not at.exception, at.exception
+
+
+def test_a_sweep_from_the_page(monkeypatch, tmp_path, downloads):
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    assert not at.error
+    _tiny(at, tmp_path)
+    assert any(c.startswith("4 tasks (4 distinct)") for c in texts(at.caption)), texts(at.caption)
+    at.button(key="btn.sweep_run").click().run()
+    assert not at.exception, at.exception
+    finish_jobs(at)
+    assert not at.error, texts(at.error)
+    table = table_with(at, "share of ceiling")
+    assert len(table) == 4 and set(table["method"]) == {"TS(Fixed)", "TS(Update)"}
+    assert set(table["scenario"]) == {"default", "weak-tailoring"}
+    folder = tmp_path / "sweeps" / "page"
+    assert (folder / "results.sqlite").is_file() and (folder / "summary.csv").is_file()
+    csv = pd.read_csv(io.BytesIO(downloads["page.csv"]))
+    assert len(csv) == 4 and csv["reps_done"].tolist() == [1, 1, 1, 1]
+    at.button(key="btn.sweep_report").click().run()
+    html = downloads["page-report.html"].decode("utf-8")
+    assert "Operating characteristics" in html and "weak-tailoring" in html
+    # the second run finds everything done in the folder
+    at.button(key="btn.sweep_run").click().run()
+    finish_jobs(at)
+    from app import jobs
+
+    job = jobs.get(at.session_state["sweep"], "sweep")
+    assert job.status == "finished" and job.skipped == 4
+
+
+def test_a_cli_sweep_folder_opens_on_the_page(monkeypatch, tmp_path):
+    src = tmp_path / "s.toml"
+    src.write_text('name = "cli"\nrepetitions = 1\nmethods = ["ts-fixed"]\nscenarios = ["short-episodes"]\n'
+                   '[[designs]]\nname = "tiny"\npreset = "tiny-demo.toml"\n', encoding="utf-8")
+    run_sweep(read_sweep(src), tmp_path / "cli-out", workers=1)
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    at.text_input(key="sweep.open").set_value(str(tmp_path / "cli-out")).run()
+    assert not at.exception
+    table = table_with(at, "share of ceiling")
+    assert table["scenario"].tolist() == ["short-episodes", "short-episodes"]
+    assert any("cli" in m.value and "2 of 2 distinct tasks done" in m.value for m in at.markdown)
+
+
+def test_bad_inputs_are_named(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    at.multiselect(key="sweep.scenarios").set_value([]).run()
+    assert any("scenarios" in e for e in texts(at.error)) and at.button(key="btn.sweep_run").disabled
+    at.multiselect(key="sweep.scenarios").set_value(["default"])
+    at.radio(key="sweep.where").set_value("A Dask scheduler").run()
+    at.button(key="btn.sweep_run").click().run()
+    assert any("Scheduler address: type the address" in e for e in texts(at.error))
+    at.text_input(key="sweep.open").set_value(str(tmp_path / "nowhere")).run()
+    assert any("no sweep results here" in i for i in texts(at.info))
