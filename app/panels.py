@@ -174,6 +174,8 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
         row = {"round": v.round_index, "side length": s.length, "last update": s.last_outcome,
                "successes": s.success_counter, "failures": s.failure_counter,
                "failure tolerance": s.failure_tolerance, "restarts": s.restarts, "best value": s.best_value}
+        if v.split is not None:
+            row = {"round": v.round_index, "exploit": v.split.exploit, "explore": v.split.explore} | row
         for n, lo, hi in zip(space.labels, v.trust_region.lower, v.trust_region.upper):
             row[n] = f"{lo:.3g} to {hi:.3g}"
         rows.append(row)
@@ -183,6 +185,11 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
     st.caption("The box each TuRBO round was proposed in (parameter units) and the state that set it: a success "
                "beats the best so far by more than the threshold; enough successes double the side, enough failures "
                "halve it, and below the minimum the region restarts. The GP tab draws the box on the posterior.")
+    if any(v.split is not None for v in with_tr):
+        st.caption("Budget-aware BOTS: *exploit* participants were given the GP posterior-mean maximiser in the box, "
+                   "*explore* participants qEI points; the exploring share shrinks with the participants left, the "
+                   "last round exploits only, and a restart is held off ('hold') when too few rounds remain to use "
+                   "it.")
 
 
 def best_parameters_table(space_kind: str, best: dict) -> None:
@@ -246,3 +253,37 @@ def summary_metrics(cols, items: list[tuple[str, str, str | None]]) -> None:
     for col, (label, value, help_text) in zip(cols, items):
         with col:
             st.metric(label, value, help=help_text)
+
+
+# ----------------------------------------------------------------------------- the class ceiling
+CEILING_HELP = ("The best mean return per participant that the design's parameter space reaches from the MRT prior: a "
+                "dense quasi-random search plus local refinement on simulated participants (common random numbers), "
+                "the best point then scored on 1,000 fresh ones - what a perfect optimiser could give every "
+                "participant after the Sobol round. The bound beside it keeps the MRT and Sobol rounds' own returns: "
+                "what the first two rounds cost. Computed once per dynamics, space and prior, then cached.")
+
+
+def class_ceiling_line(config: StudyConfig, key: str, study_average: float | None = None) -> None:
+    """The class ceiling of ``config`` from the cache, or a button that estimates it (a minute or two, once)."""
+    from bots_engine.export.cache import cached_class_ceiling
+    from bots_engine.methods import get_method as _method
+
+    if _method(config.optimiser.method).family == "rl":
+        return
+    ceiling = cached_class_ceiling(config, compute=False)
+    if ceiling is None:
+        if not st.button("Estimate the class ceiling", key=f"btn.{key}.ceiling", help=CEILING_HELP):
+            st.caption("Class ceiling: not estimated yet for these dynamics and this parameter space (about 1-2 "
+                       "minutes, then cached).")
+            return
+        with st.spinner("Searching the parameter space on simulated participants ..."):
+            ceiling = cached_class_ceiling(config)
+    bound = ceiling.study_bound(config.schedule)
+    text = (f"**Class ceiling** {format_number(ceiling.value)} ± {format_number(ceiling.se)} per participant from "
+            f"the MRT prior; with this schedule's MRT and Sobol rounds the study average is bounded near "
+            f"{format_number(bound)}")
+    if study_average is not None and bound > 0:
+        text += f" - this study reached {study_average / bound:.0%} of that bound"
+    if config.policy.prior_mode == "update" or _method(config.optimiser.method).prior_mode == "update":
+        text += " (the prior is updated every round here, so later participants can exceed it)"
+    st.markdown(text + ".", help=CEILING_HELP)

@@ -57,9 +57,15 @@ def _config_with_overrides(args: argparse.Namespace) -> StudyConfig:
     return cfg.with_overrides(**over) if over else cfg
 
 
+def _check_workers(args: argparse.Namespace) -> None:
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        raise ArgumentError([f"--workers: must be 1 or more, got {args.workers} (the default is one per core)"])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import torch
 
+    _check_workers(args)
     from .export.tables import write_outputs
     from .simulation.parallel import run_repetitions
     from .study.summary import summarise
@@ -77,6 +83,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     results = run_repetitions(cfg, reps, workers=args.workers, on_done=progress)
     summary = summarise(cfg, results, time.perf_counter() - t0)
+    if args.ceiling and args.episodes is None:
+        from .export.cache import cached_class_ceiling
+
+        print("estimating the class ceiling (cached after the first time) ...", flush=True)
+        c = cached_class_ceiling(cfg)
+        bound = c.study_bound(cfg.schedule)
+        summary.extra["class_ceiling"] = {**c.to_dict(), "study_bound": bound,
+                                          "share_of_bound": summary.study_average_return.mean / bound}
     rows = summary.table_rows()
     width = max(len(k) for k, _ in rows)
     print("\n".join(f"{k:<{width}}  {v}" for k, v in rows))
@@ -133,6 +147,32 @@ def cmd_oracle(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ceiling(args: argparse.Namespace) -> int:
+    from .export.cache import cached_class_ceiling
+    from .study.class_ceiling import QUICK, CeilingSettings
+
+    cfg = _config_with_overrides(args)
+    if args.draws is not None and args.draws < 1:
+        raise ArgumentError([f"--draws: must be 1 or more, got {args.draws}"])
+    settings = QUICK if args.quick else CeilingSettings()
+    if args.draws is not None:
+        from dataclasses import replace
+
+        settings = replace(settings, mrt_draws=args.draws)
+    print(f"class ceiling of {cfg.name}: space {cfg.policy.space}, MRT {cfg.schedule.mrt_size}, Sobol "
+          f"{cfg.schedule.sobol_size}, {cfg.schedule.episode_length}-day episodes, {settings.mrt_draws} MRT draw(s)",
+          flush=True)
+    res = cached_class_ceiling(cfg, settings)
+    values = ", ".join(f"{k} = {v:.4g}" for k, v in res.values.items())
+    print(f"best parameters (first MRT draw): {values}")
+    print("per MRT draw: " + ", ".join(f"{v:,.1f}" for v in res.per_draw) + f"  ({res.evaluations:,} simulated "
+          "participant-episodes)")
+    print(f"MRT round mean return {res.mrt_mean:,.1f}, Sobol round {res.sobol_mean:,.1f}: all-participant average "
+          f"bounded near {res.study_bound(cfg.schedule):,.1f} for schedule {cfg.schedule.label}")
+    print(f"class ceiling: {res.value:.1f} ± {res.se:.1f}")
+    return 0
+
+
 def cmd_mdp(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -143,6 +183,7 @@ def cmd_mdp(args: argparse.Namespace) -> int:
     from .simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
     torch.set_num_threads(1)
+    _check_workers(args)
     q = QLearningConfig() if args.q_epsilon_decay is None else replace(QLearningConfig(), epsilon_decay_rate=args.q_epsilon_decay)
     settings = ToyDemoSettings(episodes=args.episodes, repetitions=args.reps, seed=args.seed, q_learning=q)
     print(f"toy MDP {args.mdp}: {settings.episodes} episodes x {settings.repetitions} repetition(s); score = mean return "
@@ -213,8 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--batch", type=int, help="with --episodes: participants per round instead of 1")
     r.add_argument("--reps", type=int, help="repetitions (>= 1)")
     r.add_argument("--seed", type=int, help="seed (>= 0)")
-    r.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    r.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: one per core; never more than the cores or the repetitions)")
     r.add_argument("--out", help="directory for summary.json and the CSV files")
+    r.add_argument("--ceiling", action="store_true",
+                   help="also estimate the class ceiling (bots ceiling) and put it in the table and summary.json")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("simulate", help="one participant under a fixed action sequence")
@@ -227,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
     o = sub.add_parser("oracle", help="the optimal return of the dynamics (and the best threshold policy)")
     with_config(o)
     o.set_defaults(func=cmd_oracle)
+
+    c = sub.add_parser("ceiling", help="the class ceiling: the best return the xTS parameter space reaches from the "
+                                       "MRT prior (estimate ± standard error on the last line)")
+    with_config(c)
+    c.add_argument("--quick", action="store_true", help="a coarse estimate in seconds (wide error), for previews")
+    c.add_argument("--draws", type=int, help="simulated MRTs to average over (default 2)")
+    c.set_defaults(func=cmd_ceiling)
 
     m = sub.add_parser("mdp", help="toy-MDP demonstration: TS, BOTS and Q-learning against the optimum (docs/method.md §7)")
     m.add_argument("mdp", type=int, choices=(1, 2, 3))

@@ -27,7 +27,7 @@ import re
 import tomllib
 import zlib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -44,6 +44,14 @@ ACTION_NAMES: tuple[str, ...] = ("none", "generic", "tailored_0", "tailored_1")
 """Actions: 0 no message, 1 generic message, 2 message tailored to context 0, 3 tailored to context 1."""
 
 MAX_CONFIG_BYTES = 1_000_000  # a study config is a few kB; anything this large is not one
+MAX_STEPS = 100_000.0  # a day's step count, and any gain or noise of it, is at most this
+MAX_ROUND = 100_000  # participants in one round
+MAX_PARTICIPANTS = 1_000_000  # participants of a whole study
+MAX_DURATION_DAYS = 36_500  # a hundred years of study calendar
+MAX_BO_BATCH = 1_000  # points one BO round proposes jointly (the acquisition optimises all of them at once)
+MAX_GP_POINTS = 2_000  # evaluated points a study's GP is fitted to (exact GP: the work grows with their cube)
+MAX_MEMORY_BYTES = 4 * 2**30  # what the largest cohort (and a replay buffer) may need in memory
+MAX_ONE_HOT_DAYS = 100  # episode length up to which a one-hot day vector may be observed
 _SCHEDULE_RE = re.compile(r"^\s*R\s*(\d+)\s*B\s*(\d+)\s*$", re.IGNORECASE)
 
 
@@ -67,9 +75,9 @@ class DynamicsConfig(_Section):
     disengagement_decay: float = Field(0.1, ge=0.0, le=1.0, description="[delta_d] decay of d after a correct message")
     disengagement_increment: float = Field(0.4, ge=0.0, le=1.0, description="[eps_d] increase of d after a wrong message")
     baseline_steps: tuple[float, float] = Field((0.1, 0.1), description="[mu_s] reward without message, per context")
-    generic_reward: float = Field(50.0, ge=0.0, description="[rho_1] gain of a generic message")
-    tailored_reward: float = Field(200.0, ge=0.0, description="[rho_2] gain of the correctly tailored message")
-    wrong_tailored_reward: float = Field(0.0, ge=0.0, description="[rho_3] gain of the wrongly tailored message")
+    generic_reward: float = Field(50.0, ge=0.0, le=MAX_STEPS, description="[rho_1] gain of a generic message")
+    tailored_reward: float = Field(200.0, ge=0.0, le=MAX_STEPS, description="[rho_2] gain of the correctly tailored message")
+    wrong_tailored_reward: float = Field(0.0, ge=0.0, le=MAX_STEPS, description="[rho_3] gain of the wrongly tailored message")
     disengagement_threshold: float = Field(0.99, gt=0.0, le=1.0, description="[D_threshold] d' at which the participant leaves")
     context_noise: float = Field(0.1, ge=0.0, le=10.0, description="[sigma] sd of the context feature x ~ N(c, sigma^2)")
     observed_features: tuple[str, ...] = Field(("C", "H", "D"), description="features the policy sees, in order")
@@ -77,15 +85,15 @@ class DynamicsConfig(_Section):
     variant: Literal["deterministic", "stochastic"] = "deterministic"
     stochastic_kind: Literal["uniform", "beta"] = Field("uniform", description="noise on h' and d' in the stochastic variant")
     stochastic_width: float = Field(0.1, ge=0.0, le=1.0, description="relative half-width a of the uniform noise")
-    stochastic_concentration: float = Field(100.0, gt=0.0, description="Beta concentration kappa")
-    step_noise_sd: float = Field(5.0, ge=0.0, description="[sigma_s] sd of the Gamma noise on the step count s'")
+    stochastic_concentration: float = Field(100.0, ge=1e-3, le=1e6, description="Beta concentration kappa")
+    step_noise_sd: float = Field(5.0, ge=0.0, le=MAX_STEPS, description="[sigma_s] sd of the Gamma noise on the step count s'")
 
     @field_validator("baseline_steps")
     @classmethod
     def _non_negative_steps(cls, v: tuple[float, float]) -> tuple[float, float]:
         for x in v:
-            if not math.isfinite(x) or x < 0:
-                raise ValueError(f"each value must be a finite number >= 0, got {x!r}")
+            if not math.isfinite(x) or not 0 <= x <= MAX_STEPS:
+                raise ValueError(f"each value must be a number in 0..{MAX_STEPS:g}, got {x!r}")
         return v
 
     @field_validator("observed_features")
@@ -102,13 +110,15 @@ class DynamicsConfig(_Section):
 class ScheduleConfig(_Section):
     """Round schedule: round 0 is the MRT, round 1 the Sobol batch, then one BO round per batch size."""
 
-    mrt_size: int = Field(10, ge=1, le=100_000, description="participants of the micro-randomised trial (round 0)")
-    sobol_size: int = Field(10, ge=1, le=100_000, description="participants of the Sobol round (round 1)")
+    mrt_size: int = Field(10, ge=1, le=MAX_ROUND, description="participants of the micro-randomised trial (round 0)")
+    sobol_size: int = Field(10, ge=1, le=MAX_ROUND, description="participants of the Sobol round (round 1)")
     batch_sizes: tuple[int, ...] = Field((10,) * 12, description="participants per BO round; accepts 'R14B10'")
-    budget: int | None = Field(None, ge=1, description="if given, must equal mrt + sobol + sum(batch_sizes)")
-    episode_length: int = Field(50, ge=1, le=3650, description="days per participant [L]")
+    budget: int | None = Field(None, ge=1, le=MAX_PARTICIPANTS,
+                               description="if given, must equal mrt + sobol + sum(batch_sizes)")
+    episode_length: int = Field(50, ge=1, le=365, description="days per participant [L] (at most a year)")
     days_between_rounds: int = Field(0, ge=0, le=3650, description="gap in days between the end of a round and the next")
-    start_date: _dt.date = Field(_dt.date(2027, 1, 4), description="first day of round 0")
+    start_date: _dt.date = Field(_dt.date(2027, 1, 4), ge=_dt.date(1990, 1, 1), le=_dt.date(2100, 12, 31),
+                                 description="first day of round 0")
 
     @field_validator("batch_sizes", mode="before")
     @classmethod
@@ -120,15 +130,22 @@ class ScheduleConfig(_Section):
     @field_validator("batch_sizes")
     @classmethod
     def _positive_batches(cls, v: tuple[int, ...]) -> tuple[int, ...]:
-        bad = [b for b in v if b < 1]
+        if not v:
+            raise ValueError("at least one BO round is needed (round 2 on); e.g. 'R3B10' is one BO round of 10")
+        bad = [b for b in v if not 1 <= b <= MAX_ROUND]
         if bad:
-            raise ValueError(f"every batch size must be >= 1, got {list(v)}")
+            raise ValueError(f"every batch size must be in 1..{MAX_ROUND}, got {bad[:5]}")
         if len(v) > 10_000:
             raise ValueError(f"at most 10000 BO rounds, got {len(v)}")
         return v
 
     @model_validator(mode="after")
     def _budget_matches(self) -> "ScheduleConfig":
+        if self.total_participants > MAX_PARTICIPANTS:
+            raise ValueError(f"the schedule has {self.total_participants:,} participants; at most {MAX_PARTICIPANTS:,}")
+        if self.duration_days > MAX_DURATION_DAYS:
+            raise ValueError(f"the study would last {self.duration_days:,} days; at most {MAX_DURATION_DAYS:,} "
+                             "(fewer rounds, shorter episodes or shorter gaps)")
         if self.budget is not None and self.total_participants != self.budget:
             raise ValueError(
                 f"budget = {self.budget} disagrees with the schedule's participant total "
@@ -207,9 +224,10 @@ class PolicyConfig(_Section):
     space: Literal["beta", "beta+sigma", "beta+sigma_a"] = "beta"
     beta_bounds: tuple[float, float] = Field((-100.0, 0.0), description="bounds of each action bias beta_1..beta_3")
     sigma_bounds: tuple[float, float] = Field((0.1, 50.0), description="bounds of each reward-noise sd sigma_Y")
-    prior_mean: float = Field(0.0, description="broad prior mean of every weight")
-    prior_variance: float = Field(100.0, gt=0.0, description="broad prior covariance is prior_variance * I")
-    reward_noise_sd: float = Field(25.0, gt=0.0, description="sigma_Y used when sigma is not searched and for prior fits")
+    prior_mean: float = Field(0.0, ge=-1e6, le=1e6, description="broad prior mean of every weight")
+    prior_variance: float = Field(100.0, ge=1e-6, le=1e8, description="broad prior covariance is prior_variance * I")
+    reward_noise_sd: float = Field(25.0, ge=1e-3, le=1e6,
+                                   description="sigma_Y used when sigma is not searched and for prior fits")
     prior_mode: Literal["fixed", "update"] = Field("fixed", description="TS(Fixed) or TS(Update) priors across rounds")
     mrt_action_probabilities: tuple[float, float, float, float] | None = Field(
         None, description="randomisation of the MRT round; None = uniform over the 4 actions"
@@ -222,8 +240,10 @@ class PolicyConfig(_Section):
         lo, hi = v
         if not lo < hi:
             raise ValueError(f"lower bound must be below upper bound, got [{lo}, {hi}]")
-        if info.field_name == "sigma_bounds" and lo <= 0:
-            raise ValueError(f"sigma bounds must be > 0, got [{lo}, {hi}]")
+        if info.field_name == "sigma_bounds" and not 1e-3 <= lo < hi <= 1e6:
+            raise ValueError(f"sigma bounds must lie in 0.001..1e6, got [{lo}, {hi}]")
+        if info.field_name == "beta_bounds" and not -1e6 <= lo < hi <= 1e6:
+            raise ValueError(f"beta bounds must lie in -1e6..1e6, got [{lo}, {hi}]")
         return v
 
     @field_validator("mrt_action_probabilities")
@@ -266,8 +286,28 @@ class GPConfig(_Section):
     @field_validator("lengthscale_prior", "outputscale_prior")
     @classmethod
     def _positive(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if any(x <= 0 for x in v):
-            raise ValueError(f"Gamma parameters must be > 0, got {list(v)}")
+        if any(not 0 < x <= 1e6 for x in v):
+            raise ValueError(f"Gamma parameters must be in (0, 1e6], got {list(v)}")
+        return v
+
+
+class BudgetAwareConfig(_Section):
+    """The budget-aware BOTS method ``bots-budget`` (docs/method.md §4b); the paper's methods ignore it."""
+
+    explore_power: float = Field(3.0, ge=0.0, le=10.0, description="a round explores (BO participants left after it / "
+                                 "all BO participants) ** explore_power of its batch; the rest get the GP-mean maximiser")
+    min_restart_rounds: int = Field(3, ge=0, le=100_000, description="the trust region restarts only when at least this "
+                                    "many rounds remain to use it")
+    noise_prior: bool = Field(True, description="put a Gamma prior on the GP noise variance (false: the paper's "
+                              "unregularised noise, floored at 1e-6)")
+    noise_prior_gamma: tuple[float, float] = Field((1.1, 0.05), description="Gamma(concentration, rate) of that "
+                                                   "prior, on the noise variance in standardised units")
+
+    @field_validator("noise_prior_gamma")
+    @classmethod
+    def _gamma(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if any(not (math.isfinite(x) and 0 < x <= 1e6) for x in v):
+            raise ValueError(f"Gamma parameters must be in (0, 1e6], got {list(v)}")
         return v
 
 
@@ -287,6 +327,7 @@ class OptimiserConfig(_Section):
                                              description="fresh participants to score the final recommendation")
     trust_region: TrustRegionConfig = TrustRegionConfig()
     gp: GPConfig = GPConfig()
+    budget_aware: BudgetAwareConfig = BudgetAwareConfig()
 
     @field_validator("method")
     @classmethod
@@ -308,23 +349,26 @@ class ReinforceConfig(_Section):
 class DQNConfig(_Section):
     """DQN (Mnih et al. 2015): epsilon-greedy, replay buffer, target network; one update per study day."""
 
-    hidden_sizes: tuple[int, ...] = Field((128, 128), min_length=1, description="units of each hidden layer")
+    hidden_sizes: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field(
+        (128, 128), min_length=1, max_length=8, description="units of each hidden layer (1..4096, at most 8 layers)")
     batch_size: int = Field(64, ge=1, le=65_536, description="replay minibatch per episode running in the round")
     learning_rate: float = Field(5e-4, gt=0.0, le=1.0, description="Adam learning rate")
     gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount")
     epsilon_start: float = Field(1.0, ge=0.0, le=1.0)
     epsilon_end: float = Field(0.01, ge=0.0, le=1.0)
     epsilon_decrement: float = Field(0.001, ge=0.0, le=1.0, description="linear decrease of epsilon per study day")
-    target_update_steps: int = Field(1000, ge=1, description="study days between target-network replacements")
-    buffer_size: int = Field(100_000, ge=1, description="replay capacity in transitions")
+    target_update_steps: int = Field(1000, ge=1, le=10_000_000, description="study days between target-network replacements")
+    buffer_size: int = Field(100_000, ge=1, le=10_000_000, description="replay capacity in transitions")
     reward_scale: float = Field(0.01, gt=0.0, le=1.0, description="rewards are multiplied by this before learning")
 
 
 class PPOConfig(_Section):
     """PPO (Schulman et al. 2017) with a clipped objective and GAE; one update every ``horizon`` days."""
 
-    actor_hidden_sizes: tuple[int, ...] = Field((256, 256), min_length=1, description="policy network hidden layers")
-    critic_hidden_sizes: tuple[int, ...] = Field((256, 256, 256), min_length=1, description="value network hidden layers")
+    actor_hidden_sizes: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field(
+        (256, 256), min_length=1, max_length=8, description="policy network hidden layers (1..4096 units, at most 8)")
+    critic_hidden_sizes: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field(
+        (256, 256, 256), min_length=1, max_length=8, description="value network hidden layers (1..4096 units, at most 8)")
     minibatch_size: int = Field(64, ge=1, le=65_536)
     learning_rate: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate (actor and critic)")
     horizon: int = Field(20, ge=1, le=3650, description="days of rollout between updates")
@@ -332,7 +376,7 @@ class PPOConfig(_Section):
     clip: float = Field(0.1, gt=0.0, le=1.0, description="policy-ratio clip")
     gamma: float = Field(0.99, ge=0.0, le=1.0)
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0)
-    value_coef: float = Field(0.5, ge=0.0, description="weight of the critic loss")
+    value_coef: float = Field(0.5, ge=0.0, le=100.0, description="weight of the critic loss")
     reward_scale: float = Field(0.01, gt=0.0, le=1.0, description="rewards are multiplied by this before learning")
 
 
@@ -355,6 +399,38 @@ class StudyConfig(_Section):
     policy: PolicyConfig = PolicyConfig()
     optimiser: OptimiserConfig = OptimiserConfig()
     baselines: BaselinesConfig = BaselinesConfig()
+
+    @model_validator(mode="after")
+    def _fits_in_a_run(self) -> "StudyConfig":
+        """Checks across sections, so that a config that validates also runs (in memory and in reasonable time)."""
+        problems = []
+        s, d = self.schedule, self.dynamics
+        if d.day_one_hot and s.episode_length > MAX_ONE_HOT_DAYS:
+            problems.append(f"dynamics.day_one_hot: a one-hot day vector is limited to episodes of at most "
+                            f"{MAX_ONE_HOT_DAYS} days (schedule.episode_length is {s.episode_length}): every day adds "
+                            "a feature, and the sampler's work grows with the square of the features")
+        largest = max(s.round_sizes)
+        cohort = cohort_memory_bytes(largest, self.num_features, s.episode_length)
+        if cohort > MAX_MEMORY_BYTES:
+            problems.append(f"schedule: a round of {largest:,} participants with {self.num_features} features over "
+                            f"{s.episode_length} days needs about {cohort / 2**30:,.1f} GiB; at most "
+                            f"{MAX_MEMORY_BYTES / 2**30:g} GiB (smaller rounds or fewer features)")
+        spec = get_method(self.optimiser.method)
+        points = s.sobol_size + sum(s.batch_sizes)
+        if spec.searches_space and points > MAX_GP_POINTS:
+            problems.append(f"schedule: {self.optimiser.method} fits a GP to every participant after the MRT "
+                            f"({points:,} here: the Sobol round and the BO rounds); at most {MAX_GP_POINTS:,} - the "
+                            "exact GP's work grows with the cube of its points (fewer or smaller rounds)")
+        if spec.fits_gp and max(s.batch_sizes) > MAX_BO_BATCH:
+            problems.append(f"schedule.batch_sizes: a BO round proposes its points jointly; at most {MAX_BO_BATCH} per "
+                            f"round for {self.optimiser.method}, got {max(s.batch_sizes):,}")
+        buffer = self.baselines.dqn.buffer_size * (2 * self.num_features + 3) * 8
+        if self.optimiser.method == "dqn" and buffer > MAX_MEMORY_BYTES:
+            problems.append(f"baselines.dqn.buffer_size: {self.baselines.dqn.buffer_size:,} transitions need about "
+                            f"{buffer / 2**30:,.1f} GiB; at most {MAX_MEMORY_BYTES / 2**30:g} GiB")
+        if problems:
+            raise ValueError("\n".join(problems))  # one problem a line, each naming its own field
+        return self
 
     # ----- construction helpers -------------------------------------------------------------
     @classmethod
@@ -480,13 +556,20 @@ def feature_names(config: StudyConfig) -> list[str]:
 def format_validation_error(exc: ValidationError) -> list[str]:
     """One line per problem: ``field.path: message (got value)``."""
     problems = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "config"
+    errors = exc.errors()
+    locs = [tuple(map(str, e["loc"])) for e in errors]
+    for err, loc_parts in zip(errors, locs):
+        loc = ".".join(loc_parts) or "config"
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
+        if "after validation" in msg and any(o[:len(loc_parts)] == loc_parts and len(o) > len(loc_parts) for o in locs):
+            continue  # "a tuple needs an item" after its only item was refused: the item's own message says it
         if err["type"] == "extra_forbidden":
             msg = "unknown field (check the spelling; see `bots validate` output for the allowed fields)"
+        if not loc_parts and err["type"] == "value_error":  # a check across sections: each line names its field
+            problems += msg.split("\n")
+            continue
         given = err.get("input")
         given_txt = "" if isinstance(given, dict) or "got " in msg else f" (got {given!r})"
         problems.append(f"{loc}: {msg}{given_txt}")
@@ -521,3 +604,8 @@ def _merge(data: dict, overrides: dict) -> dict:
         else:
             out[key] = value
     return out
+
+
+def cohort_memory_bytes(participants: int, features: int, days: int) -> int:
+    """About what simulating one cohort holds in memory: every participant's per-arm posterior and trajectory."""
+    return int(participants * (4 * features * features * 8 * 2 + days * (features + 10) * 8))

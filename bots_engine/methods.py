@@ -84,6 +84,10 @@ METHODS: tuple[MethodSpec, ...] = (
     MethodSpec("turbo-qlognei", "bots", "TuRBO(qLogNEI)",
                "a modern noise-aware variant: q-log noisy expected improvement in the trust region (reported beside "
                "the paper's methods, never in their place)", proposer="qlognei", trust_region=True, paper=False),
+    MethodSpec("bots-budget", "bots", "BOTS-Budget",
+               "budget-aware BOTS: each round gives a shrinking share of its participants qEI exploration in the "
+               "trust region and the rest the GP-mean maximiser; the last round exploits, no restart that cannot pay "
+               "off (not the paper's method)", proposer="budget", trust_region=True, paper=False),
     MethodSpec("ts-fixed", "ts", "TS(Fixed)", "standard Thompson sampling (all biases 0) with the MRT prior for "
                "every later round", prior_mode="fixed"),
     MethodSpec("ts-update", "ts", "TS(Update)", "standard Thompson sampling (all biases 0), its prior refitted "

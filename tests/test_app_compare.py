@@ -25,6 +25,7 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/compare.py")
     at.multiselect(key="cmp.presets").set_value([TINY_PRESET])
     at.multiselect(key="cmp.methods").set_value(["turbo-qei", "ts-fixed"])
+    at.multiselect(key="cmp.priors").set_value(["fixed"])
     at.number_input(key="cmp.reps").set_value(2).run()
     assert any("2 combinations × 2 repetitions: 0 already in the cache" in c for c in texts(at.caption)), \
         texts(at.caption)
@@ -104,6 +105,25 @@ def test_comparison_downloads_csv_and_html_report(monkeypatch, tmp_path, downloa
     assert not parser.sources and len(html) > 1_000_000  # plotly.js is inside the file: it opens offline
     assert f"{table['study-average return'][0]:,.1f}" in html
     assert 'method = "ts-fixed"' in html  # the exact configs that reproduce the rows
+
+
+def test_both_prior_modes_are_compared_by_default(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/compare.py")
+    assert at.multiselect(key="cmp.priors").value == ["fixed", "update"]
+    at.multiselect(key="cmp.presets").set_value([TINY_PRESET])
+    at.multiselect(key="cmp.methods").set_value(["turbo-qei", "ts-update"])
+    at.number_input(key="cmp.reps").set_value(1).run()
+    # TuRBO(qEI) under each prior mode; TS(Update) fixes its own prior mode and runs once
+    assert any("3 combinations × 1 repetitions" in c for c in texts(at.caption)), texts(at.caption)
+    at.button(key="btn.cmp_run").click().run()
+    finish_jobs(at)
+    table = _table(at)
+    assert sorted(zip(table["method"], table["prior mode"])) == [("TS(Update)", "update"), ("TuRBO(qEI)", "fixed"),
+                                                                 ("TuRBO(qEI)", "update")]
+    names = set(trace_names(chart_titled(at, "Study-average return by schedule")))
+    assert {"TuRBO(qEI), fixed prior", "TuRBO(qEI), update prior"} <= names
+    at.multiselect(key="cmp.priors").set_value([]).run()
+    assert "Prior modes: choose fixed, update or both" in texts(at.error)
 
 
 def test_comparison_inputs_are_checked(monkeypatch, tmp_path):

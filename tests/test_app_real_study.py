@@ -155,3 +155,55 @@ def test_export_and_report_follow_their_study(monkeypatch, tmp_path):
     _create(at, "second")  # another study: the first one's report is not shown under it
     assert at.selectbox(key="study.open").value == "second.db"
     assert not any(s.startswith("recorded round") for s in texts(at.success))
+
+
+def test_damaged_and_altered_study_files_are_messages_and_never_written(monkeypatch, tmp_path):
+    import os
+    import sqlite3
+
+    at = new_app(monkeypatch, tmp_path, "views/real_study.py")
+    _create(at, "good")
+    studies = tmp_path / "studies"
+    good = studies / "good.db"
+    assert any("Audit trail verified" in s for s in texts(at.success))
+    # an altered copy: readable, shown as NOT verified, and simulate-round refuses to write to it
+    altered = studies / "altered.db"
+    shutil.copyfile(good, altered)
+    with sqlite3.connect(altered) as c:
+        c.execute("UPDATE study SET name = 'someone else'")
+    at.run()  # the page lists the new file
+    at.selectbox(key="study.open").set_value("altered.db").run()
+    assert not at.exception
+    assert any("NOT verified" in e for e in texts(at.error))
+    before = altered.read_bytes()
+    _simulate(at)
+    assert any("does not verify" in e and "nothing was written" in e for e in texts(at.error))
+    assert altered.read_bytes() == before
+    # a malformed file: one message naming it, no traceback
+    data = bytearray(good.read_bytes())
+    data[100:4096] = os.urandom(3996)
+    (studies / "broken.db").write_bytes(bytes(data))
+    at.run()
+    at.selectbox(key="study.open").set_value("broken.db").run()
+    assert not at.exception
+    assert any("broken.db" in e for e in texts(at.error))
+
+
+def test_the_study_folder_is_confined_to_the_studies_root(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/real_study.py")
+    elsewhere = tmp_path / "elsewhere" / "deep" / "er"
+    at.text_input(key="study.folder").set_value(str(elsewhere)).run()
+    assert any("outside the studies folder" in w for w in texts(at.warning))
+    at.radio(key="study.source").set_value("Preset").run()
+    at.selectbox(key="study.preset").set_value(TINY_PRESET)
+    at.text_input(key="study.new_name").set_value("x").run()
+    at.button(key="btn.study_create").click().run()
+    assert any("tick 'Use this folder'" in e for e in texts(at.error))
+    assert not (tmp_path / "elsewhere").exists()
+    at.checkbox(key="study.outside_ok").check().run()
+    at.button(key="btn.study_create").click().run()
+    assert any("parent folder does not exist" in e for e in texts(at.error))  # never a chain of new folders
+    assert not (tmp_path / "elsewhere").exists()
+    (tmp_path / "elsewhere" / "deep").mkdir(parents=True)
+    at.button(key="btn.study_create").click().run()
+    assert (elsewhere / "x.db").is_file()

@@ -427,7 +427,7 @@ def test_files_that_are_not_study_stores_are_refused(tmp_path, capsys):
              (other, "not a BOTS study store (an SQLite database of another application"),
              (empty, "not a BOTS study store (an empty file"),
              (tmp_path / "missing.db", "file does not exist"),
-             (tmp_path, "not a regular file")]
+             (tmp_path, "is a folder")]
     for path, message in cases:
         with pytest.raises(StoreError) as info:
             StudyStore.open(path)

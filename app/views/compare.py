@@ -29,6 +29,7 @@ st.caption("Run several designs and methods under the same participants and roun
            "daily step count over the episode.")
 
 state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["turbo-qei", "ts-fixed"], "cmp.reps": 3,
+                     "cmp.priors": ["fixed", "update"],
                      "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0,
                      "toy.q_decay": QLearningConfig().epsilon_decay_rate})
 tab_cmp, tab_toy = st.tabs(["Methods & schedules", "Toy MDPs"])
@@ -39,8 +40,11 @@ def _combos() -> tuple[list[dict], list[str]]:
     """(source, method, config, reps) of every selected combination, and the problems met building them."""
     sources = list(st.session_state.get("cmp.presets", []))
     methods = list(st.session_state.get("cmp.methods", []))
+    priors = list(st.session_state.get("cmp.priors", []))
     reps = st.session_state.get("cmp.reps")
     combos, problems = [], []
+    if not priors:
+        problems.append("Prior modes: choose fixed, update or both")
     if not sources:
         problems.append("Designs: choose at least one design (a preset or the current design)")
     if not methods:
@@ -56,13 +60,15 @@ def _combos() -> tuple[list[dict], list[str]]:
             problems.append(f"{src}: " + "; ".join(exc.problems))
             continue
         for m in methods:
-            try:
-                cfg = base.with_overrides(optimiser={"method": m}, repetitions=reps)
-            except ConfigError as exc:
-                problems.append(f"{src} with {m}: " + "; ".join(exc.problems))
-                continue
-            combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"), "method": m,
-                           "config": cfg, "reps": reps})
+            own = get_method(m).prior_mode  # TS(Fixed) / TS(Update) fix their own prior mode: run them once
+            for prior in ([own] if own else priors):
+                try:
+                    cfg = base.with_overrides(optimiser={"method": m}, policy={"prior_mode": prior}, repetitions=reps)
+                except ConfigError as exc:
+                    problems.append(f"{src} with {m}: " + "; ".join(exc.problems))
+                    continue
+                combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"),
+                               "method": m, "config": cfg, "reps": reps})
     return combos, problems
 
 
@@ -79,6 +85,17 @@ def _stop() -> None:
         job.request_stop()
 
 
+def _ceiling_columns(config, s: StudySummary) -> dict:
+    """The class ceiling of a combination's config (from the cache only) and its all-participant bound."""
+    from bots_engine.export.cache import cached_class_ceiling
+
+    c = cached_class_ceiling(config, compute=False)
+    if c is None:
+        return {"class ceiling": None, "class bound": None, "share of bound": None}
+    bound = c.study_bound(config.schedule)
+    return {"class ceiling": c.value, "class bound": bound, "share of bound": s.study_average_return.mean / bound}
+
+
 def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFrame:
     """One row per combination, every figure a number (mean, SE, 95% interval over the repetitions)."""
     rows = []
@@ -90,7 +107,8 @@ def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFram
                      "95% low": ci[0], "95% high": ci[1], "post-MRT average": s.post_mrt_average_return.mean,
                      "recommended-parameter return": s.recommended_return.mean,
                      "recommended SE": s.recommended_return.se, "disengagement": s.disengagement_rate.mean,
-                     "optimal ceiling": s.optimal_return, "s per study": s.seconds_per_study,
+                     "optimal ceiling": s.optimal_return, **_ceiling_columns(combo["config"], s),
+                     "s per study": s.seconds_per_study,
                      "source": "cached" if cached else "computed"})
     return pd.DataFrame(rows)
 
@@ -98,14 +116,18 @@ def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFram
 NUMBER = st.column_config.NumberColumn
 TABLE_FORMAT = {c: NUMBER(format="%.1f") for c in ("study-average return", "SE", "95% low", "95% high",
                                                      "post-MRT average", "recommended-parameter return",
-                                                     "recommended SE", "optimal ceiling")}
-TABLE_FORMAT |= {"disengagement": NUMBER(format="percent"), "s per study": NUMBER(format="%.2f")}
+                                                     "recommended SE", "optimal ceiling", "class ceiling",
+                                                     "class bound")}
+TABLE_FORMAT |= {"disengagement": NUMBER(format="percent"), "s per study": NUMBER(format="%.2f"),
+                 "share of bound": NUMBER(format="percent")}
 
 
 def _figure_points(table: pd.DataFrame) -> list[dict]:
-    by_design = table.duplicated(["method", "schedule"]).any()  # one schedule from two designs: one line each
-    return [{"method": r["method"] + (f" [{r['design']}]" if by_design else ""), "schedule": r["schedule"],
-             "rounds": r["rounds"], "mean": r["study-average return"], "se": r["SE"]} for _, r in table.iterrows()]
+    by_prior = table.groupby("method")["prior mode"].nunique().gt(1).any()  # both prior modes: one line each
+    by_design = table.duplicated(["method", "prior mode", "schedule"]).any()  # one schedule from two designs
+    return [{"method": r["method"] + (f", {r['prior mode']} prior" if by_prior else "")
+             + (f" [{r['design']}]" if by_design else ""), "schedule": r["schedule"], "rounds": r["rounds"],
+             "mean": r["study-average return"], "se": r["SE"]} for _, r in table.iterrows()]
 
 
 def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
@@ -143,6 +165,10 @@ with tab_cmp:
                        help="each design is run with each method, with its other settings unchanged")
         st.number_input("Repetitions", key="cmp.reps", step=1, min_value=1, max_value=1000,
                         help="independent simulated studies per design and method (the paper uses 10)")
+        st.multiselect("Prior modes", ["fixed", "update"], key="cmp.priors",
+                       help="fixed: every round starts from the MRT prior (the paper's Figure-1 presets); update: the "
+                            "prior is refitted to all data before each round - worth 100-400 per participant in the "
+                            "measurements. TS(Fixed) and TS(Update) keep their own.")
     combos, problems = _combos()
     job = state.job_of(state.COMPARE_KEY, "compare")
     running = job is not None and job.running
@@ -188,6 +214,18 @@ with tab_cmp:
             st.plotly_chart(fig, key="chart.cmp.schedules")
             st.caption("As in the paper's Figure 1: schedules ordered by their number of rounds; bands are ± 1 standard "
                        "error over repetitions; the green line is the optimal ceiling of the dynamics.")
+            from bots_engine.export.cache import cached_class_ceiling
+
+            missing = [c for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"
+                       and cached_class_ceiling(c["config"], compute=False) is None]
+            if missing and st.button("Estimate the class ceilings", key="btn.cmp_ceiling", help=panels.CEILING_HELP):
+                with st.spinner("Searching each parameter space on simulated participants ..."):
+                    for c in missing:
+                        cached_class_ceiling(c["config"])
+                st.rerun()
+            st.caption("Class ceiling: the best mean return per participant the design's parameter space reaches from "
+                       "the MRT prior; class bound: the study average if every participant after the Sobol round got "
+                       "it; share of bound: how much of that the design's study average reached.")
             d1, d2, _ = st.columns([1, 1, 3])
             d1.download_button("Table (CSV)", table.to_csv(index=False).encode("utf-8"), file_name="comparison.csv",
                                mime="text/csv", key="dl.cmp.csv")

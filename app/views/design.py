@@ -244,6 +244,7 @@ if run is not None and not running:
         ])
         if result is not None and result.recommendation is not None:
             panels.recommendation_caption(run.config, result.recommendation, run.interval)
+        panels.class_ceiling_line(run.config, "design", m["study_average_return"] if result is not None else None)
         views = V.round_views(rounds)
         tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants",
                         "Distributions", "Repetitions"])

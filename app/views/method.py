@@ -7,6 +7,8 @@ import streamlit as st
 
 from bots_engine.methods import FAMILY_LABELS, METHODS
 
+BUDGET_EVIDENCE = ""
+
 st.title("Method")
 st.caption("What the simulated and real studies compute. The equations are the ones the engine implements; the "
            "project's own account of the method, with the paper's figures it reproduces, is `docs/method.md` in the "
@@ -84,6 +86,33 @@ st.markdown(
     "a row double $L$; $\\lceil\\max(4/B,\\ d/B)\\rceil$ failures in a row halve it; below the minimum the region "
     "restarts (the data are kept). **TuRBO(qEI)** picks the batch by qEI inside the box; **TuRBO(TS)** by Thompson "
     "sampling from the GP on candidates inside it; **BO(qEI)** uses the whole cube; **Sobol** is quasi-random search.")
+
+st.subheader("Budget-aware BOTS (bots-budget)")
+st.markdown(
+    "Not the paper's method; offered beside it. In a study every participant is a patient, and the primary metric is "
+    "their average return - but qEI and TuRBO chase the best point found and spend participants on it. "
+    "**BOTS-Budget** knows how many BO participants remain and spends them on the participants:")
+st.markdown(
+    "- each BO round splits its batch: **exploiting** participants get the maximiser of the GP posterior mean inside "
+    "the trust region (what the model believes best, not the luckiest single return); the **exploring** rest get "
+    "qEI points, as in TuRBO(qEI);\n"
+    "- when a share $r$ of the BO participants remains after the round, it explores $r^{p}$ of its batch "
+    "(explore power $p$), counted cumulatively so that rounds of one participant follow the schedule; **the last "
+    "round exploits only**;\n"
+    "- the trust region is centred on the best posterior mean, and it **does not restart** when too few rounds "
+    "remain to use a restart (the side holds at its minimum);\n"
+    "- the GP has a Gamma(1.1, 0.05) prior on its noise, so that at 10-20 points it does not pass through single "
+    "participants' returns.")
+st.latex(r"n^{\text{explore}}_i \approx B_i\, r_i^{\,p},\qquad r_i = "
+         r"\frac{\text{BO participants after round } i}{\text{all BO participants}},\qquad "
+         r"\theta^{\text{exploit}}_i = \arg\max_{\theta \in \text{box}} \mu_i(\theta)")
+st.markdown(BUDGET_EVIDENCE)
+st.markdown(
+    "**The class ceiling** is the target it is measured against: the best mean return per participant that the "
+    "design's parameter space reaches from the MRT prior - a dense quasi-random search plus local refinement on "
+    "simulated participants (common random numbers), the best point then scored on 1,000 fresh ones, averaged over "
+    "two simulated MRTs (`bots ceiling`, and a button on the Design & simulate and Compare pages). Keeping the MRT "
+    "and Sobol rounds' own returns gives the bound on the study average: what the first two rounds cost.")
 
 st.subheader("The recommendation and its interval")
 st.markdown(

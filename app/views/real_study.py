@@ -29,11 +29,21 @@ st.caption("A real study, one round at a time: create a study file from a design
            "study file (SQLite) keeps everything; `bots study` on the command line works on the same file.")
 
 state.init_defaults({"study.folder": state.studies_folder_default(), "study.source": SRC_DESIGN,
-                     "study.new_name": "", "study.replace": False, "study.allow_missing": False})
+                     "study.new_name": "", "study.replace": False, "study.allow_missing": False,
+                     "study.outside_ok": False})
+
+
+def _root() -> Path:
+    """The studies root ($BOTS_STUDIES_DIR or ./studies): study files live here unless the user says otherwise."""
+    return Path(state.studies_folder_default()).expanduser()
 
 
 def _folder() -> Path:
-    return Path(str(st.session_state.get("study.folder") or "studies")).expanduser()
+    return Path(str(st.session_state.get("study.folder") or _root())).expanduser()
+
+
+def _outside_root(folder: Path) -> bool:
+    return not is_within(folder, _root())
 
 
 def _say(kind: str, text: str) -> None:
@@ -87,8 +97,16 @@ def _create() -> None:
         _say("error", f"Refusing {raw!r}: the study file must be inside {folder}.")
         return
     source = st.session_state.get("study.source")
+    if _outside_root(folder) and not st.session_state.get("study.outside_ok"):
+        _say("error", f"{folder} is outside the studies folder {_root()}: tick 'Use this folder' to create the study "
+                      "file there.")
+        return
+    if not folder.is_dir() and not folder.parent.is_dir():
+        _say("error", f"{folder}: its parent folder does not exist; create the folder first (only one missing folder "
+                      "level is created for you).")
+        return
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(exist_ok=True)
         if source == SRC_UPLOAD:
             up = st.session_state.get("upload.toml")
             if up is None:
@@ -205,6 +223,10 @@ st.text_input("Study folder", key="study.folder",
               help="where study files (*.db) are kept; new files are created here and never outside it "
                    f"(default from ${state.STUDIES_ENV}, else ./studies)")
 folder = _folder()
+if _outside_root(folder):
+    st.warning(f"{folder} is outside the studies folder {_root()} (set {state.STUDIES_ENV} to move that).")
+    st.checkbox("Use this folder for new study files", key="study.outside_ok",
+                help="new study files are created only inside the studies folder unless you confirm another one")
 files = sorted(p.name for p in folder.glob("*.db")) if folder.is_dir() else []
 
 msg = st.session_state.pop(MSG_KEY, None)
@@ -255,6 +277,13 @@ if db is not None and db.is_file():
     st.divider()
     st.header(f"Study: {info['name']}")
     st.caption(f"{db} - {info['method']}, {info['space']}, schedule {info['schedule']}, seed {info['seed']}")
+    if info["recovered"]:
+        st.info("An interrupted write (a crash during the last change) was rolled back when the study was opened: "
+                "the study is exactly as it was before that change.")
+    (st.success if info["verified"] else st.error)(f"Audit trail {info['audit']}"
+                                                   + ("" if info["verified"] else " - the study file may have been "
+                                                      "changed outside bots-engine; it is not written to until it "
+                                                      "verifies again."))
     m = st.columns(4)
     m[0].metric("Rounds recorded", f"{info['rounds_recorded']} of {info['rounds_total']}")
     m[1].metric("Participants used", f"{info['participants_used']} of {info['participants_budget']}")

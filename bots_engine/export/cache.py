@@ -5,8 +5,9 @@ stored as JSON under ``cache_dir / "<key>.json"``. The key is a sha256 of
 
 * the config's *simulation* settings (:func:`simulation_settings`): everything that changes a
   simulated result, without the cosmetic fields - the study's name, its start date and the days
-  between rounds (calendar only), the budget check and the repetitions field - so two presets that
-  differ only in name share their results;
+  between rounds (calendar only), the budget check and the repetitions field, and the budget-aware
+  method's settings for every other method - so two presets that differ only in name share their
+  results;
 * the number of repetitions;
 * the engine's fingerprint (:func:`engine_fingerprint`): the package version and a hash of every
   source file of ``bots_engine``, so a changed engine never serves a result it would not compute.
@@ -25,11 +26,14 @@ import hashlib
 import json
 import os
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from ..config import StudyConfig
+from ..methods import get_method
 from ..provenance import engine_fingerprint
 from ..simulation.parallel import run_repetitions
+from ..study.class_ceiling import CeilingSettings, ClassCeiling, class_ceiling
 from ..study.summary import StudySummary, summarise
 
 ENV_VAR = "BOTS_CACHE_DIR"
@@ -52,6 +56,8 @@ def simulation_settings(config: StudyConfig) -> dict:
         target = data if not section else data.get(section, {})
         for name in names:
             target.pop(name, None)
+    if get_method(config.optimiser.method).proposer != "budget":  # only the budget-aware method reads its section
+        data.get("optimiser", {}).pop("budget_aware", None)
     return data
 
 
@@ -110,3 +116,46 @@ def cached_summary(config: StudyConfig, reps: int, cache_dir: str | Path | None 
     summary = summarise(config, results, time.perf_counter() - t0)
     store_summary(config, reps, summary, cache_dir)
     return summary
+
+
+# ----------------------------------------------------------------------------- class ceilings
+CEILING_FORMAT = 1
+
+
+def ceiling_inputs(config: StudyConfig) -> dict:
+    """What the class ceiling depends on: the simulation settings without the optimiser, the baselines and the
+    BO rounds' sizes (the ceiling is the same for every method and every schedule after the Sobol round)."""
+    data = simulation_settings(config)
+    data.pop("optimiser", None)
+    data.pop("baselines", None)
+    data.get("schedule", {}).pop("batch_sizes", None)
+    return data
+
+
+def cached_class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None,
+                         cache_dir: str | Path | None = None, compute: bool = True) -> ClassCeiling | None:
+    """:func:`~bots_engine.study.class_ceiling.class_ceiling`, stored in the cache folder under its inputs' hash.
+
+    With ``compute=False`` only a stored ceiling is returned (None when there is none), for pages
+    that must not spend minutes unasked.
+    """
+    settings = settings or CeilingSettings()
+    text = json.dumps({"format": CEILING_FORMAT, "inputs": ceiling_inputs(config), "search": asdict(settings),
+                       "engine": engine_fingerprint()}, sort_keys=True, separators=(",", ":"))
+    folder = default_cache_dir() if cache_dir is None else Path(cache_dir)
+    path = folder / f"ceiling-{hashlib.sha256(text.encode('utf-8')).hexdigest()}.json"
+    try:
+        return ClassCeiling.from_dict(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, TypeError, KeyError):
+        pass
+    if not compute:
+        return None
+    result = class_ceiling(config, settings)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(result.to_dict()), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache folder: the result is still returned
+    return result

@@ -9,6 +9,8 @@ region (the TuRBO trust region, or the whole cube):
 * ``thompson`` - Thompson sampling from the GP on perturbed Sobol candidates in the region (TuRBO(TS))
 * ``qlognei``  - q-log noisy expected improvement (modern, noise-aware; reported next to the
   paper's methods, never in their place)
+* ``budget``   - the budget-aware batch: the GP-mean maximiser for the exploiting share, qEI for
+  the rest (:mod:`.budget`; the ``bots-budget`` method)
 
 ``best_f`` of qEI is the best observed return, as in the paper.
 """
@@ -27,6 +29,7 @@ from botorch.sampling import SobolQMCNormalSampler
 from torch.quasirandom import SobolEngine
 
 from ..config import OptimiserConfig
+from .budget import BatchSplit, exploit_point
 from .fast_qei import CachedQExpectedImprovement
 from .gp import DTYPE
 
@@ -104,19 +107,41 @@ def propose_thompson(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.
     return chosen.numpy()
 
 
-PROPOSERS = {"sobol": propose_sobol, "qei": propose_qei, "qlognei": propose_qlognei, "thompson": propose_thompson}
+def propose_budget(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                   center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int,
+                   split: BatchSplit | None = None) -> np.ndarray:
+    """The budget-aware batch (:mod:`.budget`): ``split.exploit`` copies of the GP-mean maximiser in the region,
+    then ``split.explore`` qEI points (incumbent ``train_y``, the GP means); ``split`` None explores the whole batch.
+    """
+    split = BatchSplit(0, q, 1.0) if split is None else split
+    if split.size != q:
+        raise ValueError(f"the split is for {split.size} participants, the batch has {q}")
+    parts = []
+    if split.exploit:
+        point = exploit_point(model, train_x, lower, upper, cfg.num_restarts, cfg.raw_samples, cfg.max_iterations)
+        parts.append(np.repeat(point[None], split.exploit, axis=0))
+    if split.explore:
+        parts.append(propose_qei(model, train_x, train_y, lower, upper, center, split.explore, cfg, seed))
+    return np.concatenate(parts)
+
+
+PROPOSERS = {"sobol": propose_sobol, "qei": propose_qei, "qlognei": propose_qlognei, "thompson": propose_thompson,
+             "budget": propose_budget}
 """Batch proposers by the key a method names (``bots_engine.methods.MethodSpec.proposer``); all share one signature."""
 
 
 def propose_batch(proposer: str, model, train_x: np.ndarray, train_y: np.ndarray, q: int, cfg: OptimiserConfig,
-                  seed: int, region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None) -> np.ndarray:
+                  seed: int, region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None,
+                  split: BatchSplit | None = None) -> np.ndarray:
     """``q`` new points on the unit cube from ``PROPOSERS[proposer]``; ``region`` is the trust region (None = the cube).
 
-    ``train_y`` is the incumbent basis (observed returns, or GP means at the evaluated points).
+    ``train_y`` is the incumbent basis (observed returns, or GP means at the evaluated points);
+    ``split`` the exploit / explore split of the ``budget`` proposer (the others take none).
     """
     if proposer not in PROPOSERS:
         raise ValueError(f"unknown proposer {proposer!r}; known: {', '.join(PROPOSERS)}")
     dim = train_x.shape[1]
     lower, upper = region if region is not None else (np.zeros(dim), np.ones(dim))
     torch.manual_seed(seed)
-    return PROPOSERS[proposer](model, train_x, train_y, lower, upper, center, q, cfg, seed)
+    extra = {"split": split} if proposer == "budget" else {}
+    return PROPOSERS[proposer](model, train_x, train_y, lower, upper, center, q, cfg, seed, **extra)

@@ -55,17 +55,20 @@ class GPSnapshot:
 NOISE_FLOOR = 1e-6  # the paper's lower bound on the likelihood noise variance (standardised units)
 
 
-def _build_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floor: float = NOISE_FLOOR) -> SingleTaskGP:
+def _build_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floor: float = NOISE_FLOOR,
+              noise_prior: tuple[float, float] | None = None) -> SingleTaskGP:
     """The paper's (unfitted) GP on unit-cube inputs ``(n, d)`` and raw returns ``(n,)``.
 
     ``noise_floor`` bounds the noise variance (standardised units) from below: the paper's 1e-6 for
     the methods; the reported interval of a recommendation uses a data-driven floor
-    (:mod:`.interval`).
+    (:mod:`.interval`). ``noise_prior`` (Gamma concentration, rate) regularises the noise variance
+    (the budget-aware method; the paper's GP has none).
     """
     X = torch.as_tensor(train_x, dtype=DTYPE)
     Y = torch.as_tensor(np.asarray(train_y, dtype=float).reshape(-1, 1), dtype=DTYPE)
     d = X.shape[-1]
-    likelihood = GaussianLikelihood(noise_constraint=GreaterThan(noise_floor))
+    likelihood = GaussianLikelihood(noise_constraint=GreaterThan(noise_floor),
+                                    noise_prior=None if noise_prior is None else GammaPrior(*noise_prior))
     likelihood.noise = max(gp.noise_init_sd**2, 1.01 * noise_floor)
     covar = ScaleKernel(
         MaternKernel(nu=2.5, ard_num_dims=d, lengthscale_prior=GammaPrior(*gp.lengthscale_prior)),
@@ -74,9 +77,13 @@ def _build_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floo
     return SingleTaskGP(X, Y, likelihood=likelihood, covar_module=covar, outcome_transform=Standardize(m=1))
 
 
-def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floor: float = NOISE_FLOOR) -> SingleTaskGP:
-    """Fit the paper's GP to unit-cube inputs ``(n, d)`` and raw returns ``(n,)`` (noise variance >= ``noise_floor``)."""
-    model = _build_gp(train_x, train_y, gp, noise_floor)
+def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floor: float = NOISE_FLOOR,
+           noise_prior: tuple[float, float] | None = None) -> SingleTaskGP:
+    """Fit the paper's GP to unit-cube inputs ``(n, d)`` and raw returns ``(n,)`` (noise variance >= ``noise_floor``).
+
+    ``noise_prior``: an optional Gamma prior on the noise variance (see :func:`_build_gp`).
+    """
+    model = _build_gp(train_x, train_y, gp, noise_floor, noise_prior)
     mll = ExactMarginalLogLikelihood(model.likelihood, model)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -11,6 +11,8 @@ pure function :func:`update_trust_region`, so the region really shrinks, expands
 * restart: when the side falls below ``length_min`` it is reset to ``length_init`` with fresh
   counters (``restarts`` counts them). The GP data are kept - in a budget-limited study every
   participant is too precious to throw away - and the region is recentred on the best point.
+  The budget-aware method may forbid a restart that cannot pay off in the rounds left
+  (``allow_restart``): the side then holds at ``length_min``.
 
 ``best_value`` is initialised from the data before the first TuRBO round (the Sobol round), never
 left undefined.
@@ -41,7 +43,7 @@ class TrustRegionState:
     improvement_threshold: float
     best_value: float
     restarts: int = 0
-    last_outcome: str = "init"  # init | success | failure | expand | shrink | restart
+    last_outcome: str = "init"  # init | success | failure | expand | shrink | restart | hold
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,8 +69,12 @@ def init_trust_region(dim: int, batch_size: int, best_value: float, cfg: TrustRe
 
 
 def update_trust_region(state: TrustRegionState, round_returns: np.ndarray,
-                        next_batch_size: int | None = None) -> TrustRegionState:
-    """The state after a round whose returns are ``round_returns``."""
+                        next_batch_size: int | None = None, allow_restart: bool = True) -> TrustRegionState:
+    """The state after a round whose returns are ``round_returns``.
+
+    ``allow_restart=False`` (the budget-aware method, when too few rounds remain to use a restart)
+    holds the side at ``length_min`` instead of restarting (``last_outcome`` ``"hold"``).
+    """
     y_best = float(np.max(round_returns))
     if y_best > state.best_value + state.improvement_threshold * abs(state.best_value):
         s, f, outcome = state.success_counter + 1, 0, "success"
@@ -79,7 +85,9 @@ def update_trust_region(state: TrustRegionState, round_returns: np.ndarray,
         length, s, outcome = min(2.0 * length, state.length_max), 0, "expand"
     elif f >= state.failure_tolerance:
         length, f, outcome = length / 2.0, 0, "shrink"
-    if length < state.length_min:
+    if length < state.length_min and not allow_restart:
+        length, outcome = state.length_min, "hold"
+    elif length < state.length_min:
         length, s, f, restarts, outcome = state.length_init, 0, 0, restarts + 1, "restart"
     batch = state.batch_size if next_batch_size is None else int(next_batch_size)
     return replace(state, length=length, success_counter=s, failure_counter=f, best_value=max(state.best_value, y_best),

@@ -38,7 +38,8 @@ def map_in_processes(fn, items: list, workers: int | None = None, on_done=None) 
     ``fn`` must be a module-level function; ``workers=1`` (or one item) runs in this process.
     ``on_done(result)`` is called as each item finishes.
     """
-    workers = default_workers(len(items)) if workers is None else max(1, int(workers))
+    # never more processes than items or cores, however many were asked for
+    workers = min(default_workers(len(items)), default_workers(len(items)) if workers is None else max(1, int(workers)))
     if workers == 1 or len(items) <= 1:
         out = []
         for item in items:

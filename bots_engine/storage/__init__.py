@@ -7,7 +7,7 @@ participants for a round) and :mod:`.bundle` (the export of all data and a repro
 
 from .bundle import export
 from .ingest import IngestReport, LogError, LogSpec
-from .lifecycle import RoundFiles, create_study, next_round, record, status
+from .lifecycle import RoundFiles, create_study, next_round, record, status, verify
 from .rehearsal import simulate_round
 from .store import SCHEMA_VERSION, StoreError, StudyStore
 
@@ -25,4 +25,5 @@ __all__ = [
     "record",
     "simulate_round",
     "status",
+    "verify",
 ]

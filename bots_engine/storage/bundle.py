@@ -13,34 +13,50 @@ from pathlib import Path
 from ..config import feature_names
 from ..optimisation.space import make_space
 from ..provenance import versions
+from . import audit as audit_module
 from .codec import dumps
 from .files import inside, write_csv, write_text
 from .lifecycle import assignment_table
 from .store import SCHEMA_VERSION, StudyRow, StudyStore, safe_file_name, utc_now
 
 
-def export(db_path: str | Path, out_dir: str | Path) -> list[Path]:
+class ExportedFiles(list):
+    """The files :func:`export` wrote (a list of paths), with ``audit``: what checking the store found."""
+
+    audit: audit_module.VerifyReport
+
+
+def export(db_path: str | Path, out_dir: str | Path) -> ExportedFiles:
     """Write every table and a reproducibility bundle into ``out_dir``; returns the files written.
 
     Tables: ``rounds.csv``, ``assignments.csv``, ``observations.csv`` (one row per logged
     participant-day, features as columns), ``returns.csv`` (one row per participant). Bundle:
     ``bundle/config.toml``, ``bundle/manifest.json`` (name, seed, schema version, package versions,
-    timestamps), ``bundle/proposals/round_<i>.json``, ``bundle/state.json`` (the latest study
-    state; ``Study.from_state_dict`` resumes it) and ``logs/`` (every ingested file as received;
-    replaced ones under ``logs/replaced/``). Stored file names are re-sanitised; nothing is written
-    outside ``out_dir``.
+    timestamps, the audit check), ``bundle/events.csv`` (the audit chain),
+    ``bundle/proposals/round_<i>.json``, ``bundle/state.json`` (the latest study state;
+    ``Study.from_state_dict`` resumes it) and ``logs/`` (every ingested file as received; replaced
+    ones under ``logs/replaced/``). Stored file names are re-sanitised; nothing is written outside
+    ``out_dir``. A store whose audit trail does not verify is still exported (to inspect it), and
+    ``.audit`` of the result says so; a store too damaged to read raises :class:`StoreError` before
+    any file is written.
     """
     out = Path(out_dir)
-    (out / "bundle" / "proposals").mkdir(parents=True, exist_ok=True)
-    (out / "logs" / "replaced").mkdir(parents=True, exist_ok=True)
     with StudyStore.open(db_path, readonly=True) as store:
         info = store.study()
-        paths = [write_csv(inside(out, "rounds.csv"), *_rounds_table(store)),
-                 write_csv(inside(out, "assignments.csv"), *assignment_table(store, info)),
-                 write_csv(inside(out, "observations.csv"), *_observations_table(store, info)),
-                 write_csv(inside(out, "returns.csv"), *_returns_table(store, info))]
-        paths += _write_bundle(store, info, out)
-        paths += _write_logs(store, out)
+        report = store.verify(full=True)
+        with store.reading("its tables"):  # everything is read before anything is created on disk
+            tables = {"rounds.csv": _rounds_table(store), "assignments.csv": assignment_table(store, info),
+                      "observations.csv": _observations_table(store, info), "returns.csv": _returns_table(store, info)}
+            texts = _bundle_texts(store, info, report) + _log_texts(store)
+    (out / "bundle" / "proposals").mkdir(parents=True, exist_ok=True)
+    (out / "logs" / "replaced").mkdir(parents=True, exist_ok=True)
+    paths = ExportedFiles(write_csv(inside(out, name), *table) for name, table in tables.items())
+    for parts, content in texts:
+        if isinstance(content, tuple):  # (header, rows)
+            paths.append(write_csv(inside(out, *parts), *content))
+        else:
+            paths.append(write_text(inside(out, *parts), content))
+    paths.audit = report
     return paths
 
 
@@ -84,28 +100,32 @@ def _returns_table(store: StudyStore, info: StudyRow) -> tuple[list, list]:
     return header, rows
 
 
-def _write_bundle(store: StudyStore, info: StudyRow, out: Path) -> list[Path]:
+def _bundle_texts(store: StudyStore, info: StudyRow, report: audit_module.VerifyReport) -> list[tuple]:
     manifest = {"name": info.name, "seed": info.seed, "repetition": info.repetition, "created": info.created,
                 "created_with_bots_engine": info.package_version, "exported": utc_now(),
-                "store_schema_version": SCHEMA_VERSION, "versions": versions(),
+                "store_schema_version": SCHEMA_VERSION, "versions": versions(), "audit": report.summary,
                 "rounds": [{"round": r.round_index, "phase": r.phase, "status": r.status} for r in store.rounds()]}
-    paths = [write_text(inside(out, "bundle", "config.toml"), info.config_toml),
-             write_text(inside(out, "bundle", "manifest.json"), json.dumps(manifest, indent=2))]
+    events = store.query("SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, "
+                         "chain_hash FROM events ORDER BY event_id") if store.version >= 2 else []
+    texts: list[tuple] = [
+        (("bundle", "config.toml"), info.config_toml),
+        (("bundle", "manifest.json"), json.dumps(manifest, indent=2)),
+        (("bundle", "events.csv"), (["event", "time", "kind", "round", "message", "source", "content_hash",
+                                     "source_hash", "chain_hash"], events))]
     if info.source_toml is not None:
-        paths.append(write_text(inside(out, "bundle", "config.source.toml"), info.source_toml))
+        texts.append((("bundle", "config.source.toml"), info.source_toml))
     for r in store.rounds():
-        paths.append(write_text(inside(out, "bundle", "proposals", f"round_{r.round_index}.json"),
-                                 store.proposal_json(r.round_index)))
+        texts.append((("bundle", "proposals", f"round_{r.round_index}.json"), store.proposal_json(r.round_index)))
     state = store.latest_state()
     if state is not None:
-        paths.append(write_text(inside(out, "bundle", "state.json"), dumps(state)))
-    return paths
+        texts.append((("bundle", "state.json"), dumps(state)))
+    return texts
 
 
-def _write_logs(store: StudyStore, out: Path) -> list[Path]:
-    paths = []
+def _log_texts(store: StudyStore) -> list[tuple]:
+    texts = []
     for s in store.sources():
         folder = ("logs",) if s.active else ("logs", "replaced")
         name = f"round_{s.round_index}_source_{s.source_id}_{safe_file_name(s.file_name)}"
-        paths.append(write_text(inside(out, *folder, name), store.source_content(s.source_id)))
-    return paths
+        texts.append(((*folder, name), store.source_content(s.source_id)))
+    return texts

@@ -6,6 +6,7 @@
     bots study status --db FILE [--json]
     bots study simulate-round --db FILE
     bots study export --db FILE --out DIR
+    bots study verify --db FILE                 # the audit trail, checked in full; exit 1 at the first broken link
 
 Every subcommand handles its own errors: a store problem, an invalid configuration or a rejected
 decision log prints a clear message (a rejected log: a ``line / column / reason`` table of the
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sqlite3
 import sys
 from collections.abc import Callable
 
@@ -23,7 +25,7 @@ from ..config import ConfigError
 from ..study.summary import format_number
 from .bundle import export
 from .ingest import IngestReport
-from .lifecycle import create_study, next_round, record, status
+from .lifecycle import create_study, next_round, record, status, verify
 from .rehearsal import simulate_round
 from .store import StoreError
 
@@ -48,6 +50,8 @@ def _guarded(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
                 _err(f"  - {problem}")
         except OSError as exc:
             _err(f"error: {exc.filename or ''}: {exc.strerror or exc}")
+        except sqlite3.Error as exc:  # a last line of defence: the store layer turns these into StoreErrors
+            _err(f"error: {getattr(args, 'db', '')}: the study store is damaged ({exc})")
         return 2
 
     run.__name__ = fn.__name__
@@ -100,6 +104,9 @@ def cmd_status(args: argparse.Namespace) -> int:
         return 0
     print(f"study {st['name']!r} ({st['db']}): {st['method']}, space {st['space']}, schedule {st['schedule']}, "
           f"seed {st['seed']}")
+    if st["recovered"]:
+        print("note: an interrupted write was rolled back when the study was opened; the store is as it was before it")
+    print(f"audit trail: {st['audit']}")
     print(f"rounds recorded {st['rounds_recorded']} of {st['rounds_total']}; participants used "
           f"{st['participants_used']} of {st['participants_budget']}")
     for r in st["rounds"]:
@@ -119,9 +126,20 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_verify(args: argparse.Namespace) -> int:
+    report = verify(args.db)
+    print(f"{args.db}: {report['summary']}")
+    for p in report["problems"][1:]:
+        print(f"  also: {p}")
+    return 0 if report["ok"] else 1
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
+    if not paths.audit.ok:
+        _err(f"warning: {args.db}: the audit trail is {paths.audit.summary} - the export shows the store as it is "
+             "now, which is not what the study recorded; run `bots study verify`")
     return 0
 
 
@@ -152,3 +170,4 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
     command("simulate-round", cmd_simulate_round, "stand in simulated participants for the pending round")
     p = command("export", cmd_export, "write all data and a reproducibility bundle")
     p.add_argument("--out", required=True, metavar="DIR")
+    command("verify", cmd_verify, "check the audit trail in full: every event's hash chain and content")

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..optimisation.budget import BatchSplit
 from ..optimisation.gp import GPSnapshot
 from ..optimisation.turbo import TrustRegionState
 from ..policy.thompson import GaussianPrior
@@ -76,6 +77,7 @@ def proposal_to_dict(proposal: RoundProposal) -> dict:
         "trust_region": None if proposal.trust_region is None else proposal.trust_region.to_dict(),
         "gp": None if proposal.gp is None else proposal.gp.to_dict(),
         "ask_seconds": float(proposal.ask_seconds),
+        **({} if proposal.split is None else {"split": proposal.split.to_dict()}),
     }
 
 
@@ -89,4 +91,5 @@ def proposal_from_dict(data: dict) -> RoundProposal:
         action_probabilities=_array(data["action_probabilities"]),
         trust_region=_trust_region_from_dict(data["trust_region"]), gp=_gp_from_dict(data["gp"]),
         ask_seconds=float(data.get("ask_seconds", 0.0)),
+        split=None if data.get("split") is None else BatchSplit(**data["split"]),
     )

@@ -1,21 +1,48 @@
-"""Files a study store writes for people and other programs: atomic CSV and text writes, confined to a folder.
+"""Files the engine writes for people and other programs: atomic, never through a planted link, confined to a folder.
 
-Every file is written to a temporary name in its target folder and renamed into place, so a
-reader never sees half a file; :func:`inside` refuses any path that would resolve outside the
-output folder. Floats are written exactly (``repr``) and None as an empty cell.
+Every file is written to a fresh temporary file created exclusively (``O_EXCL``, by
+:func:`tempfile.mkstemp`) in the target's own folder and renamed over the target when complete, so
+a reader never sees half a file, a crash leaves at most a stray temporary file, and a symbolic link
+planted under the temporary or the target name cannot redirect the write elsewhere (a target that
+*is* a symbolic link is refused). :func:`inside` refuses any path that would resolve outside the
+output folder. CSV floats are written exactly (``repr``) and None as an empty cell.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
-from collections.abc import Iterable, Sequence
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from .store import StoreError, is_within
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO]:
+    """A new file's handle (``"w"`` text as UTF-8, ``"wb"`` bytes) that replaces ``path`` only when the block succeeds."""
+    path = Path(path)
+    if path.is_symlink():
+        raise StoreError(f"refusing to write {path}: it is a symbolic link (remove it, or write somewhere else)")
+    if path.is_dir():
+        raise StoreError(f"refusing to write {path}: it is a folder")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": ""} if "b" not in mode else {})) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def _cell(value: Any) -> Any:
@@ -27,27 +54,27 @@ def _cell(value: Any) -> Any:
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    """Write a CSV atomically (temp file + rename); floats exact (``repr``), None as empty."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+    """Write a CSV atomically; floats exact (``repr``), None as empty."""
+    with atomic_open(path) as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(header)
         w.writerows([_cell(v) for v in row] for row in rows)
-    os.replace(tmp, path)
     return path
 
 
 def write_text(path: Path, text: str | bytes) -> Path:
     """Write text (UTF-8) or bytes atomically."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8"))
-    os.replace(tmp, path)
+    with atomic_open(path, "wb") as fh:
+        fh.write(text if isinstance(text, bytes) else text.encode("utf-8"))
     return path
 
 
 def inside(out: Path, *parts: str) -> Path:
-    """``out/parts...``, refusing anything that would resolve outside ``out``."""
+    """``out/parts...``, refusing a symbolic link and anything that would resolve outside ``out``."""
     path = out.joinpath(*parts)
+    if path.is_symlink():
+        raise StoreError(f"refusing to write {path}: it is a symbolic link (a planted link could redirect the write); "
+                         "remove it and try again")
     if not is_within(path, out):
         raise StoreError(f"refusing to write {path}: outside the output folder {out}")
     return path

@@ -66,7 +66,7 @@ PARTICIPANT, DAY, ACTION, REWARD, PROBABILITY, DISENGAGED = (
     "participant", "day", "action", "reward", "probability", "disengaged")
 
 _NON_NUMERIC = re.compile(r"[^0-9.eE+\-\x20\t\x00]")  # characters no plain decimal number contains
-_NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\s*")
+_NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\s*", re.ASCII)  # ASCII digits only
 _NON_FINITE = {"nan", "inf", "infinity"}
 
 
@@ -163,6 +163,17 @@ class DecisionLog:
         return RoundOutcome(returns=self.returns(slots, episode_length), features=f, actions=a, rewards=r)
 
 
+class ErrorList(list):
+    """The errors kept (at most :data:`MAX_ERRORS`) with ``total``, the count of all that were found."""
+
+    total: int = 0
+
+
+def error_total(errors: list[LogError]) -> int:
+    """How many errors there were (more than ``len(errors)`` when the list was capped)."""
+    return max(len(errors), getattr(errors, "total", 0))
+
+
 class _Problems:
     """Collects :class:`LogError` s, keeping at most :data:`MAX_ERRORS` but counting all."""
 
@@ -175,8 +186,10 @@ class _Problems:
         if len(self.items) < MAX_ERRORS:
             self.items.append(LogError(None if line is None else int(line), column, reason))
 
-    def sorted(self) -> list[LogError]:
-        return sorted(self.items, key=lambda e: (-1 if e.line is None else e.line, e.column or ""))
+    def sorted(self) -> ErrorList:
+        out = ErrorList(sorted(self.items, key=lambda e: (-1 if e.line is None else e.line, e.column or "")))
+        out.total = self.count
+        return out
 
 
 def _show(cell: str) -> str:

@@ -46,6 +46,7 @@ from .ingest import (
     IngestReport,
     LogError,
     LogSpec,
+    error_total,
     read_table,
     table_participants,
     validate,
@@ -128,8 +129,9 @@ def create_study(config: StudyConfig | str | Path, db_path: str | Path, name: st
     """
     source = None
     if not isinstance(config, StudyConfig):
-        source = Path(config).read_text(encoding="utf-8") if Path(config).is_file() else None
-        config = load_config(config)
+        path = Path(config)
+        config = load_config(path)  # a clear ConfigError for a folder, a binary, a deep or an empty file
+        source = path.read_bytes().decode("utf-8")  # valid UTF-8: it parsed
     if not get_method(config.optimiser.method).real_study:
         problem = (f"optimiser.method: {config.optimiser.method!r} is a simulated deep-RL baseline that learns "
                    "within rounds; a real study runs a BOTS or TS method")
@@ -301,9 +303,25 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
         target = _target_round(store, info.config, table_participants(table))
         refusal = _refusal(store, target, replace)
         if refusal is not None:
-            return _rejected([LogError(None, None, refusal)], refusal, name, sha,
-                             None if target is None else target.round_index)
-        return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing)
+            return _recorded_meanwhile(store, sha, name) or _rejected(
+                [LogError(None, None, refusal)], refusal, name, sha, None if target is None else target.round_index)
+        try:
+            return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing)
+        except StoreError:
+            found = _recorded_meanwhile(store, sha, name)
+            if found is None:
+                raise
+            return found
+
+
+def _recorded_meanwhile(store: StudyStore, sha: str, name: str) -> IngestReport | None:
+    """The report for a file another program recorded while this one was checking it (None if it did not)."""
+    same = next((s for s in store.sources(active_only=True) if s.sha256 == sha), None)
+    if same is None:
+        return None
+    return IngestReport("unchanged", round_index=same.round_index, rows=same.rows, source_name=name, sha256=sha,
+                        message=f"this file (sha256 {sha[:12]}...) is recorded as round {same.round_index}'s data - "
+                                "by another program at the same time; nothing more changed")
 
 
 def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table, structure_errors: list[LogError],
@@ -311,10 +329,11 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
     spec = LogSpec.from_config(info.config)
     i = target.round_index
     log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}")
+    total = error_total(structure_errors) + error_total(errors)
     errors = sorted(structure_errors + errors, key=lambda e: (-1 if e.line is None else e.line, e.column or ""))
     if errors or log is None:
-        return _rejected(errors, f"{name}: {len(errors):,} problem(s); nothing was recorded", name, sha, i,
-                         warnings=warnings)
+        return _rejected(errors, f"{name}: {total:,} problem(s); nothing was recorded", name, sha, i,
+                         error_count=total, warnings=warnings)
     replacing = target.status == STATUS_RECORDED
     study = _study_at(store, info, i)
     outcome = log.outcome(target.slots, spec.episode_length)
@@ -364,15 +383,20 @@ def status(db_path: str | Path) -> dict:
     dict per proposed round), ``participants_used, participants_budget, pending_round, complete,
     best`` (``Study.recommend()``: parameter ``values``, the methods' ``gp_mean`` and ``gp_sd``, and
     ``interval``: the honest 95% interval of the mean return there, ``Study.recommendation_interval``;
-    None before any BO data), ``best_observed`` (highest single return) and ``next_step`` (words).
+    None before any BO data), ``best_observed`` (highest single return), ``next_step`` (words),
+    ``verified`` (the audit trail checked in full: True / False), ``audit`` (what the check found, in
+    words) and ``recovered`` (opening it rolled back an interrupted write).
     """
     with _open(db_path, readonly=True) as store:
         info = store.study()
-        rounds = _round_summaries(store)
-        state = store.latest_state()
-        pending = store.pending_round()
-        best_observed = _best_observed(store)
-        study = _resume(store, state) if state is not None else Study(info.config, info.repetition)
+        audit = store.verify(full=True)
+        recovered = store.recovered
+        with store.reading("its rounds"):
+            rounds = _round_summaries(store)
+            state = store.latest_state()
+            pending = store.pending_round()
+            best_observed = _best_observed(store)
+            study = _resume(store, state) if state is not None else Study(info.config, info.repetition)
     cfg = info.config
     return {
         "name": info.name, "db": str(db_path), "seed": info.seed, "method": cfg.optimiser.method,
@@ -381,7 +405,15 @@ def status(db_path: str | Path) -> dict:
         "participants_used": study.participants_used, "participants_budget": cfg.schedule.total_participants,
         "pending_round": None if pending is None else pending.round_index, "complete": study.done,
         "best": _best(study), "best_observed": best_observed, "next_step": _next_step(db_path, study, pending),
+        "verified": audit.ok, "audit": audit.summary, "recovered": recovered,
     }
+
+
+def verify(db_path: str | Path) -> dict:
+    """The whole audit trail checked: ``{"ok", "events", "summary", "problems"}`` (the first broken link first)."""
+    with _open(db_path, readonly=True) as store:
+        report = store.verify(full=True)
+    return {"ok": report.ok, "events": report.events, "summary": report.summary, "problems": report.problems}
 
 
 def _round_summaries(store: StudyStore) -> list[dict]:

@@ -8,13 +8,12 @@ study rehearsed round after round reproduces the simulated study of its config e
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..study.simulated import simulate_round as simulate
-from .files import inside, logs_dir
+from .files import atomic_open, inside, logs_dir
 from .ingest import IngestReport, LogSpec, write_log_rows
 from .lifecycle import record
 from .store import StoreError, StudyStore
@@ -39,10 +38,8 @@ def simulate_round(db_path: str | Path) -> IngestReport:
     path = inside(folder, f"round_{pending.round_index}.csv")
     p_idx, d_idx = np.nonzero(traj.present)
     spec = LogSpec.from_config(info.config)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+    with atomic_open(path) as fh:
         write_log_rows(fh, spec, proposal.slots[p_idx], d_idx, traj.features[p_idx, d_idx, 1:],
                        traj.actions[p_idx, d_idx], traj.probabilities[p_idx, d_idx], traj.rewards[p_idx, d_idx],
                        (~traj.learn[p_idx, d_idx]).astype(int))
-    os.replace(tmp, path)
     return record(db_path, path)

@@ -8,17 +8,31 @@ study exactly), plus an append-only event log.
 
 Rules:
 
-* **Schema** ``SCHEMA_VERSION = 1``, kept in the ``meta`` table (``schema_version``,
+* **Schema** ``SCHEMA_VERSION = 2``, kept in the ``meta`` table (``schema_version``,
   ``application``) and in ``PRAGMA user_version``; ``PRAGMA application_id`` is
-  :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, or a
-  store written with a newer schema raises :class:`StoreError` naming the file and the problem.
+  :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, a
+  store written with a newer schema, or one whose tables, columns, column types, indexes, triggers
+  or views are not exactly the store's (:func:`.audit.check_schema`) raises :class:`StoreError`
+  naming the file and the problem - never a traceback. A schema-1 store (before the audit chain)
+  is upgraded by the first write (:func:`.audit.migrate_to_chain`).
+* **Audit trail.** Every event carries a hash of what it wrote and a hash chained to the event
+  before it (:mod:`.audit`). Opening a store checks the chain's links; a store whose chain is
+  broken can still be read (``status`` says it is not verified) but is never written to.
+  ``bots study verify`` recomputes every content hash and names the first broken link.
 * **One transaction per write.** Every public write method runs inside one
   ``BEGIN IMMEDIATE ... COMMIT`` (:meth:`StudyStore.transaction`); any exception rolls it back, so
   a crash or error mid-write leaves the store exactly as it was. ``BEGIN IMMEDIATE`` also
   serialises two processes writing at once (the second waits up to ``busy_timeout``).
-* **Journaling:** SQLite's default rollback journal (``journal_mode=DELETE``) with
-  ``synchronous=FULL``: the store stays a single self-contained file (no ``-wal``/``-shm``
-  side files to lose when it is copied or mailed), and a committed write survives power loss.
+* **Journaling:** SQLite's rollback journal (``journal_mode=DELETE``) with ``synchronous=FULL``,
+  not WAL: the store stays a single self-contained file (no ``-wal``/``-shm`` side files to lose
+  when it is copied, mailed or backed up alone), it works on network shares (WAL needs shared
+  memory on one host and is unsafe over NFS/SMB), and a committed write survives power loss. A
+  write killed in its commit leaves a *hot journal*; every open - reads included - has write
+  access so that SQLite rolls the interrupted write back (the store is exactly as before it), and
+  the store says so (:attr:`StudyStore.recovered`). A read-only file with a hot journal is refused
+  with a message saying why.
+* **Creation** writes the new store under a temporary name next to it and renames it into place
+  when complete, so a killed ``bots study new`` leaves nothing that blocks trying again.
 * **Tables** (one row per ...): ``study`` (the study: config JSON + TOML, seed, name, created,
   package version), ``rounds`` (round: phase, status ``proposed|recorded``, proposal JSON with
   values / beta / sigma / prior / trust region / GP snapshot, timestamps), ``priors`` (distinct
@@ -34,6 +48,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import json
+import os
 import sqlite3
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -43,9 +58,10 @@ from typing import Any
 from ..config import ConfigError, StudyConfig
 from ..provenance import package_version
 from ..study.core import RoundProposal
+from . import audit
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 APPLICATION = "bots-study-store"
 APPLICATION_ID = 0x424F5453  # "BOTS"
 STATUS_PROPOSED, STATUS_RECORDED = "proposed", "recorded"
@@ -85,11 +101,9 @@ CREATE TABLE returns (
 CREATE TABLE snapshots (
     round_index INTEGER PRIMARY KEY REFERENCES rounds (round_index), state_json TEXT NOT NULL, created TEXT NOT NULL);
 CREATE TABLE events (
-    event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL);
+    event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL,
+    source_id INTEGER, content_hash TEXT, source_hash TEXT, chain_hash TEXT);
 """
-
-TABLES = ("meta", "study", "priors", "rounds", "assignments", "sources", "observations", "returns", "snapshots",
-          "events")
 
 
 class StoreError(Exception):
@@ -165,22 +179,39 @@ class RecordedRound:
     state: dict
 
 
-def _connect(path: Path, mode: str) -> sqlite3.Connection:
+READ_BUSY_MS = 5_000  # a read waits this long for a writer to finish before saying the study is busy
+WRITE_BUSY_MS = 30_000
+
+
+def _connect(path: Path, mode: str, busy_ms: int = WRITE_BUSY_MS) -> sqlite3.Connection:
     uri = path.resolve().as_uri() + f"?mode={mode}"
-    conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
+    conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=busy_ms / 1000.0)
     conn.execute("PRAGMA foreign_keys = ON")
-    conn.execute("PRAGMA busy_timeout = 30000")
+    conn.execute(f"PRAGMA busy_timeout = {int(busy_ms)}")
     if mode != "ro":
         conn.execute("PRAGMA synchronous = FULL")
     return conn
 
 
-class StudyStore:
-    """An open study store. Use :meth:`create` or :meth:`open`; close it (or use ``with``) when done."""
+def _busy(exc: BaseException) -> bool:
+    return "locked" in str(exc) or "busy" in str(exc)
 
-    def __init__(self, path: Path, conn: sqlite3.Connection):
+
+class StudyStore:
+    """An open study store. Use :meth:`create` or :meth:`open`; close it (or use ``with``) when done.
+
+    ``recovered`` is True when opening it rolled back an interrupted write; ``integrity`` is the
+    :class:`~.audit.VerifyReport` of the chain check made on opening.
+    """
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, readonly: bool = False):
         self.path = path
         self.conn = conn
+        self.readonly = readonly
+        self.recovered = False
+        self.version = SCHEMA_VERSION
+        self.integrity = audit.VerifyReport(True, 0, "chain")
+        self.fresh = False  # a store being created: nothing to verify yet
 
     # ------------------------------------------------------------------ open / create
     @classmethod
@@ -188,47 +219,80 @@ class StudyStore:
                source_toml: str | None = None) -> StudyStore:
         """Create a new store at ``path`` (which must not exist) for ``config``; one transaction.
 
-        The file is created exclusively; if writing the schema fails it is removed again.
+        The store is written under a temporary name in the same folder and renamed to ``path`` when
+        complete (never over an existing file), so an interrupted creation leaves nothing behind.
         """
         path = Path(path)
-        if path.exists():
+        if path.exists() or path.is_symlink():
             raise StoreError(f"{path}: already exists; choose another --db file or move the old one away")
         if not path.parent.is_dir():
             raise StoreError(f"{path}: folder {str(path.parent)!r} does not exist")
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.creating")
         try:
-            with open(path, "xb"):
+            with open(tmp, "xb"):
                 pass
         except OSError as exc:
             raise StoreError(f"{path}: cannot create the store ({exc.strerror or exc})") from None
         conn = None
         try:
-            conn = _connect(path, "rw")
-            store = cls(path, conn)
+            conn = _connect(tmp, "rw")
+            store = cls(tmp, conn)
+            store.fresh = True
             store._write_schema(config, name or config.name, repetition, source_toml)
+            conn.close()
+            conn = None
+            try:
+                os.link(tmp, path)  # fails if path appeared meanwhile: never replace another store
+            except FileExistsError:
+                raise StoreError(f"{path}: already exists; choose another --db file or move the old one away") from None
+            except OSError:  # no hard links on this file system: rename, having checked just before
+                if path.exists():
+                    raise StoreError(f"{path}: already exists; choose another --db file") from None
+                os.replace(tmp, path)
         except BaseException:
             if conn is not None:
                 conn.close()
-            path.unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
+            for side in (tmp.with_name(tmp.name + "-journal"),):
+                side.unlink(missing_ok=True)
             raise
-        return store
+        tmp.unlink(missing_ok=True)
+        return cls.open(path)
 
     @classmethod
     def open(cls, path: str | Path, readonly: bool = False) -> StudyStore:
-        """Open an existing store; :class:`StoreError` if it is missing, not a store or too new."""
+        """Open an existing store; :class:`StoreError` naming the file for anything it cannot be used for.
+
+        ``readonly`` stores refuse writes (``PRAGMA query_only``) but still open with write access
+        when the file allows it, so that an interrupted write (a hot journal) is rolled back.
+        """
         path = Path(path)
         if not path.exists():
             raise StoreError(f"{path}: no study store there (file does not exist); create one with `bots study new`")
+        if path.is_dir():
+            raise StoreError(f"{path}: is a folder, not a study store")
         if not path.is_file():
             raise StoreError(f"{path}: not a study store (not a regular file)")
+        journal = path.with_name(path.name + "-journal")
+        hot = journal.exists() and journal.stat().st_size > 0
+        busy_ms = READ_BUSY_MS if readonly else WRITE_BUSY_MS
         try:
-            conn = _connect(path, "ro" if readonly else "rw")
+            try:
+                conn = _connect(path, "rw", busy_ms)
+            except sqlite3.OperationalError:
+                if not readonly:
+                    raise
+                conn = _connect(path, "ro", busy_ms)  # a file we may not write: read it as it is
         except sqlite3.OperationalError as exc:
             raise StoreError(f"{path}: cannot open the store ({exc})") from None
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{path}: not a BOTS study store (not an SQLite database: {exc})") from None
-        store = cls(path, conn)
+        store = cls(path, conn, readonly)
         try:
             store._check_schema()
+            store.recovered = hot and not journal.exists()
+            if readonly:
+                conn.execute("PRAGMA query_only = ON")
         except BaseException:
             conn.close()
             raise
@@ -239,16 +303,24 @@ class StudyStore:
             app_id = self.conn.execute("PRAGMA application_id").fetchone()[0]
             tables = {r[0] for r in self.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         except sqlite3.DatabaseError as exc:
+            if _busy(exc):
+                raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
+                                 "moment") from None
+            if "readonly" in str(exc) or "read-only" in str(exc):
+                raise StoreError(f"{self.path}: an interrupted write must be rolled back before the study can be read, "
+                                 "but the file cannot be written here (check its permissions, or copy it somewhere "
+                                 "writable)") from None
             raise StoreError(f"{self.path}: not a BOTS study store (not an SQLite database: {exc})") from None
         if app_id != APPLICATION_ID or "meta" not in tables:
             what = "an empty file" if self.path.stat().st_size == 0 else "an SQLite database of another application"
             raise StoreError(f"{self.path}: not a BOTS study store ({what}; no BOTS application id / meta table)")
-        meta = dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
+        with self.reading("its meta table"):
+            meta = dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
         if meta.get("application") != APPLICATION or "schema_version" not in meta:
             raise StoreError(f"{self.path}: not a BOTS study store (its meta table lacks the BOTS markers)")
         try:
             version = int(meta["schema_version"])
-        except ValueError:
+        except (TypeError, ValueError):
             raise StoreError(f"{self.path}: corrupt study store (schema_version {meta['schema_version']!r})") from None
         if version > SCHEMA_VERSION:
             raise StoreError(f"{self.path}: written with store schema version {version} by a newer bots-engine "
@@ -256,9 +328,24 @@ class StudyStore:
                              f"schema version {SCHEMA_VERSION} or older - upgrade bots-engine to open it")
         if version < 1:
             raise StoreError(f"{self.path}: unsupported store schema version {version}")
-        missing = [t for t in TABLES if t not in tables]
-        if missing:
-            raise StoreError(f"{self.path}: corrupt study store (missing tables: {', '.join(missing)})")
+        with self.reading("its schema"):
+            problems = audit.check_schema(self.conn, version)
+        if problems:
+            raise StoreError(f"{self.path}: not a study store bots-engine can trust: " + "; ".join(problems))
+        self.version = version
+        if version < 2:
+            self.integrity = audit.VerifyReport(False, 0, "chain", ["written before the audit trail (store schema 1): "
+                                                                    "the next write to this study adds it"])
+            return
+        with self.reading("its audit chain"):
+            self.integrity = audit.verify(self.conn, full=False)
+
+    def verify(self, full: bool = True) -> audit.VerifyReport:
+        """Check the whole audit trail (``full``: every content hash too); see :func:`.audit.verify`."""
+        if self.version < 2:
+            return self.integrity
+        with self.reading("its audit chain"):
+            return audit.verify(self.conn, full=full)
 
     def _write_schema(self, config: StudyConfig, name: str, repetition: int, source_toml: str | None) -> None:
         with self.transaction() as c:
@@ -274,6 +361,7 @@ class StudyStore:
                        utc_now(), package_version()))
             self._event(c, "create", None, f"study {name!r} created (seed {config.seed}, schedule "
                                            f"{config.schedule.label}, method {config.optimiser.method})")
+        self.integrity = audit.VerifyReport(True, 1, "chain")
 
     def close(self) -> None:
         self.conn.close()
@@ -287,43 +375,93 @@ class StudyStore:
     # ------------------------------------------------------------------ transactions
     @contextlib.contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT``; any exception (``KeyboardInterrupt`` too) rolls back."""
+        """``BEGIN IMMEDIATE`` ... ``COMMIT``; any exception (``KeyboardInterrupt`` too) rolls back.
+
+        Refused on a store opened read-only, and on one whose audit trail does not verify in full
+        (checked under the write lock: a write would vouch for data someone changed). A schema-1
+        store is upgraded to the audit chain first.
+        """
+        if self.readonly:
+            raise StoreError(f"{self.path}: opened for reading only")
+        if self.version >= 2 and not self.integrity.ok:
+            raise StoreError(f"{self.path}: the store's audit trail does not verify ({self.integrity.problems[0]}); "
+                             "nothing was written - run `bots study verify` and restore the file from a backup")
         try:
             self.conn.execute("BEGIN IMMEDIATE")
         except sqlite3.OperationalError as exc:
+            if _busy(exc):
+                raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
+                                 "moment") from None
             raise StoreError(f"{self.path}: cannot write to the store ({exc})") from None
         try:
+            if self.version >= 2 and not self.fresh:  # under the write lock: the full check, so no write vouches for edited data
+                with self.reading("its audit chain"):
+                    self.integrity = audit.verify(self.conn, full=True)
+                if not self.integrity.ok:
+                    raise StoreError(f"{self.path}: the store's audit trail does not verify "
+                                     f"({self.integrity.problems[0]}); nothing was written - run `bots study verify` "
+                                     "and restore the file from a backup")
+            if self.version < 2:
+                audit.migrate_to_chain(self.conn, utc_now())
+                self.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+                self.conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                self.version = SCHEMA_VERSION
             yield self.conn
             self.conn.execute("COMMIT")
         except BaseException:
             if self.conn.in_transaction:  # SQLite may already have rolled back (e.g. disk full)
                 self.conn.execute("ROLLBACK")
+            self.version = self._stored_version()
             raise
 
+    def _stored_version(self) -> int:
+        try:
+            return int(dict(self.conn.execute("SELECT key, value FROM meta").fetchall())["schema_version"])
+        except (sqlite3.Error, KeyError, ValueError):
+            return self.version
+
     @staticmethod
-    def _event(c: sqlite3.Connection, kind: str, round_index: int | None, message: str) -> None:
-        c.execute("INSERT INTO events (time, kind, round_index, message) VALUES (?, ?, ?, ?)",
-                  (utc_now(), kind, round_index, message))
+    def _event(c: sqlite3.Connection, kind: str, round_index: int | None, message: str,
+               source_id: int | None = None) -> None:
+        audit.append_event(c, utc_now(), kind, round_index, message, source_id)
+
+    @contextlib.contextmanager
+    def reading(self, what: str) -> Iterator[None]:
+        """Anything a damaged or altered file raises while reading becomes one StoreError naming the file."""
+        try:
+            yield
+        except (StoreError, ConfigError):
+            raise
+        except sqlite3.DatabaseError as exc:
+            if _busy(exc):
+                raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
+                                 "moment") from None
+            raise StoreError(f"{self.path}: the study store is damaged ({what}: {exc})") from None
+        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError) as exc:
+            raise StoreError(f"{self.path}: the study store is damaged ({what}: {type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:200]})") from None
 
     # ------------------------------------------------------------------ reads
     def study(self) -> StudyRow:
         """The study row, its config validated by this bots-engine (StoreError if it no longer validates)."""
-        row = self.conn.execute("SELECT name, seed, repetition, config_json, config_toml, source_toml, created, "
-                                "package_version FROM study WHERE id = 1").fetchone()
-        if row is None:
-            raise StoreError(f"{self.path}: corrupt study store (no study row)")
-        try:
-            config = StudyConfig.from_json(row[3])
-        except ConfigError as exc:
-            raise StoreError(f"{self.path}: the stored configuration does not validate with this bots-engine "
-                             f"{package_version()}: " + "; ".join(exc.problems)) from None
-        return StudyRow(row[0], int(row[1]), int(row[2]), config, row[4], row[5], row[6], row[7])
+        with self.reading("the study row"):
+            row = self.conn.execute("SELECT name, seed, repetition, config_json, config_toml, source_toml, created, "
+                                    "package_version FROM study WHERE id = 1").fetchone()
+            if row is None:
+                raise StoreError(f"{self.path}: corrupt study store (no study row)")
+            try:
+                config = StudyConfig.from_json(row[3])
+            except ConfigError as exc:
+                raise StoreError(f"{self.path}: the stored configuration does not validate with this bots-engine "
+                                 f"{package_version()}: " + "; ".join(exc.problems)) from None
+            return StudyRow(str(row[0]), int(row[1]), int(row[2]), config, row[4], row[5], row[6], row[7])
 
     def rounds(self) -> list[RoundRow]:
         """All proposed rounds, by round index."""
-        rows = self.conn.execute("SELECT round_index, phase, size, first_slot, status, prior_id, created, recorded "
-                                 "FROM rounds ORDER BY round_index").fetchall()
-        return [RoundRow(*r) for r in rows]
+        with self.reading("the rounds table"):
+            rows = self.conn.execute("SELECT round_index, phase, size, first_slot, status, prior_id, created, recorded "
+                                     "FROM rounds ORDER BY round_index").fetchall()
+            return [RoundRow(int(r[0]), str(r[1]), int(r[2]), int(r[3]), str(r[4]), str(r[5]), r[6], r[7]) for r in rows]
 
     def round(self, round_index: int) -> RoundRow | None:
         return next((r for r in self.rounds() if r.round_index == round_index), None)
@@ -337,46 +475,51 @@ class StudyStore:
         return done[-1] if done else None
 
     def proposal(self, round_index: int) -> RoundProposal:
-        row = self.conn.execute("SELECT proposal_json FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
-        if row is None:
-            raise StoreError(f"{self.path}: round {round_index} has not been proposed")
-        return proposal_from_dict(json.loads(row[0]))
+        with self.reading(f"round {round_index}'s proposal"):
+            return proposal_from_dict(json.loads(self.proposal_json(round_index)))
 
     def proposal_json(self, round_index: int) -> str:
-        row = self.conn.execute("SELECT proposal_json FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
-        if row is None:
-            raise StoreError(f"{self.path}: round {round_index} has not been proposed")
-        return row[0]
+        with self.reading(f"round {round_index}'s proposal"):
+            row = self.conn.execute("SELECT proposal_json FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
+            if row is None:
+                raise StoreError(f"{self.path}: round {round_index} has not been proposed")
+            return str(row[0])
 
     def state_after(self, round_index: int) -> dict | None:
         """The study state snapshot taken after round ``round_index``'s ``tell`` (None if none)."""
         if round_index < 0:
             return None
-        row = self.conn.execute("SELECT state_json FROM snapshots WHERE round_index = ?", (round_index,)).fetchone()
-        return None if row is None else json.loads(row[0])
+        with self.reading(f"the study state after round {round_index}"):
+            row = self.conn.execute("SELECT state_json FROM snapshots WHERE round_index = ?", (round_index,)).fetchone()
+            return None if row is None else json.loads(row[0])
 
     def latest_state(self) -> dict | None:
         """The snapshot after the highest recorded round (None before the first ``tell``)."""
-        row = self.conn.execute("SELECT state_json FROM snapshots ORDER BY round_index DESC LIMIT 1").fetchone()
-        return None if row is None else json.loads(row[0])
+        with self.reading("the latest study state"):
+            row = self.conn.execute("SELECT state_json FROM snapshots ORDER BY round_index DESC LIMIT 1").fetchone()
+            return None if row is None else json.loads(row[0])
 
     def sources(self, active_only: bool = False) -> list[SourceRow]:
         sql = ("SELECT source_id, round_index, file_name, sha256, size_bytes, rows, recorded, active FROM sources"
                + (" WHERE active = 1" if active_only else "") + " ORDER BY source_id")
-        return [SourceRow(*r[:7], bool(r[7])) for r in self.conn.execute(sql)]
+        with self.reading("the sources table"):
+            return [SourceRow(int(r[0]), int(r[1]), str(r[2]), str(r[3]), int(r[4]), int(r[5]), r[6], bool(r[7]))
+                    for r in self.conn.execute(sql)]
 
     def active_source(self, round_index: int) -> SourceRow | None:
         return next((s for s in self.sources(True) if s.round_index == round_index), None)
 
     def source_content(self, source_id: int) -> bytes:
-        row = self.conn.execute("SELECT content FROM sources WHERE source_id = ?", (source_id,)).fetchone()
-        if row is None:
-            raise StoreError(f"{self.path}: no source file with id {source_id}")
-        return bytes(row[0])
+        with self.reading("a stored log file"):
+            row = self.conn.execute("SELECT content FROM sources WHERE source_id = ?", (source_id,)).fetchone()
+            if row is None:
+                raise StoreError(f"{self.path}: no source file with id {source_id}")
+            return bytes(row[0])
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
-        """Rows of a read-only query (used by the exports)."""
-        return self.conn.execute(sql, params).fetchall()
+        """Rows of a read-only query (used by the exports); a damaged file is a StoreError."""
+        with self.reading("a table"):
+            return self.conn.execute(sql, params).fetchall()
 
     def dump(self) -> str:
         """Every table's content as SQL text, in a stable order (for audits and tests)."""
@@ -436,10 +579,14 @@ class StudyStore:
             self._write_snapshot(c, rec.round_index, rec.state, now)
             c.execute("UPDATE rounds SET status = ?, recorded = ? WHERE round_index = ?",
                       (STATUS_RECORDED, now, rec.round_index))
+            stored = c.execute("SELECT COUNT(*) FROM observations WHERE source_id = ?", (sid,)).fetchone()[0]
+            if stored != len(rec.observations):  # something in the file (a trigger?) changed what was written
+                raise StoreError(f"{self.path}: {stored} of {len(rec.observations)} rows were stored; nothing was "
+                                 "written - run `bots study verify`")
             verb = "replaced" if replace else "recorded"
             self._event(c, "replace" if replace else "record", rec.round_index,
                         f"round {rec.round_index} {verb} from {rec.file_name!r} (sha256 {rec.sha256}, "
-                        f"{len(rec.observations)} rows, {len(rec.returns)} participants)")
+                        f"{len(rec.observations)} rows, {len(rec.returns)} participants)", sid)
 
     def _check_status(self, c: sqlite3.Connection, round_index: int, expected: str) -> None:
         row = c.execute("SELECT status FROM rounds WHERE round_index = ?", (round_index,)).fetchone()

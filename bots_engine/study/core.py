@@ -33,6 +33,7 @@ from ..config import NUM_ACTIONS, StudyConfig
 from ..methods import MethodSpec, get_method
 from ..numerics import with_engine_threads
 from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
+from ..optimisation.budget import BatchSplit, batch_split, restart_allowed
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.interval import ReturnInterval, recommendation_interval
 from ..optimisation.space import ParameterSpace, make_space
@@ -94,6 +95,7 @@ class RoundProposal:
     trust_region: TrustRegionView | None = None
     gp: GPSnapshot | None = None
     ask_seconds: float = 0.0
+    split: BatchSplit | None = None  # the budget-aware method's exploit / explore split (exploiters first)
 
     @property
     def slots(self) -> np.ndarray:
@@ -180,6 +182,12 @@ class Study:
         return sum(r.size for r in self.rounds)
 
     @property
+    def gp_noise_prior(self) -> tuple[float, float] | None:
+        """The Gamma prior on the GP noise of this method (the budget-aware one's, if enabled), else None (the paper)."""
+        ba = self.config.optimiser.budget_aware
+        return tuple(ba.noise_prior_gamma) if self.spec.proposer == "budget" and ba.noise_prior else None
+
+    @property
     def prior_mode(self) -> str:
         """``fixed`` or ``update``: the method's own (the TS baselines) or else the configured one."""
         return self.spec.prior_mode or self.config.policy.prior_mode
@@ -232,34 +240,38 @@ class Study:
                                  noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd))
         seed = round_seed(self.config.seed, self.repetition, i, 0)
         torch.manual_seed(seed)
-        gp_snap, region_view = None, None
+        gp_snap, region_view, split = None, None, None
         if phase == PHASE_SOBOL or not self.spec.fits_gp or no_signal(self.Y):
             # the Sobol baseline continues round 1's scrambled sequence rather than restarting it; so does
             # a BO round while every return so far is the same (a flat GP cannot say where to look)
             start = self.X.shape[0]
             unit = sobol_points(start + size, self.space.dim, round_seed(self.config.seed, self.repetition, 1, 0))[start:]
         else:
-            model = fit_gp(self.X, self.Y, self.config.optimiser.gp)
+            model = fit_gp(self.X, self.Y, self.config.optimiser.gp, noise_prior=self.gp_noise_prior)
             gp_snap = snapshot(model, self.X, self.Y)
             region = None
             opt = self.config.optimiser
+            budget = self.spec.proposer == "budget"  # noise-aware: centre and incumbent from the GP mean
             gp_mean = None
-            if opt.trust_region.center == "best_posterior_mean" or opt.best_f == "posterior_mean":
+            if budget or opt.trust_region.center == "best_posterior_mean" or opt.best_f == "posterior_mean":
                 gp_mean, _ = posterior_mean_sd(model, self.X)
-            center = self.X[int(np.argmax(gp_mean if opt.trust_region.center == "best_posterior_mean" else self.Y))]
-            incumbent = self.Y if opt.best_f == "observed" else gp_mean
+            by_mean = budget or opt.trust_region.center == "best_posterior_mean"
+            center = self.X[int(np.argmax(gp_mean if by_mean else self.Y))]
+            incumbent = gp_mean if budget or opt.best_f == "posterior_mean" else self.Y
+            if budget:
+                split = batch_split(self.config.schedule.round_sizes[2:], i - 2, opt.budget_aware.explore_power)
             if self.trust_region is not None and not (self.config.optimiser.first_bo_round_global and i == 2):
                 lo, hi = trust_region_bounds(center, gp_snap.lengthscales, self.trust_region.length)
                 region = (lo, hi)
                 region_view = TrustRegionView(self.trust_region, center, lo, hi, self.space.from_unit(center),
                                               self.space.from_unit(lo), self.space.from_unit(hi))
             unit = propose_batch(self.spec.proposer, model, self.X, incumbent, size, self.config.optimiser, seed, region,
-                                 center)
+                                 center, split)
         unit = np.clip(unit, 0.0, 1.0)
         values = self.space.from_unit(unit)
         beta, noise = self.space.xts_settings(values)
         return RoundProposal(**common, beta=beta, noise_sd=noise, unit=unit, values=values, trust_region=region_view,
-                             gp=gp_snap)
+                             gp=gp_snap, split=split)
 
     # ------------------------------------------------------------------ tell
     def tell(self, outcome: RoundOutcome, proposal: RoundProposal | None = None) -> None:
@@ -304,7 +316,10 @@ class Study:
             self.trust_region = init_trust_region(self.space.dim, next_batch, float(self.Y.max()),
                                                   self.config.optimiser.trust_region)
         elif self.trust_region is not None:
-            self.trust_region = update_trust_region(self.trust_region, returns, next_batch)
+            allow = True
+            if self.spec.proposer == "budget":  # rounds left from the next one on must be able to use a restart
+                allow = restart_allowed(len(sizes) - nxt, self.config.optimiser.budget_aware.min_restart_rounds)
+            self.trust_region = update_trust_region(self.trust_region, returns, next_batch, allow_restart=allow)
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict:
@@ -344,7 +359,7 @@ class Study:
             return Recommendation(values, None, None, None, prior, np.zeros(NUM_ACTIONS),
                                   np.full(NUM_ACTIONS, self.config.policy.reward_noise_sd))
         torch.manual_seed(round_seed(self.config.seed, self.repetition, self.round_index, 0))
-        model = fit_gp(self.X, self.Y, self.config.optimiser.gp)
+        model = fit_gp(self.X, self.Y, self.config.optimiser.gp, noise_prior=self.gp_noise_prior)
         mean, sd = posterior_mean_sd(model, self.X)
         k = int(np.argmax(mean))
         values = self.space.from_unit(self.X[k])

@@ -81,5 +81,5 @@ def final_gp_snapshot(study: Study) -> GPSnapshot | None:
     if study.spec.family == "ts" or study.X.shape[0] == 0 or np.ptp(study.Y) == 0:
         return None
     torch.manual_seed(round_seed(study.config.seed, study.repetition, study.round_index, 0))
-    model = fit_gp(study.X, study.Y, study.config.optimiser.gp)
+    model = fit_gp(study.X, study.Y, study.config.optimiser.gp, noise_prior=study.gp_noise_prior)
     return snapshot(model, study.X, study.Y)

@@ -139,8 +139,17 @@ class StudySummary:
             ("recommended return", self.recommended_return.format()),
             ("disengagement rate", format_number(self.disengagement_rate.mean, 3)),
             ("optimal return", format_number(self.optimal_return)),
+            *self._ceiling_rows(),
             ("wall seconds", format_number(self.wall_seconds)),
         ]
+
+    def _ceiling_rows(self) -> list[tuple[str, str]]:
+        c = self.extra.get("class_ceiling")
+        if not c:
+            return []
+        return [("class ceiling", f"{format_number(c['value'])} ± {format_number(c['se'])}"),
+                ("class bound (all participants)", f"{format_number(c['study_bound'])} (reached "
+                                                   f"{format_percent(c['share_of_bound'])})")]
 
 
 def summarise(config: StudyConfig, results: list[StudyResult], wall_seconds: float | None = None) -> StudySummary:
