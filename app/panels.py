@@ -56,7 +56,7 @@ def returns_chart(views: list[V.RoundView], references: dict | None, optimal: fl
     if references:
         text += " Dotted: the study-average return of the TS baselines, simulated with the same schedule and dynamics."
     if optimal is not None:
-        text += " Dashed green: the optimal ceiling of these dynamics."
+        text += " Dashed black: the optimal ceiling of these dynamics."
     elif references is not None:
         text += " (No optimal ceiling: the engine computes it for deterministic dynamics with C observed.)"
     st.caption(text)

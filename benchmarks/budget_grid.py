@@ -44,6 +44,11 @@ def bo_share(sweep, rows: dict, design: str, scenario: str, method: str, space: 
     return float(np.mean(vals)) / ceiling if vals else float("nan")
 
 
+class _NO_CEILING:  # noqa: N801 - a stand-in with the fields the table reads
+    value = se = float("nan")
+    per_draw = ()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("sweep")
@@ -51,6 +56,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None, help="write the table as JSON here")
     ap.add_argument("--no-run", action="store_true", help="only tabulate what is there")
+    ap.add_argument("--no-ceilings", action="store_true", help="leave the class ceilings out (they take ~2 min each)")
     ap.add_argument("--engine", default=None, help="the engine fingerprint the sweep ran with (to tabulate results "
                                                    "after the engine's sources changed)")
     args = ap.parse_args()
@@ -74,7 +80,8 @@ def main() -> None:
     for _, r in table.drop_duplicates(["scenario", "space"]).iterrows():
         task = next(t for t in sweep.tasks if t.scenario == r["scenario"] and t.space == r["space"]
                     and t.method == r["method"])
-        ceilings[(r["scenario"], r["space"])] = cached_class_ceiling(task.config)
+        ceilings[(r["scenario"], r["space"])] = (_NO_CEILING if args.no_ceilings else
+                                                 cached_class_ceiling(task.config))
     table["class_ceiling"] = [ceilings[(s, sp)].value for s, sp in zip(table["scenario"], table["space"])]
     table["class_ceiling_se"] = [ceilings[(s, sp)].se for s, sp in zip(table["scenario"], table["space"])]
     table["bo_share_of_class_ceiling"] = [
@@ -103,7 +110,7 @@ def main() -> None:
                 cells.append(cell)
             share = ", ".join(f"{by.loc[s, 'bo_share_of_class_ceiling']:.0%}" for s in scheds)
             print(f"| {method} | {space} | " + " | ".join(cells) + f" | {share} |")
-        for space in group["space"].unique():
+        for space in group["space"].unique() if not args.no_ceilings else []:
             c = ceilings[(scenario, space)]
             print(f"\nclass ceiling {space}: {c.value:.0f} ± {c.se:.0f} (per MRT draw "
                   + ", ".join(f"{v:.0f}" for v in c.per_draw) + ")")

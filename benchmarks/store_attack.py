@@ -102,11 +102,13 @@ FIELDS = {  # field -> the method that uses it (None: every method)
     "policy.beta_bounds": None, "policy.sigma_bounds": None, "policy.reward_noise_sd": None,
     "policy.prior_variance": None, "policy.probability_nodes": None,
     "optimiser.mc_samples": None, "optimiser.raw_samples": None, "optimiser.recommendation_participants": None,
-    "trust_region.length_min": None, "gp.lengthscale_prior": None,
+    "optimiser.trust_region.length_min": None, "optimiser.gp.lengthscale_prior": None,
+    "optimiser.budget_aware.explore_power": "bots-budget", "optimiser.budget_aware.min_restart_rounds": "bots-budget",
     "baselines.dqn.hidden_sizes": "dqn", "baselines.dqn.buffer_size": "dqn", "baselines.dqn.batch_size": "dqn",
     "baselines.ppo.actor_hidden_sizes": "ppo", "baselines.ppo.horizon": "ppo", "baselines.reinforce.hidden_size":
         "reinforce",
 }
+SPECIAL_FIELD = {"an unknown section": "nonsense", "an unknown key": "schedule.mrt_sizes"}  # else the name's first word
 SPECIAL = {
     "dynamics.day_one_hot + 365 days": {"dynamics": {"day_one_hot": True}, "schedule": {"episode_length": 365}},
     "schedule.start_date 9999-12-01": {"schedule": {"start_date": "9999-12-01"}},
@@ -151,8 +153,12 @@ def config_outcome(raw_or_path, tmp: Path, field: str | None) -> str:
     if code != 0:
         if "Traceback" in err:
             return "DEFECT traceback in the message"
-        named = field is None or field.split(".")[-1].split(" ")[0] in err
-        return "refused, naming the field" if named else "refused, message without the field"
+        if field is None or field.split(".")[-1] in err:
+            return "refused, naming the field"
+        parts = field.split(".")
+        if any(f"{'.'.join(parts[:k])}:" in err for k in range(1, len(parts))):
+            return "refused, naming the field's section"
+        return "refused, message without the field"
     out = tmp / "run-out"
     shutil.rmtree(out, ignore_errors=True)
     try:  # a separate process with a time limit: a config that validates must also finish
@@ -182,7 +188,7 @@ def attack_configs(tmp: Path) -> list[dict]:
         raw = json.loads(json.dumps(BASE))
         for section, values in patch.items():
             raw.setdefault(section, {}).update(values)
-        cases.append({"case": name, "outcome": config_outcome(raw, tmp, name.split(" ")[0])})
+        cases.append({"case": name, "outcome": config_outcome(raw, tmp, SPECIAL_FIELD.get(name, name.split(" ")[0]))})
     return cases
 
 

@@ -486,6 +486,9 @@ class StudyConfig(_Section):
             raise ConfigError([f"{source}: not valid TOML ({exc})"]) from None
         except RecursionError:
             raise ConfigError([f"{source}: nested too deeply to be a study config"]) from None
+        if not data:
+            raise ConfigError([f"{source}: the file sets nothing (only comments); a config needs at least one setting "
+                               "(the built-in default study is used when no config is given)"])
         return cls.from_dict(data)
 
     def to_url_token(self) -> str:

@@ -257,3 +257,13 @@ def test_empty_table_row_is_reported_and_survives_a_page_switch(monkeypatch, tmp
         at.switch_page(page).run()
         assert not at.exception, (page, at.exception)
     assert at.data_editor[0].value["participants"].isna().tolist() == [False, False, True]
+
+
+def test_the_dashboard_opens_on_the_measured_best_design(monkeypatch, tmp_path):
+    """presets/default.toml: budget-aware BOTS with the prior updated (docs/method.md section 7); the paper's
+    settings stay in the Figure-1 presets."""
+    at = new_app(monkeypatch, tmp_path)
+    assert at.selectbox(key="cfg.optimiser.method").value == "bots-budget"
+    assert at.selectbox(key="cfg.policy.prior_mode").value == "update"
+    paper = StudyConfig.from_toml("presets/figure1-r14b10.toml")
+    assert (paper.optimiser.method, paper.policy.prior_mode) == ("turbo-qei", "fixed")

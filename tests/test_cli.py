@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -199,3 +200,10 @@ def test_bad_schedule_exits_2(capsys, tmp_path):
     assert "schedule.batch_sizes" in capsys.readouterr().err
     assert main(["run", "--reps", "0"]) == 2
     assert "repetitions" in capsys.readouterr().err
+
+
+def test_output_into_a_pipe_that_closes_early_is_no_traceback(tmp_path):
+    """``bots validate x.toml | head -1`` used to end in a BrokenPipeError traceback."""
+    done = subprocess.run(f"{sys.executable} -m bots_engine.cli validate presets/default.toml | head -1", shell=True,
+                          capture_output=True, text=True, timeout=120, cwd=str(Path(__file__).resolve().parent.parent))
+    assert done.stdout.startswith("# valid:") and "Traceback" not in done.stderr, done.stderr

@@ -157,6 +157,7 @@ DAMAGE = {
     "a renamed column": "ALTER TABLE rounds RENAME COLUMN recorded TO recorded_at",
     "an extra column": "ALTER TABLE observations ADD COLUMN note TEXT",
     "broken proposal JSON": "UPDATE rounds SET proposal_json = '{not json' WHERE round_index = 1",
+    "proposal JSON of the wrong shape": "UPDATE rounds SET proposal_json = '[1, 2]' WHERE round_index = 1",
     "a missing snapshot": "DELETE FROM snapshots WHERE round_index = 1",
     "a trigger": "CREATE TRIGGER t AFTER INSERT ON observations BEGIN DELETE FROM observations; END",
     "a view": "CREATE VIEW v AS SELECT * FROM returns",
@@ -190,6 +191,20 @@ def test_damaged_or_altered_stores_are_one_clear_message_on_every_subcommand(stu
     manifest = tmp_path / "export" / "bundle" / "manifest.json"
     if manifest.exists():  # an export of a readable but altered store carries the failed check with it
         assert "NOT verified" in manifest.read_text()
+
+
+@pytest.mark.parametrize("damage", ["a deleted assignment", "an edited return", "an edited event",
+                                    "proposal JSON of the wrong shape"])
+def test_a_pending_proposal_is_not_handed_out_from_an_altered_store(study, tmp_path, capsys, damage):
+    """``next`` with a round already proposed writes no file; it used to re-emit the stored assignments unchecked."""
+    storage.next_round(study, tmp_path / "first")
+    with sqlite3.connect(study) as c:
+        c.executescript(DAMAGE[damage] + ";")
+    before = _fingerprint(study)
+    assert main(["study", "next", "--db", str(study), "--out", str(tmp_path / "again")]) == 2
+    err = capsys.readouterr().err
+    assert str(study) in err and "does not verify" in err and "Traceback" not in err
+    assert not (tmp_path / "again").exists() and _fingerprint(study) == before
 
 
 def test_a_malformed_file_is_a_message(tmp_path, study, capsys):

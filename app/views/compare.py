@@ -28,7 +28,8 @@ st.caption("Run several designs and methods under the same participants and roun
            "Every result is stored on disk, so nothing is ever computed twice. Returns are a participant's total "
            "daily step count over the episode.")
 
-state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["turbo-qei", "ts-fixed"], "cmp.reps": 3,
+state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["bots-budget", "turbo-qei", "ts-update"],
+                     "cmp.reps": 3,
                      "cmp.priors": ["fixed", "update"],
                      "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0,
                      "toy.q_decay": QLearningConfig().epsilon_decay_rate})
@@ -213,7 +214,7 @@ with tab_cmp:
             fig = charts.schedule_comparison(_figure_points(table), optimal)
             st.plotly_chart(fig, key="chart.cmp.schedules")
             st.caption("As in the paper's Figure 1: schedules ordered by their number of rounds; bands are ± 1 standard "
-                       "error over repetitions; the green line is the optimal ceiling of the dynamics.")
+                       "error over repetitions; the dashed black line is the optimal ceiling of the dynamics.")
             from bots_engine.export.cache import cached_class_ceiling
 
             missing = [c for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"

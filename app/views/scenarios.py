@@ -11,16 +11,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
 import streamlit as st
 import tomli_w
 
 from app import jobs, runs, state
 from bots_engine.config import ConfigError
-from bots_engine.export import charts
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.sweeps.analysis import summary_table
-from bots_engine.sweeps.report import build_report, heatmap_data, load_sweep, report_table
+from bots_engine.sweeps.report import build_report, heatmap_figures, load_sweep, report_table
 from bots_engine.sweeps.runner import local_cluster
 from bots_engine.sweeps.scenarios import list_scenarios, load_scenario, presets_dir
 from bots_engine.sweeps.spec import sweep_from_dict
@@ -183,16 +181,7 @@ def _results(folder: Path) -> None:
     done = sum(r["status"] == "done" for r in rows.values())
     st.markdown(f"**{sweep.spec.name}** ({folder}): {done} of {len({t.key for t in sweep.tasks})} distinct tasks done.")
     st.dataframe(report_table(summary), hide_index=True, key="df.sweep.summary")
-    figs = []
-    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
-        if method == sweep.spec.reference and len(sweep.spec.all_methods) > 1:
-            continue
-        z, designs, scenarios, best, robust = heatmap_data(summary, method, space)
-        if z.size and np.isfinite(z).any():
-            text = [[("-" if not np.isfinite(v) else f"{v:.0%}") for v in row] for row in z]
-            label = get_method(method).label + ("" if space == "-" else f", {space}")
-            figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, robust,
-                                                  title=f"{label}: share of each scenario's ceiling"))
+    figs = heatmap_figures(summary, sweep.spec)
     for k, fig in enumerate(figs):
         st.plotly_chart(fig, key=f"chart.sweep.heat.{k}")
     if figs:

@@ -21,7 +21,7 @@ ACTION_COLORS = ("#bdbdbd", "#1f77b4", "#2ca02c", "#ff7f0e")
 PHASE_COLORS = {"mrt": "#9467bd", "sobol": "#8c564b", "bo": "#1f77b4", "ts": "#17becf", "rl": "#d62728"}
 PHASE_LABELS = {"mrt": "MRT", "sobol": "Sobol", "bo": "BO", "ts": "TS", "rl": "deep RL"}
 REFERENCE_COLORS = ("#7f7f7f", "#bcbd22", "#e377c2", "#17becf")
-OPTIMAL_COLOR = "#2ca02c"
+OPTIMAL_COLOR = "#222222"  # dashed near-black: no method colour in PALETTE
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
            "#17becf")
 TOY_LABELS = {"ts": "TS", "bots": "BOTS", "q_learning": "Q-learning"}

@@ -14,7 +14,8 @@ store writes (the study created, a round proposed, a round's log recorded or rep
 :func:`verify` recomputes all of it and reports the first broken link; :func:`check_schema` refuses
 tables, columns or column types the store does not define, and any trigger or view (a trigger
 could silently change what a write stores). Cheap checks run whenever a store is opened; the full
-content check runs in ``bots study verify`` and ``status``.
+content check runs in ``bots study verify``, ``status``, ``export`` and ``next``, and under the write
+lock before every write.
 """
 
 from __future__ import annotations

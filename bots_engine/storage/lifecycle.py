@@ -150,11 +150,15 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
     MRT round, the randomisation ``p_action_0..p_action_3``. ``prior.json``: the round's per-arm prior
     (mean ``(F,)``, covariance ``(F, F)``), sigma, feature names, the MRT randomisation and the xTS
     rule - everything the phone app needs to run the cohort. Raises :class:`StoreError` when the
-    study is complete.
+    study is complete or its audit trail does not verify (nothing is written then).
     """
     out = Path(out_dir)
     with _open(db_path) as store:
         info = store.study()
+        audit = store.verify(full=True)  # the phone app gets these files: never from data someone changed
+        if store.version >= 2 and not audit.ok:  # (a schema-1 store gains its chain with the next write)
+            raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); no "
+                             "assignments were written - run `bots study verify` and restore the file from a backup")
         pending = store.pending_round()
         reused = pending is not None
         if pending is None:

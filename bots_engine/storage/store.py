@@ -437,7 +437,8 @@ class StudyStore:
                 raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
                                  "moment") from None
             raise StoreError(f"{self.path}: the study store is damaged ({what}: {exc})") from None
-        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError) as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError,
+                AttributeError) as exc:  # AttributeError: stored JSON of the wrong shape (a list for an object)
             raise StoreError(f"{self.path}: the study store is damaged ({what}: {type(exc).__name__}: "
                              f"{' '.join(str(exc).split())[:200]})") from None
 

@@ -98,6 +98,21 @@ def heatmap_data(summary: pd.DataFrame, method: str, space: str) -> tuple[np.nda
     return z, designs, scenarios, best, robust
 
 
+def heatmap_figures(summary: pd.DataFrame, spec) -> list:
+    """One design x scenario heatmap of the ceiling share per method and space (not the reference's, if others ran)."""
+    figs = []
+    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
+        if method == spec.reference and len(spec.all_methods) > 1:
+            continue
+        z, designs, scenarios, best, robust = heatmap_data(summary, method, space)
+        if z.size and np.isfinite(z).any():
+            text = [[("-" if not np.isfinite(v) else f"{v:.0%}") for v in row] for row in z]
+            label = get_method(method).label + ("" if space == "-" else f", {space}")
+            figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, robust,
+                                                  title=f"{label}: share of each scenario's ceiling"))
+    return figs
+
+
 def build_report(folder: str | Path) -> str:
     """The HTML report of the sweep in ``folder`` (see the module docstring)."""
     sweep, rows = load_sweep(folder)
@@ -136,7 +151,7 @@ def build_report(folder: str | Path) -> str:
                                                    title=f"{scenario}: study-average return by design",
                                                    x_title="design (in the sweep's order)"))
     sections.append(Section("By scenario", "One chart per scenario: designs in the sweep's order, one line per method; "
-                            "bars ± 1 SE; the green line is the scenario's ceiling.", figures=figs))
+                            "bars ± 1 SE; the dashed black line is the scenario's ceiling.", figures=figs))
     axis_of = {p.label: p.axis_value for p in sweep.points}
     for entry in dict.fromkeys(p.entry for p in sweep.points if p.axis_field):
         sub = summary[summary["entry"] == entry]
@@ -145,16 +160,7 @@ def build_report(folder: str | Path) -> str:
                   "mean": r["study_average_return"], "se": r["study_average_return_se"]} for _, r in sub.iterrows()]
         sections.append(Section(f"{entry}: the outcome against {field}", "", figures=[
             charts.axis_curves(rows_, field, f"{entry}: study-average return against {field}")]))
-    heat = []
-    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
-        if method == spec.reference and len(spec.all_methods) > 1:
-            continue
-        z, designs, scenarios, best, robust = heatmap_data(summary, method, space)
-        if z.size and np.isfinite(z).any():
-            text = [[("-" if not np.isfinite(v) else f"{v:.0%}") for v in row] for row in z]
-            label = get_method(method).label + ("" if space == "-" else f", {space}")
-            heat.append(charts.robustness_heatmap(z, designs, scenarios, text, best, robust,
-                                                  title=f"{label}: share of each scenario's ceiling"))
+    heat = heatmap_figures(summary, spec)
     sections.append(Section("Which design holds up", "Each cell: the study-average return as a share of that "
                             "scenario's ceiling. ★ marks the best design in each scenario; '◆ robust' marks the "
                             "design whose worst scenario is best (max-min).", figures=heat))

@@ -64,6 +64,9 @@ class SweepOutcome:
 def local_cluster(workers: int):
     """A LocalCluster on 127.0.0.1: ``workers`` processes, one thread each, that stop when their parent dies.
 
+    Its own log is silenced below CRITICAL: a task's error is recorded with the task, and what is left
+    (a heartbeat that misses the scheduler while the cluster shuts down) is noise to a sweep's user.
+
     Worker processes are *spawned*, and a spawned child re-imports the parent's ``__main__`` - a
     script (a Streamlit page, a test) that must not run in a worker; it is hidden while they start
     (the tasks need nothing from it: :func:`.tasks.run_task` is a module of the installed package).
@@ -77,7 +80,7 @@ def local_cluster(workers: int):
     sys.modules["__main__"] = types.ModuleType("__main__")
     try:
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, death_timeout=DEATH_TIMEOUT_S)
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL, death_timeout=DEATH_TIMEOUT_S)
     finally:
         sys.modules["__main__"] = main
 
