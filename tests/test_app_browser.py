@@ -255,7 +255,7 @@ def test_dashboard_in_browser(server):
             _fill(page, "Sweeps folder", str(server["log"].parent / "sweeps"))
             t3 = time.perf_counter()
             page.get_by_role("button", name="Run the sweep").click()
-            page.get_by_text("6 of 6 distinct tasks done").first.wait_for(timeout=180_000)
+            page.get_by_text("9 of 9 distinct tasks done").first.wait_for(timeout=180_000)
             timings["tiny_sweep_ui_s"] = round(time.perf_counter() - t3, 2)
             _idle(page)
             _no_errors(page)

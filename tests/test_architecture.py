@@ -56,7 +56,8 @@ def test_every_method_names_a_proposer_or_an_agent_that_exists():
             assert spec.proposer is None and spec.agent is None and spec.prior_mode in ("fixed", "update")
     assert set(method_names("ts")) == {"ts-fixed", "ts-update"}
     assert all(get_method(m).trust_region for m in method_names() if m.startswith("turbo"))
-    assert not any(get_method(m).trust_region for m in method_names() if not m.startswith("turbo"))
+    assert get_method("bots-budget").trust_region  # budget-aware BOTS works inside a TuRBO trust region too
+    assert not any(get_method(m).trust_region for m in method_names() if not m.startswith(("turbo", "bots-budget")))
 
 
 def test_cli_choices_read_the_registry():

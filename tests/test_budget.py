@@ -90,7 +90,7 @@ def test_bots_budget_never_restarts_with_too_few_rounds_left(tiny_config):
 def test_the_budget_settings_do_not_change_the_other_methods_cache_keys(tiny_config):
     a = tiny_config.with_overrides(optimiser={"budget_aware": {"explore_power": 3.0}})
     assert simulation_settings(a) == simulation_settings(tiny_config)
-    b = budget_config(tiny_config, explore_power=3.0)
+    b = budget_config(tiny_config, explore_power=2.0)  # the default is 3
     assert simulation_settings(b) != simulation_settings(budget_config(tiny_config))
 
 

@@ -206,7 +206,7 @@ def test_every_method_runs_on_tiny_config(tiny_config, method):
             assert ((r.proposal.values >= -100) & (r.proposal.values <= 0)).all()
         assert res.recommendation.values.shape == (3,)
         has_region = [r.proposal.trust_region is not None for r in res.rounds]
-        assert has_region == ([False, False, True, True] if method.startswith("turbo") else [False] * 4)
+        assert has_region == ([False, False, True, True] if get_method(method).trust_region else [False] * 4)
     assert res.returns.shape == (14,)
     assert np.isfinite(res.returns).all() and (res.returns >= 0).all()
     assert np.isfinite(res.recommended_return)

@@ -58,7 +58,7 @@ def dask_pool(address: str | None, workers: int) -> DaskPool:
 names = state.preset_names()
 state.init_defaults({"sweep.designs": [n for n in names if n in ("figure1-r4b60.toml", "figure1-r14b10.toml")]
                      or names[:1], "sweep.scenarios": ["default", "fast-habituation", "noisy-context"],
-                     "sweep.methods": ["turbo-qei"], "sweep.spaces": ["beta"], "sweep.reps": 3, "sweep.seed": 0,
+                     "sweep.methods": ["bots-budget", "turbo-qei"], "sweep.spaces": ["beta"], "sweep.reps": 3, "sweep.seed": 0,
                      "sweep.reference": "ts-update", "sweep.where": LOCAL, "sweep.address": "",
                      "sweep.workers": max(1, os.cpu_count() or 1), "sweep.name": "my-sweep",
                      "sweep.folder": state.sweeps_folder_default(), "sweep.open": ""})

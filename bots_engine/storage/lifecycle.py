@@ -157,8 +157,9 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
         info = store.study()
         audit = store.verify(full=True)  # the phone app gets these files: never from data someone changed
         if store.version >= 2 and not audit.ok:  # (a schema-1 store gains its chain with the next write)
-            raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); no "
-                             "assignments were written - run `bots study verify` and restore the file from a backup")
+            raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); "
+                             "nothing was written (no assignments) - run `bots study verify` and restore the file "
+                             "from a backup")
         pending = store.pending_round()
         reused = pending is not None
         if pending is None:
