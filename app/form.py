@@ -22,6 +22,7 @@ from bots_engine.config import (
     FEATURE_NAMES,
     SPACES,
     BaselinesConfig,
+    BudgetAwareConfig,
     ConfigError,
     DynamicsConfig,
     GPConfig,
@@ -167,8 +168,8 @@ def keep_design_in_url(config: StudyConfig | None) -> None:
 TABS = {"dynamics": "Dynamics", "schedule": "Schedule", "baselines": "Deep-RL baselines", "optimiser": "Optimiser"}
 METHOD_TAB_FIELDS = {"name", "seed", "repetitions", "policy.space", "policy.prior_mode", "policy.beta_bounds",
                      "policy.sigma_bounds", "optimiser.method"}
-SECTION_LABELS = {"trust_region": "TuRBO trust region", "gp": "GP hyper-priors", "reinforce": "REINFORCE", "dqn": "DQN",
-                  "ppo": "PPO"}
+SECTION_LABELS = {"trust_region": "TuRBO trust region", "gp": "GP hyper-priors", "budget_aware": "Budget-aware BOTS",
+                  "reinforce": "REINFORCE", "dqn": "DQN", "ppo": "PPO"}
 SPECIAL_LABELS = {"schedule.batch_sizes": "BO rounds", "schedule.budget": "Participant budget",
                   "optimiser.method": "Method", "policy.space": "Parameter space", "repetitions": "Repetitions",
                   "dynamics.observed_features": "Observed features",
@@ -412,6 +413,8 @@ def render_form() -> None:
         _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
         st.markdown("**GP hyper-priors**")
         _fields(GPConfig, "cfg.optimiser.gp")
+        st.markdown("**Budget-aware BOTS** (method bots-budget only)")
+        _fields(BudgetAwareConfig, "cfg.optimiser.budget_aware")
     with tabs[5]:
         st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")
         for name, info in BaselinesConfig.model_fields.items():

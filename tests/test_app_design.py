@@ -267,3 +267,16 @@ def test_the_dashboard_opens_on_the_measured_best_design(monkeypatch, tmp_path):
     assert at.selectbox(key="cfg.policy.prior_mode").value == "update"
     paper = StudyConfig.from_toml("presets/figure1-r14b10.toml")
     assert (paper.optimiser.method, paper.policy.prior_mode) == ("turbo-qei", "fixed")
+
+
+def test_the_budget_aware_settings_are_in_the_form(monkeypatch, tmp_path):
+    """Optimiser › Budget-aware BOTS: the explore power reaches the design, and a bad one is named as the form names it."""
+    from app import state
+
+    at = new_app(monkeypatch, tmp_path)
+    at.number_input(key="cfg.optimiser.budget_aware.explore_power").set_value(2.0).run()
+    assert not at.exception
+    assert at.session_state[state.DESIGN_KEY].optimiser.budget_aware.explore_power == 2.0
+    at.number_input(key="cfg.optimiser.budget_aware.explore_power").set_value(11.0).run()
+    shown = " ".join(texts(at.error) + texts(at.warning) + texts(at.markdown))
+    assert "Budget-aware BOTS" in shown and "Explore power" in shown and "10" in shown, shown
