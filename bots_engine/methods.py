@@ -60,6 +60,11 @@ class MethodSpec:
         return self.family == "bots"
 
     @property
+    def budget_aware(self) -> bool:
+        """The method reads ``optimiser.budget_aware``: the batch split, the restart rule and the GP noise prior."""
+        return self.proposer == "budget"
+
+    @property
     def real_study(self) -> bool:
         """The method has an ask/tell form, so a real study can run it round by round."""
         return self.family != "rl"

@@ -9,8 +9,8 @@ stored as JSON under ``cache_dir / "<key>.json"``. The key is a sha256 of
   method's settings for every other method - so two presets that differ only in name share their
   results;
 * the number of repetitions;
-* the engine's fingerprint (:func:`engine_fingerprint`): the package version and a hash of every
-  source file of ``bots_engine``, so a changed engine never serves a result it would not compute.
+* the engine's fingerprint (:func:`engine_fingerprint`): the package version and a hash of the
+  sources of ``bots_engine`` that compute results, so a changed engine never serves a result it would not compute.
 
 Simulated studies are reproducible bit for bit from these, so a stored summary is exactly what a
 rerun would give. Entries of other engine versions stay on disk but are never read.
@@ -56,7 +56,7 @@ def simulation_settings(config: StudyConfig) -> dict:
         target = data if not section else data.get(section, {})
         for name in names:
             target.pop(name, None)
-    if get_method(config.optimiser.method).proposer != "budget":  # only the budget-aware method reads its section
+    if not get_method(config.optimiser.method).budget_aware:  # only that method reads its section
         data.get("optimiser", {}).pop("budget_aware", None)
     return data
 

@@ -155,14 +155,17 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
     out = Path(out_dir)
     with _open(db_path) as store:
         info = store.study()
-        audit = store.verify(full=True)  # the phone app gets these files: never from data someone changed
-        if store.version >= 2 and not audit.ok:  # (a schema-1 store gains its chain with the next write)
-            raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); "
-                             "nothing was written (no assignments) - run `bots study verify` and restore the file "
-                             "from a backup")
         pending = store.pending_round()
         reused = pending is not None
-        if pending is None:
+        # the phone app gets these files: never from data someone changed. A new proposal is checked by its
+        # write transaction (which also chains a schema-1 store); a stored one is checked here.
+        if reused:
+            audit = store.verify(full=True)
+            if store.version >= 2 and not audit.ok:
+                raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); "
+                                 "nothing was written (no assignments) - run `bots study verify` and restore the "
+                                 "file from a backup")
+        else:
             i = _next_round_index(store)
             study = _study_at(store, info, i)
             if study.done:

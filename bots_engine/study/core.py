@@ -185,7 +185,7 @@ class Study:
     def gp_noise_prior(self) -> tuple[float, float] | None:
         """The Gamma prior on the GP noise of this method (the budget-aware one's, if enabled), else None (the paper)."""
         ba = self.config.optimiser.budget_aware
-        return tuple(ba.noise_prior_gamma) if self.spec.proposer == "budget" and ba.noise_prior else None
+        return tuple(ba.noise_prior_gamma) if self.spec.budget_aware and ba.noise_prior else None
 
     @property
     def prior_mode(self) -> str:
@@ -251,7 +251,7 @@ class Study:
             gp_snap = snapshot(model, self.X, self.Y)
             region = None
             opt = self.config.optimiser
-            budget = self.spec.proposer == "budget"  # noise-aware: centre and incumbent from the GP mean
+            budget = self.spec.budget_aware  # noise-aware: centre and incumbent from the GP mean
             gp_mean = None
             if budget or opt.trust_region.center == "best_posterior_mean" or opt.best_f == "posterior_mean":
                 gp_mean, _ = posterior_mean_sd(model, self.X)
@@ -317,7 +317,7 @@ class Study:
                                                   self.config.optimiser.trust_region)
         elif self.trust_region is not None:
             allow = True
-            if self.spec.proposer == "budget":  # rounds left from the next one on must be able to use a restart
+            if self.spec.budget_aware:  # rounds left from the next one on must be able to use a restart
                 allow = restart_allowed(len(sizes) - nxt, self.config.optimiser.budget_aware.min_restart_rounds)
             self.trust_region = update_trust_region(self.trust_region, returns, next_batch, allow_restart=allow)
 
