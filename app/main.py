@@ -20,7 +20,9 @@ from app import form, state  # noqa: E402
 
 PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
 
-st.set_page_config(page_title="BOTS study designer", page_icon=":material/science:", layout="wide")
+# the icon is a file of the app: a Material icon or an emoji would make every browser fetch it from a font host
+st.set_page_config(page_title="BOTS study designer", page_icon=str(Path(__file__).resolve().parent / "favicon.png"),
+                   layout="wide")
 
 state.keep_widget_state()
 # a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens

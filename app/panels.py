@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import state
+from app import state, workers
 from bots_engine.config import StudyConfig
 from bots_engine.export import charts
 from bots_engine.export import views as V
@@ -277,7 +277,7 @@ def class_ceiling_line(config: StudyConfig, key: str, study_average: float | Non
                        "minutes, then cached).")
             return
         with st.spinner("Searching the parameter space on simulated participants ..."):
-            ceiling = cached_class_ceiling(config)
+            ceiling = workers.run_sync(cached_class_ceiling, config)
     bound = ceiling.study_bound(config.schedule)
     text = (f"**Class ceiling** {format_number(ceiling.value)} ± {format_number(ceiling.se)} per participant from "
             f"the MRT prior; with this schedule's MRT and Sobol rounds the study average is bounded near "

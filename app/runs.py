@@ -1,8 +1,9 @@
 """The dashboard's background jobs: a simulated study (Design & simulate), a comparison (Compare), the toy MDPs.
 
-Each is a :class:`app.jobs.Job`: it runs in its own thread on the server, keeps every finished
-round (or combination, or repetition) as it goes, and stops between units when asked. The pages
-only read these objects. No streamlit import: the engine calls happen here, in plain Python.
+Each is a :class:`app.jobs.Job`: its ``work`` runs in one of the server's worker processes
+(:mod:`app.workers`), keeps every finished round (or combination, or repetition) as it goes - the
+server's copy receives them - and stops between units when asked. The pages only read these
+objects. No streamlit import: the engine calls happen here, in plain Python.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from bots_engine.environment.oracle import optimal_return
 from bots_engine.export.cache import cached_summary, load_cached_summary
 from bots_engine.simulation import SteppedStudy, run_study
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
+from bots_engine.study.results import finish_study
 from bots_engine.study.summary import StudySummary, summarise
 
 
@@ -90,13 +92,20 @@ class DesignRun(Job):
     """A simulated study: repetition 0 round by round, then the other repetitions, then the reference lines.
 
     Rounds are numbered 0..R-1 everywhere (round 0 is the MRT); ``rounds_done`` counts the finished
-    ones, so the last finished round is ``rounds_done - 1``.
+    ones, so the last finished round is ``rounds_done - 1``. The study itself (a
+    :class:`~bots_engine.simulation.SteppedStudy`) lives in the worker; this object receives its
+    finished rounds (``rounds``), then the result, the final GP, the interval and the references.
     """
+
+    published = ("rounds", "result", "rep_results", "summary", "references", "optimal", "final_gp", "interval",
+                 "seconds")
 
     kind: str = "design"
     config: StudyConfig | None = None
     reps: int = 1
-    stepper: SteppedStudy | None = None
+    rounds: list = field(default_factory=list)  # RoundResult of repetition 0, as they finish
+    result: object | None = None  # StudyResult of repetition 0 once it has finished
+    seconds: float = 0.0  # repetition 0's compute time so far (StudyResult.wall_seconds)
     rep_results: list = field(default_factory=list)  # StudyResult of repetitions 1..reps-1
     summary: StudySummary | None = None
     references: dict = field(default_factory=dict)  # label -> study-average return of the TS baselines
@@ -107,51 +116,56 @@ class DesignRun(Job):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.stepper = SteppedStudy(self.config, 0)
         self.reps = int(self.config.repetitions)
-        self.total = self.stepper.num_rounds + max(0, self.reps - 1)
-
-    @property
-    def rounds(self) -> list:
-        return list(self.stepper.rounds)
+        self.total = self.num_rounds + max(0, self.reps - 1)
 
     @property
     def rounds_done(self) -> int:
-        return len(self.stepper.rounds)
+        return len(self.rounds)
 
     @property
     def num_rounds(self) -> int:
-        return self.stepper.num_rounds
+        return self.config.schedule.num_rounds
 
     def work(self) -> None:
+        stepper = SteppedStudy(self.config, 0)
         n = self.num_rounds
-        while not self.stepper.done:
+        while not stepper.done:
             self.checkpoint()
-            self.detail = f"round {self.rounds_done} of rounds 0-{n - 1}"
-            self.stepper.step()
+            self.detail = f"round {len(stepper.rounds)} of rounds 0-{n - 1}"
+            self.rounds.append(stepper.step())
+            self.seconds = stepper.seconds
             self.done = self.rounds_done
         self.checkpoint()
         self.detail = "scoring the recommended parameters on fresh participants and running the TS baselines"
-        result = self.stepper.finish()
-        self.final_gp = self.stepper.final_gp()
-        if self.stepper.study is not None and result.recommendation is not None:
-            self.interval = self.stepper.study.recommendation_interval(result.recommendation)
+        result = stepper.finish()
+        self.final_gp = stepper.final_gp()
+        if stepper.study is not None and result.recommendation is not None:
+            self.interval = stepper.study.recommendation_interval(result.recommendation)
         self.references = baseline_levels(self.config)
         self.optimal = optimal_for(self.config)
+        self.seconds, self.result = result.wall_seconds, result
         for r in range(1, self.reps):
             self.checkpoint()
             self.detail = f"repetition {r + 1} of {self.reps} (repetition 1 ran round by round)"
             self.rep_results.append(run_study(self.config, r))
             self.done = n + len(self.rep_results)
         if self.reps > 1:
-            self.summary = summarise(self.config, [self.stepper.result, *self.rep_results], self.elapsed)
-        record_pace(self.config, self.stepper.result.wall_seconds)
+            self.summary = summarise(self.config, [result, *self.rep_results], self.elapsed)
+
+    def partial_result(self):
+        """The finished result of repetition 0, or its rounds so far as a StudyResult without recommendation."""
+        if self.result is not None:
+            return self.result
+        if not self.rounds:
+            raise RuntimeError("no round has run yet")
+        return finish_study(self.config, 0, list(self.rounds), None, float("nan"), time.perf_counter() - self.seconds)
 
     def results(self) -> list:
         """StudyResult of every repetition run so far (repetition 0 possibly partial)."""
-        if not self.stepper.rounds:
+        if not self.rounds:
             return []
-        return [self.stepper.partial_result(), *self.rep_results]
+        return [self.partial_result(), *self.rep_results]
 
     def label(self) -> str:
         k, n = self.rounds_done, self.num_rounds
@@ -170,10 +184,15 @@ class DesignRun(Job):
             return f"failed in round {k}: {self.message}" if k < n else f"failed: {self.message}"
         return f"finished: rounds 0-{n - 1}" + (f", {self.reps} repetitions" if self.reps > 1 else "")
 
+    def on_server_finish(self) -> None:
+        if self.result is not None:
+            record_pace(self.config, self.result.wall_seconds)
 
 @dataclass
 class CompareJob(Job):
     """Designs × methods, each a set of repetitions read from the result cache or computed (then stored there)."""
+
+    published = ("results",)
 
     kind: str = "compare"
     combos: list = field(default_factory=list)  # dicts: source, method, config, reps
@@ -199,16 +218,22 @@ class CompareJob(Job):
                     self.checkpoint()
 
                 summary = cached_summary(cfg, reps, self.cache_dir, workers=1, on_done=progress)
-                record_pace(cfg, summary.seconds_per_study)
             else:
                 summary = cached
                 self.done += reps
             self.results.append((combo, summary, cached is not None))
 
+    def on_server_finish(self) -> None:
+        for combo, summary, cached in self.results:
+            if not cached:
+                record_pace(combo["config"], summary.seconds_per_study)
+
 
 @dataclass
 class ToyJob(Job):
     """The toy-MDP demonstration, with progress after every BOTS episode."""
+
+    published = ("result", "seconds")
 
     kind: str = "toy"
     number: int = 1
@@ -226,7 +251,7 @@ class ToyJob(Job):
         def progress(rep: int, episode: int) -> None:
             self.done = rep * self.settings.episodes + episode + 1
             self.detail = f"repetition {rep + 1} of {self.settings.repetitions}, episode {episode + 1}"
-            self.checkpoint()
+            self.checkpoint(frequent=True)
 
         self.result = toy_mdp_demo(self.number, self.settings, workers=1, on_progress=progress)
         self.seconds = time.perf_counter() - t0
@@ -235,6 +260,8 @@ class ToyJob(Job):
 @dataclass
 class SweepJob(Job):
     """A scenario sweep run on a Dask cluster from the Scenarios page; its results land in ``folder``."""
+
+    remote = False  # it only hands tasks to the cluster and records them: a server thread
 
     kind: str = "sweep"
     sweep: object | None = None  # bots_engine.sweeps.spec.Sweep

@@ -10,6 +10,8 @@ id - kept in the session *and* in the URL, so that a reload or a shared link fin
 from __future__ import annotations
 
 import os
+import re
+import uuid
 from pathlib import Path
 
 import streamlit as st
@@ -155,6 +157,45 @@ def keep_job_ids_in_url() -> None:
             st.query_params[key] = job_id
 
 
+def session_id() -> str:
+    """A random id of this browser session (never in the URL): the owner of the jobs it starts."""
+    if "_session_id" not in st.session_state:
+        st.session_state["_session_id"] = uuid.uuid4().hex
+    return st.session_state["_session_id"]
+
+
+def start_job(key: str, job) -> None:
+    """Start ``job`` in the background as this session's (only this session may stop it) and follow it."""
+    job.owner = session_id()
+    follow(key, jobs.register(job))
+
+
+def may_stop(job) -> bool:
+    """Whether this session may stop ``job``: anyone else who follows its link only reads it."""
+    return job is not None and job.may_stop(session_id())
+
+
+def stop_job(key: str, kind: str) -> None:
+    job = job_of(key, kind)
+    if job is not None and job.running and may_stop(job):
+        job.request_stop()
+
+
+_MD_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+\-.!|<>~:$&])")
+
+
+def md(text) -> str:
+    """``text`` (a name, a path, a message holding user input) escaped so that Markdown shows it as typed.
+
+    Streamlit draws titles, captions, messages and ``st.markdown`` as Markdown: an unescaped design
+    name could draw an image fetched from anywhere (``![x](https://...)``), a link or an icon.
+    """
+    return _MD_SPECIAL.sub(r"\\\1", str(text))
+
+
+READ_ONLY_NOTE = "Started in another browser session: you follow it read-only (only that session can stop it)."
+
+
 def current_run():
     """The simulated study this session follows (``app.runs.DesignRun``), or None."""
     return job_of(RUN_KEY, "design")
@@ -163,13 +204,11 @@ def current_run():
 def start_run(config: StudyConfig) -> None:
     from app.runs import DesignRun
 
-    follow(RUN_KEY, jobs.register(DesignRun(config=config)))
+    start_job(RUN_KEY, DesignRun(config=config))
 
 
 def stop_run() -> None:
-    run = current_run()
-    if run is not None and run.running:
-        run.request_stop()
+    stop_job(RUN_KEY, "design")
 
 
 def clear_run() -> None:

@@ -19,6 +19,16 @@ proposal that depends on the machine):
 5. damaged and hostile study files x 5 subcommands (status, export, next, simulate-round, verify).
 6. determinism: ``next`` under 1, 2 and 4 threads, and ``bots run --workers 1`` vs ``2``.
 7. planted links and folders: symbolic links where ``next``/``export`` write.
+8. sweeps (``benchmarks/attack_sweeps.py``): scheduler addresses, unbounded grids, duplicate
+   scenario names and ``vary`` over fields the sweep sets, damaged and foreign sweep folders,
+   concurrent sweeps on one folder, a full disk, a closed pipe.
+9. study-store inputs (``benchmarks/attack_store_inputs.py``): silent migrations, deleted events
+   and rounds, decision logs of 32k-500k columns or 46 MB of duplicates, forged cache entries.
+10. the dashboard (``benchmarks/attack_app.py``): forged widget values (a scheduler address, folders
+   outside the server's, study paths and links), a Markdown design name, the page icon, stopping
+   another session's run, a 2,070,000-task grid on the page, two runs at once.
+
+A case that has not ended within its own time limit counts as a hang (a DEFECT).
 """
 
 from __future__ import annotations
@@ -515,9 +525,23 @@ def attack_links(tmp: Path) -> list[dict]:
     return cases
 
 
+def _module_attack(module: str):
+    """The ``attack(tmp)`` of a sibling module (``benchmarks/attack_*.py``), imported when its category runs."""
+
+    def run(tmp: Path) -> list[dict]:
+        import importlib
+
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        return importlib.import_module(module).attack(tmp)
+
+    return run
+
+
 CATEGORIES = {"configs": attack_configs, "decision logs": attack_logs, "kill -9 during writes": None,
               "concurrent writers": attack_concurrency, "damaged and hostile study files x 5 subcommands": attack_files,
-              "determinism": attack_determinism, "planted links": attack_links}
+              "determinism": attack_determinism, "planted links": attack_links,
+              "sweeps": _module_attack("attack_sweeps"), "study-store inputs": _module_attack("attack_store_inputs"),
+              "dashboard sessions": _module_attack("attack_app")}
 
 
 def main_(argv: list[str] | None = None) -> int:

@@ -62,6 +62,9 @@ class ConfigError(ValueError):
         self.problems = list(problems)
         super().__init__("invalid configuration:\n  - " + "\n  - ".join(self.problems))
 
+    def __reduce__(self):  # pickled across worker processes with its problems, not its rendered message
+        return (type(self), (self.problems,))
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, validate_default=True)

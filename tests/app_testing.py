@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -27,6 +28,9 @@ def new_app(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, page: str | None = 
 
     monkeypatch.setenv("BOTS_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("BOTS_STUDIES_DIR", str(tmp_path / "studies"))
+    monkeypatch.setenv("BOTS_SWEEPS_DIR", str(tmp_path / "sweeps"))
+    monkeypatch.delenv("BOTS_DASK_SCHEDULERS", raising=False)
+    monkeypatch.delenv("BOTS_DASK_SCHEDULERS_FILE", raising=False)
     at = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)
     at.run()
     assert not at.exception, at.exception
@@ -68,8 +72,14 @@ def tiny_config():
     return StudyConfig.from_toml(ROOT / "presets" / TINY_PRESET)
 
 
+def shown(markdown: str) -> str:
+    """What a reader sees of the app's Markdown source: its backslash escapes (``app.state.md``) removed."""
+    return re.sub(r"\\([\\`*_{}\[\]()#+\-.!|<>~:$&])", r"\1", str(markdown))
+
+
 def texts(elements) -> list[str]:
-    return [e.value for e in elements]
+    """The texts of messages, captions and Markdown as the reader sees them."""
+    return [shown(e.value) for e in elements]
 
 
 def metric(at, label: str) -> str:
@@ -111,3 +121,70 @@ def table_with(at, column: str):
         if column in df.columns:
             return df
     raise AssertionError(f"no table with a column {column!r}")
+
+
+# ----------------------------------------------------------------------------- the engine inside the app's workers
+# The app computes in its worker processes (app.workers), so a test that changes the engine's behaviour
+# (a round that fails, a round that waits for the test) changes it there, through Dask's Client.run.
+def _patch_step(mode: str, at_round: int, gate: str) -> None:
+    """In a worker: ``SteppedStudy.step`` fails (``raise``) or waits for the file ``gate`` (``wait``) at a round."""
+    import time as _time
+    from pathlib import Path as _Path
+
+    from bots_engine.simulation import stepper
+
+    original = getattr(stepper.SteppedStudy, "_original_step", stepper.SteppedStudy.step)
+
+    def step(self):
+        if len(self.rounds) == at_round:
+            if mode == "raise":
+                raise ValueError("the GP fit did not converge")
+            _Path(gate + ".reached").touch()
+            deadline = _time.monotonic() + 120
+            while not _Path(gate).exists() and _time.monotonic() < deadline:
+                _time.sleep(0.05)
+        return original(self)
+
+    stepper.SteppedStudy._original_step = original
+    stepper.SteppedStudy.step = step
+
+
+def _restore_step() -> None:
+    from bots_engine.simulation import stepper
+
+    original = stepper.SteppedStudy.__dict__.get("_original_step")
+    if original is not None:
+        stepper.SteppedStudy.step = original
+        del stepper.SteppedStudy._original_step
+
+
+def patch_worker_step(mode: str, at_round: int, gate: Path | None = None) -> None:
+    """Make every app worker's ``SteppedStudy.step`` fail or wait at ``at_round`` (undo: :func:`restore_worker_step`)."""
+    from app import workers
+
+    workers.client().run(_patch_step, mode, at_round, str(gate or ""))
+
+
+def restore_worker_step() -> None:
+    from app import workers
+
+    workers.client().run(_restore_step)
+
+
+def wait_for_file(path: Path, timeout: float = TIMEOUT) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not Path(path).exists():
+        assert time.monotonic() < deadline, f"{path} did not appear within {timeout} s"
+        time.sleep(0.05)
+
+
+def wait_until(predicate, what: str, timeout: float = TIMEOUT) -> None:
+    """Wait (polling) until ``predicate()`` holds."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
+        time.sleep(0.05)

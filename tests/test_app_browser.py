@@ -17,14 +17,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
+from browser_testing import streamlit_server
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -40,45 +37,10 @@ else:
     from playwright import sync_api
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("browser")
-    port = _free_port()
-    env = {**os.environ, "BOTS_CACHE_DIR": str(tmp / "cache"), "BOTS_STUDIES_DIR": str(tmp / "studies")}
-    log = open(tmp / "streamlit.log", "w")
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
-                             "--server.port", str(port), "--server.address", "127.0.0.1",
-                             "--browser.gatherUsageStats", "false"], cwd=ROOT, env=env, stdout=log,
-                            stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.time() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
-                    if r.read().strip() == b"ok":
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.time() > deadline:
-                log.flush()
-                pytest.fail("streamlit did not start:\n" + (tmp / "streamlit.log").read_text()[-3000:])
-            time.sleep(0.2)
-        yield {"url": url, "server_start_s": time.perf_counter() - t0, "log": tmp / "streamlit.log"}
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
+    with streamlit_server(tmp_path_factory.mktemp("browser")) as info:
+        yield info
 
 
 def _idle(page, timeout_ms: int = 120_000) -> None:
@@ -251,8 +213,6 @@ def test_dashboard_in_browser(server):
             _pick(page, "sweep.designs", "tiny-demo.toml")
             page.keyboard.press("Escape")
             _fill(page, "Repetitions", "1")
-            _fill(page, "Local workers", "2")
-            _fill(page, "Sweeps folder", str(server["log"].parent / "sweeps"))
             t3 = time.perf_counter()
             page.get_by_role("button", name="Run the sweep").click()
             page.get_by_text("9 of 9 distinct tasks done").first.wait_for(timeout=180_000)

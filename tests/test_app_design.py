@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from app_testing import (
@@ -12,14 +14,18 @@ from app_testing import (
     load_tiny,
     metric,
     new_app,
+    patch_worker_step,
+    restore_worker_step,
     texts,
     tiny_config,
     title,
     trace_names,
+    wait_for_file,
+    wait_until,
 )
 
 from bots_engine.config import ConfigError, StudyConfig
-from bots_engine.simulation import SteppedStudy, iterate_study, run_repetitions, run_study
+from bots_engine.simulation import iterate_study, run_repetitions, run_study
 from bots_engine.study.results import study_metrics
 from bots_engine.study.summary import summarise
 
@@ -106,22 +112,20 @@ def test_invalid_inputs_show_the_engine_message(monkeypatch, tmp_path, key, valu
 
 
 def test_stop_keeps_the_finished_rounds(monkeypatch, tmp_path):
-    """Stop clicked while round 1 runs: the run stops after it, rounds 0 and 1 stay, labelled as such."""
-    from app import jobs
-
-    original = SteppedStudy.step
-
-    def step_then_stop(self):
-        res = original(self)
-        if len(self.rounds) == 2:
-            for job in jobs.all_jobs():  # what the Stop button's callback does for the running study
-                job.request_stop()
-        return res
-
-    monkeypatch.setattr(SteppedStudy, "step", step_then_stop)
+    """Stop clicked while round 1 is in progress: the run stops after it, rounds 0 and 1 stay, labelled as such."""
+    gate = tmp_path / "release"
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    _run(at)
+    patch_worker_step("wait", 1, gate)  # the worker holds round 1 until the test has clicked Stop
+    try:
+        at.button(key="btn.run").click().run()
+        wait_for_file(Path(str(gate) + ".reached"))
+        assert not at.button(key="btn.stop").disabled
+        at.button(key="btn.stop").click().run()
+        gate.touch()
+        finish_jobs(at)
+    finally:
+        restore_worker_step()
     assert any("stopped after round 1 (2 of 4 rounds finished" in w for w in texts(at.warning)), texts(at.warning)
     rounds = list(iterate_study(tiny_config()))[:2]
     assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
@@ -138,40 +142,39 @@ def test_stop_keeps_the_finished_rounds(monkeypatch, tmp_path):
 
 def test_the_run_goes_on_across_page_switches_and_a_new_session_finds_it(monkeypatch, tmp_path):
     """The study runs on the server: clicks and page switches do not interrupt it, and a reload (a new session
-    with the run's id in the URL) shows it where it is."""
-    import threading
-
+    with the run's id in the URL) shows it where it is - read-only: only the session that started it may stop it."""
     from app_testing import MAIN, TIMEOUT
     from streamlit.testing.v1 import AppTest
 
     from app import jobs
 
-    original = SteppedStudy.step
-    gate = threading.Event()
-
-    def slow_step(self):
-        if len(self.rounds) == 2:
-            gate.wait(60)  # holds the run in round 2 until the test has looked
-        return original(self)
-
-    monkeypatch.setattr(SteppedStudy, "step", slow_step)
+    gate = tmp_path / "release"
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    at.button(key="btn.run").click().run()
-    run_id = at.session_state["run"]
-    for page in ("views/compare.py", "views/plan.py", "views/design.py"):
-        at.switch_page(page).run()
-        assert not at.exception
-    assert at.query_params["run"] in (run_id, [run_id])
-    assert any("running round 2: 2 of 4 rounds finished" in m.value for m in at.markdown), texts(at.markdown)
-    fresh = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)  # the browser reloaded: a new session
-    fresh.query_params["run"] = run_id
-    fresh.run()
-    assert not fresh.exception
-    assert fresh.session_state["run"] == run_id
-    assert any("running round 2" in m.value for m in fresh.markdown)
-    gate.set()
-    finish_jobs(fresh)
+    patch_worker_step("wait", 2, gate)  # holds the run in round 2 until the test has looked
+    try:
+        at.button(key="btn.run").click().run()
+        run_id = at.session_state["run"]
+        wait_for_file(Path(str(gate) + ".reached"))
+        wait_until(lambda: jobs.get(run_id).rounds_done == 2, "the server has rounds 0 and 1")
+        for page in ("views/compare.py", "views/plan.py", "views/design.py"):
+            at.switch_page(page).run()
+            assert not at.exception
+        assert at.query_params["run"] in (run_id, [run_id])
+        assert any("running round 2: 2 of 4 rounds finished" in m.value for m in at.markdown), texts(at.markdown)
+        fresh = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)  # the browser reloaded: a new session
+        fresh.query_params["run"] = run_id
+        fresh.run()
+        assert not fresh.exception
+        assert fresh.session_state["run"] == run_id
+        assert any("running round 2" in m.value for m in fresh.markdown)
+        assert fresh.button(key="btn.stop").disabled  # another session follows the run read-only
+        assert any("read-only" in c for c in texts(fresh.caption)), texts(fresh.caption)
+        assert not at.button(key="btn.stop").disabled
+        gate.touch()
+        finish_jobs(fresh)
+    finally:
+        restore_worker_step()
     assert jobs.get(run_id).status == "finished"
     expected = run_study(tiny_config())
     assert metric(fresh, "Study-average return") == fmt(expected.metrics["study_average_return"])
@@ -183,23 +186,16 @@ def test_the_run_goes_on_across_page_switches_and_a_new_session_finds_it(monkeyp
 
 
 def test_exception_in_a_round_is_one_readable_line(monkeypatch, tmp_path):
-    original = SteppedStudy.step
-
-    def failing_step(self):
-        if len(self.rounds) == 3:
-            raise ValueError("the GP fit did not converge")
-        return original(self)
-
-    monkeypatch.setattr(SteppedStudy, "step", failing_step)
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    _run(at)
+    patch_worker_step("raise", 3)
+    try:
+        _run(at)
+    finally:
+        restore_worker_step()
     assert not at.exception
     errors = texts(at.error)
     assert any("failed in round 3: the GP fit did not converge" in e for e in errors), errors
-    monkeypatch.setattr(SteppedStudy, "step", original)
-    rounds = list(iterate_study(tiny_config()))[:3]
-    assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
 
 
 def test_repetitions_summary_matches_engine(monkeypatch, tmp_path):

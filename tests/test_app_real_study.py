@@ -5,9 +5,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from app_testing import TINY_PRESET, chart_titled, metric, new_app, table_with, texts, trace_names
+from app_testing import TINY_PRESET, chart_titled, metric, new_app, table_with, texts, tiny_config, trace_names
 
-from bots_engine.storage import record, simulate_round, status
+from bots_engine.storage import create_study, record, simulate_round, status
 from bots_engine.storage.store import study_file_name
 
 
@@ -42,7 +42,8 @@ def _bad_log_for_pending_round(db, tmp_path) -> bytes:
 def test_create_simulate_and_record(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/real_study.py")
     studies = tmp_path / "studies"
-    assert at.text_input(key="study.folder").value == str(studies)
+    assert any(str(studies) in c and "set by the server" in c for c in texts(at.caption)), texts(at.caption)
+    assert not [t for t in at.text_input if t.key == "study.folder"]  # no page control moves the studies folder
     # a name with folder parts is refused, not silently cut down: the page says why before anything is made
     at.text_input(key="study.new_name").set_value("pilot 2027/../x").run()
     assert at.button(key="btn.study_create").disabled
@@ -190,20 +191,26 @@ def test_damaged_and_altered_study_files_are_messages_and_never_written(monkeypa
 
 
 def test_the_study_folder_is_confined_to_the_studies_root(monkeypatch, tmp_path):
+    """The server's studies folder is the only one: a forged folder, file name or link from a client reaches nothing."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    create_study(tiny_config(), elsewhere / "secret.db")
+    studies = tmp_path / "studies"
+    studies.mkdir()
+    (studies / "link.db").symlink_to(elsewhere / "secret.db")  # a link in the folder is not followed
     at = new_app(monkeypatch, tmp_path, "views/real_study.py")
-    elsewhere = tmp_path / "elsewhere" / "deep" / "er"
-    at.text_input(key="study.folder").set_value(str(elsewhere)).run()
-    assert any("outside the studies folder" in w for w in texts(at.warning))
+    at.session_state["study.folder"] = str(elsewhere)  # what the old page's text box and checkbox took
+    at.session_state["study.outside_ok"] = True
+    at.run()
+    assert not at.exception, at.exception
+    assert not [s for s in at.selectbox if s.key == "study.open"]  # secret.db and the link are not listed
+    for forged in (str(elsewhere / "secret.db"), "../elsewhere/secret.db", "link.db"):
+        at.session_state["study.open"] = forged
+        at.run()
+        assert not at.exception, at.exception
+        assert not any("secret" in h.value for h in at.header), forged
     at.radio(key="study.source").set_value("Preset").run()
     at.selectbox(key="study.preset").set_value(TINY_PRESET)
     at.text_input(key="study.new_name").set_value("x").run()
     at.button(key="btn.study_create").click().run()
-    assert any("tick 'Use this folder'" in e for e in texts(at.error))
-    assert not (tmp_path / "elsewhere").exists()
-    at.checkbox(key="study.outside_ok").check().run()
-    at.button(key="btn.study_create").click().run()
-    assert any("parent folder does not exist" in e for e in texts(at.error))  # never a chain of new folders
-    assert not (tmp_path / "elsewhere").exists()
-    (tmp_path / "elsewhere" / "deep").mkdir(parents=True)
-    at.button(key="btn.study_create").click().run()
-    assert (elsewhere / "x.db").is_file()
+    assert (studies / "x.db").is_file() and not (elsewhere / "x.db").exists()

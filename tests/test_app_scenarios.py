@@ -16,8 +16,6 @@ def _tiny(at, tmp_path, reps: int = 1) -> None:
     at.multiselect(key="sweep.scenarios").set_value(["default", "weak-tailoring"])
     at.multiselect(key="sweep.methods").set_value(["ts-fixed"])
     at.number_input(key="sweep.reps").set_value(reps)
-    at.number_input(key="sweep.workers").set_value(1)
-    at.text_input(key="sweep.folder").set_value(str(tmp_path / "sweeps"))
     at.text_input(key="sweep.name").set_value("page").run()
     assert not at.exception, at.exception
 
@@ -54,9 +52,12 @@ def test_a_cli_sweep_folder_opens_on_the_page(monkeypatch, tmp_path):
     src = tmp_path / "s.toml"
     src.write_text('name = "cli"\nrepetitions = 1\nmethods = ["ts-fixed"]\nscenarios = ["short-episodes"]\n'
                    '[[designs]]\nname = "tiny"\npreset = "tiny-demo.toml"\n', encoding="utf-8")
-    run_sweep(read_sweep(src), tmp_path / "cli-out", workers=1)
+    run_sweep(read_sweep(src), tmp_path / "sweeps" / "cli-out", workers=1)  # `bots sweep --out SWEEPS/cli-out`
+    (tmp_path / "elsewhere").mkdir()
+    run_sweep(read_sweep(src), tmp_path / "elsewhere" / "other", workers=1)
     at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
-    at.text_input(key="sweep.open").set_value(str(tmp_path / "cli-out")).run()
+    assert at.selectbox(key="sweep.open").options == ["cli-out"]  # only folders inside the sweeps folder
+    at.selectbox(key="sweep.open").set_value("cli-out").run()
     assert not at.exception
     table = table_with(at, "share of ceiling")
     assert table["scenario"].tolist() == ["short-episodes", "short-episodes"]
@@ -67,9 +68,38 @@ def test_bad_inputs_are_named(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
     at.multiselect(key="sweep.scenarios").set_value([]).run()
     assert any("scenarios" in e for e in texts(at.error)) and at.button(key="btn.sweep_run").disabled
-    at.multiselect(key="sweep.scenarios").set_value(["default"])
-    at.radio(key="sweep.where").set_value("A Dask scheduler").run()
+    at.multiselect(key="sweep.scenarios").set_value(["default"]).run()
+    # no control takes a scheduler address or a folder: only the server's workers (and configured names) are offered
+    assert at.radio(key="sweep.where").options == ["This server's worker processes"]
+    assert [t.key for t in at.text_input] == ["sweep.name"]
+
+
+def test_a_forged_address_or_folder_in_the_session_reaches_nothing(monkeypatch, tmp_path):
+    """Values the old page took (a scheduler address, a sweeps folder, a folder to open) are ignored if sent."""
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    _tiny(at, tmp_path)
+    for key in ("sweep.address", "sweep.folder", "sweep.open"):
+        at.session_state[key] = str(tmp_path / "elsewhere") if key != "sweep.address" else "tcp://127.0.0.1:9"
+    at.session_state["sweep.where"] = "This server's worker processes"
+    at.run()
+    assert not at.exception, at.exception
     at.button(key="btn.sweep_run").click().run()
-    assert any("Scheduler address: type the address" in e for e in texts(at.error))
-    at.text_input(key="sweep.open").set_value(str(tmp_path / "nowhere")).run()
-    assert any("no sweep results here" in i for i in texts(at.info))
+    finish_jobs(at)
+    assert not at.error, texts(at.error)
+    assert (tmp_path / "sweeps" / "page" / "results.sqlite").is_file()
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_configured_schedulers_are_offered_by_name_only(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    monkeypatch.setenv("BOTS_DASK_SCHEDULERS", "cluster-a=tcp://127.0.0.1:9")
+    at.run()
+    radio = at.radio(key="sweep.where")
+    assert radio.options == ["This server's worker processes", "Configured scheduler: cluster-a"]
+    assert "127.0.0.1:9" not in " ".join(texts(at.caption) + texts(at.markdown))
+    radio.set_value("cluster-a").run()
+    at.multiselect(key="sweep.designs").set_value([TINY_PRESET])
+    at.multiselect(key="sweep.methods").set_value(["ts-fixed"])
+    at.button(key="btn.sweep_run").click().run()
+    assert not at.exception, at.exception
+    assert any("no Dask scheduler answered" in e for e in texts(at.error)), texts(at.error)

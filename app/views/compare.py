@@ -10,7 +10,7 @@ from __future__ import annotations
 import pandas as pd
 import streamlit as st
 
-from app import jobs, panels, runs, state
+from app import jobs, panels, runs, state, workers
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError
 from bots_engine.export import charts
@@ -76,14 +76,12 @@ def _combos() -> tuple[list[dict], list[str]]:
 def _start() -> None:
     combos, problems = _combos()
     if not problems:
-        state.follow(state.COMPARE_KEY, jobs.register(runs.CompareJob(combos=combos,
+        state.start_job(state.COMPARE_KEY, (runs.CompareJob(combos=combos,
                                                                       cache_dir=str(default_cache_dir()))))
 
 
 def _stop() -> None:
-    job = state.job_of(state.COMPARE_KEY, "compare")
-    if job is not None:
-        job.request_stop()
+    state.stop_job(state.COMPARE_KEY, "compare")
 
 
 def _ceiling_columns(config, s: StudySummary) -> dict:
@@ -178,11 +176,11 @@ with tab_cmp:
         st.button("Run comparison", key="btn.cmp_run", type="primary", on_click=_start,
                   disabled=bool(problems) or running)
     with b2:
-        st.button("Stop", key="btn.cmp_stop", on_click=_stop, disabled=not running,
+        st.button("Stop", key="btn.cmp_stop", on_click=_stop, disabled=not running or not state.may_stop(job),
                   help="stop after the repetition in progress; finished combinations stay in the cache")
     if problems:
         for p in problems:
-            st.error(p)
+            st.error(state.md(p))
     else:
         cached = [c for c in combos if cache_path(c["config"], c["reps"]).exists()]
         todo = [c for c in combos if c not in cached]
@@ -203,7 +201,7 @@ with tab_cmp:
             st.warning(f"Stopped after {len(job.results)} of {len(job.combos)} combinations; Run continues from the "
                        "cache.")
         elif job.status == "failed":
-            st.error(f"The comparison failed: {job.message}")
+            st.error(f"The comparison failed: {state.md(job.message)}")
         if job.results:
             table = results_table(job.results)
             n_cached = int((table["source"] == "cached").sum())
@@ -221,8 +219,8 @@ with tab_cmp:
                        and cached_class_ceiling(c["config"], compute=False) is None]
             if missing and st.button("Estimate the class ceilings", key="btn.cmp_ceiling", help=panels.CEILING_HELP):
                 with st.spinner("Searching each parameter space on simulated participants ..."):
-                    for c in missing:
-                        cached_class_ceiling(c["config"])
+                    for c in missing:  # in a worker process, as every computation of the app
+                        workers.run_sync(cached_class_ceiling, c["config"])
                 st.rerun()
             st.caption("Class ceiling: the best mean return per participant the design's parameter space reaches from "
                        "the MRT prior; class bound: the study average if every participant after the Sobol round got "
@@ -254,13 +252,11 @@ def _toy_start() -> None:
         st.session_state["_toy_problem"] = "; ".join(exc.problems)
         return
     st.session_state.pop("_toy_problem", None)
-    state.follow(state.TOY_KEY, jobs.register(runs.ToyJob(number=int(n), settings=settings)))
+    state.start_job(state.TOY_KEY, runs.ToyJob(number=int(n), settings=settings))
 
 
 def _toy_stop() -> None:
-    job = state.job_of(state.TOY_KEY, "toy")
-    if job is not None:
-        job.request_stop()
+    state.stop_job(state.TOY_KEY, "toy")
 
 
 def _reach(fraction: float) -> str:
@@ -292,18 +288,18 @@ with tab_toy:
     toy_running = toy is not None and toy.running
     t1, t2, _ = st.columns([2, 1, 5])
     t1.button("Run toy MDP", key="btn.toy_run", type="primary", on_click=_toy_start, disabled=toy_running)
-    t2.button("Stop", key="btn.toy_stop", on_click=_toy_stop, disabled=not toy_running,
+    t2.button("Stop", key="btn.toy_stop", on_click=_toy_stop, disabled=not toy_running or not state.may_stop(toy),
               help="stop after the episode in progress (a stopped run shows no result)")
     problem = st.session_state.get("_toy_problem")
     if problem:
-        st.error(problem)
+        st.error(state.md(problem))
     if toy_running:
         panels.job_progress(state.TOY_KEY, "toy",
                             lambda j: f"MDP {j.number}: {j.detail} (BOTS episodes; TS and Q-learning are quick)")
     elif toy is not None and toy.status == "stopped":
         st.warning(f"The toy-MDP run was stopped after {toy.done} of {toy.total} episodes.")
     elif toy is not None and toy.status == "failed":
-        st.error(toy.message)
+        st.error(state.md(toy.message))
     elif toy is not None and toy.result is not None:
         res = toy.result
         summ = res.summary()

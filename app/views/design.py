@@ -25,7 +25,7 @@ st.caption("Set up a multi-round study, check it, and simulate it: every round's
 
 link_problem = st.session_state.pop(state.LINK_PROBLEM_KEY, None)
 if link_problem:
-    st.warning(link_problem)
+    st.warning(state.md(link_problem))
 
 
 def _load_preset() -> None:
@@ -61,7 +61,7 @@ with c2:
     st.button("Open the uploaded design", key="btn.load_upload", on_click=_load_upload)
 msg = st.session_state.pop("_preset_message", None)
 if msg:
-    (st.success if msg[0] == "ok" else st.error)(msg[1])
+    (st.success if msg[0] == "ok" else st.error)(state.md(msg[1]))
 
 form.render_form()
 config, problems = form.build_config()
@@ -79,7 +79,7 @@ if problems:
     st.error(f"The design is not valid ({len(problems)} problem{'s' if len(problems) > 1 else ''}); fix "
              f"{'them' if len(problems) > 1 else 'it'} to run:")
     for p in problems:
-        st.error(form.readable(p))
+        st.error(state.md(form.readable(p)))
 else:
     s = config.schedule
     st.success(f"Valid design: {get_method(config.optimiser.method).label}, "
@@ -105,7 +105,7 @@ with b1:
               help="simulate the study round by round on the server; it goes on while you look at other pages, and a "
                    "reload of the page finds it again")
 with b2:
-    st.button("Stop", key="btn.stop", on_click=state.stop_run, disabled=not running,
+    st.button("Stop", key="btn.stop", on_click=state.stop_run, disabled=not running or not state.may_stop(run),
               help="stop after the round (or repetition) in progress; finished rounds are kept")
 with b3:
     st.button("Clear results", key="btn.clear", on_click=state.clear_run, disabled=run is None or running)
@@ -132,7 +132,9 @@ def _progress() -> None:
     if run is None or not run.running:
         st.rerun()
     with st.container(border=True):
-        st.markdown(f"**Simulating {run.config.name}** - {run.label()}")
+        st.markdown(f"**Simulating {state.md(run.config.name)}** - {run.label()}")
+        if not state.may_stop(run):
+            st.caption(state.READ_ONLY_NOTE)
         st.progress(run.fraction, text=f"{run.done} of {run.total} steps (rounds, then repetitions)"
                     + (f" - about {jobs.format_duration(run.eta_seconds())} left" if run.eta_seconds() else ""))
         st.markdown(_status_line(run))
@@ -185,7 +187,7 @@ def _repetitions_tab(run: runs.DesignRun) -> None:
         st.info("One repetition was run. Set Repetitions above 1 to see the mean, standard error and 95% interval over "
                 "independent simulated studies.")
         return
-    results = [r for r in [run.stepper.result, *run.rep_results] if r is not None]
+    results = [r for r in [run.result, *run.rep_results] if r is not None]
     rows = [{"repetition": r.repetition, "study-average return": r.metrics["study_average_return"],
              "recommended-parameter return": r.recommended_return,
              "final-round return": r.metrics["final_round_return"],
@@ -223,9 +225,9 @@ if run is not None and not running:
                 f"{run.config.schedule.label}); the form has changed since.")
     rounds = run.rounds
     if rounds:
-        partial = run.stepper.partial_result()
+        partial = run.partial_result()
         m = partial.metrics
-        result = run.stepper.result
+        result = run.result
         many = run.reps > 1
         optimal = runs.optimal_for(run.config)
         cols = [*st.columns(3), *st.columns(3)]

@@ -20,7 +20,7 @@ TWO_YEARS = 730
 st.title("Study plan")
 config = state.design_config()
 errors = state.design_errors()
-st.caption(f"The calendar of the current design ({config.name}: {config.optimiser.method}, {config.schedule.label}). "
+st.caption(f"The calendar of the current design ({state.md(config.name)}: {config.optimiser.method}, {config.schedule.label}). "
            "Change the design on the Design & simulate page.")
 if errors:
     st.warning("The design form has problems, so this page shows the last valid design. Fix them on Design & "
@@ -77,7 +77,8 @@ if run is None or not run.rounds:
 else:
     results = run.results()
     if not run_matches:
-        st.caption(f"The results below are of the last simulated run ({run.config.name}: {run.config.optimiser.method}, "
+        st.caption(f"The results below are of the last simulated run ({state.md(run.config.name)}: "
+                   f"{run.config.optimiser.method}, "
                    f"{run.config.schedule.label}), which differs from the current design.")
     st.markdown(f"**Results of the simulated run** ({run.label()}; {len(results)} repetition"
                 f"{'s' if len(results) > 1 else ''})")

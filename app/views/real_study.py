@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import streamlit as st
 
-from app import panels, state
+from app import panels, state, workers
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts
 from bots_engine.export import views as V
@@ -28,22 +28,18 @@ st.caption("A real study, one round at a time: create a study file from a design
            "prior to the study app, then record the cohort's decision log - the next round is proposed from it. The "
            "study file (SQLite) keeps everything; `bots study` on the command line works on the same file.")
 
-state.init_defaults({"study.folder": state.studies_folder_default(), "study.source": SRC_DESIGN,
-                     "study.new_name": "", "study.replace": False, "study.allow_missing": False,
-                     "study.outside_ok": False})
+state.init_defaults({"study.source": SRC_DESIGN, "study.new_name": "", "study.replace": False,
+                     "study.allow_missing": False})
 
 
 def _root() -> Path:
-    """The studies root ($BOTS_STUDIES_DIR or ./studies): study files live here unless the user says otherwise."""
+    """The studies folder ($BOTS_STUDIES_DIR or ./studies), set by the server: every study file of this page is in it."""
     return Path(state.studies_folder_default()).expanduser()
 
 
 def _folder() -> Path:
-    return Path(str(st.session_state.get("study.folder") or _root())).expanduser()
-
-
-def _outside_root(folder: Path) -> bool:
-    return not is_within(folder, _root())
+    """Where this page lists, opens and creates study files: the studies folder only (no page input changes it)."""
+    return _root()
 
 
 def _say(kind: str, text: str) -> None:
@@ -51,8 +47,14 @@ def _say(kind: str, text: str) -> None:
 
 
 def _db_path() -> Path | None:
+    """The chosen study file - only a plain ``*.db`` file directly in the studies folder, never a link out of it."""
     name = st.session_state.get("study.open")
-    return None if not name else _folder() / name
+    if not name or "/" in str(name) or "\\" in str(name) or str(name).startswith("."):
+        return None
+    path = _folder() / str(name)
+    if path.is_symlink() or not is_within(path, _folder()):
+        return None
+    return path
 
 
 def _stamp(path: Path) -> tuple[str, int, int]:
@@ -80,7 +82,7 @@ def _final_gp(path: str, mtime: int, size: int):
 def _round_files(path: str, mtime: int, size: int) -> tuple[int, str, bytes, bytes]:
     """The pending round's files (``next_round`` on a pending round rewrites them from the stored proposal)."""
     with tempfile.TemporaryDirectory() as tmp:
-        files = next_round(path, tmp)
+        files = workers.run_sync(next_round, path, tmp)
         return files.round_index, files.phase, files.assignments.read_bytes(), files.prior.read_bytes()
 
 
@@ -97,16 +99,8 @@ def _create() -> None:
         _say("error", f"Refusing {raw!r}: the study file must be inside {folder}.")
         return
     source = st.session_state.get("study.source")
-    if _outside_root(folder) and not st.session_state.get("study.outside_ok"):
-        _say("error", f"{folder} is outside the studies folder {_root()}: tick 'Use this folder' to create the study "
-                      "file there.")
-        return
-    if not folder.is_dir() and not folder.parent.is_dir():
-        _say("error", f"{folder}: its parent folder does not exist; create the folder first (only one missing folder "
-                      "level is created for you).")
-        return
     try:
-        folder.mkdir(exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         if source == SRC_UPLOAD:
             up = st.session_state.get("upload.toml")
             if up is None:
@@ -132,8 +126,8 @@ def _create() -> None:
 def _propose(db: Path) -> None:
     st.session_state.pop(REPORT_KEY, None)
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            files = next_round(db, tmp)
+        with tempfile.TemporaryDirectory() as tmp:  # proposed in a worker process, as `bots study next` would
+            files = workers.run_sync(next_round, db, tmp)
         _say("ok", f"Round {files.round_index} ({charts.PHASE_LABELS.get(files.phase, files.phase)}) proposed for "
                    f"participants {files.slots.start}-{files.slots.stop - 1}: download its files below.")
     except (StoreError, ConfigError, OSError) as exc:
@@ -144,8 +138,8 @@ def _simulate(db: Path, pending: int | None) -> None:
     try:
         if pending is None:
             with tempfile.TemporaryDirectory() as tmp:
-                next_round(db, tmp)
-        st.session_state[REPORT_KEY] = (str(db), simulate_round(db))
+                workers.run_sync(next_round, db, tmp)
+        st.session_state[REPORT_KEY] = (str(db), workers.run_sync(simulate_round, db))
     except (StoreError, ConfigError, OSError) as exc:
         _say("error", state.one_line(exc))
 
@@ -159,7 +153,7 @@ def _record(db: Path) -> None:
         _say("error", f"{up.name} is {up.size:,} bytes; the limit for a decision log is {MAX_FILE_BYTES:,}.")
         return
     try:
-        report = record(db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
+        report = workers.run_sync(record, db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
                         allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name)
         st.session_state[REPORT_KEY] = (str(db), report)
     except (StoreError, OSError) as exc:
@@ -185,13 +179,13 @@ def _show_report(db: Path) -> None:
         return
     rep = entry[1]
     if rep.ok:
-        st.success(rep.message)
+        st.success(state.md(rep.message))
         for w in rep.warnings[:20]:
-            st.warning(w)
+            st.warning(state.md(w))
         if len(rep.warnings) > 20:
             st.caption(f"... and {len(rep.warnings) - 20:,} more warning(s)")
     else:
-        st.error(rep.message or "The decision log was rejected; nothing was recorded.")
+        st.error(state.md(rep.message) or "The decision log was rejected; nothing was recorded.")
         if rep.errors:
             df = pd.DataFrame([{"line": "-" if e.line is None else str(e.line), "column": e.column or "-",
                                 "reason": e.reason} for e in rep.errors[:1000]])
@@ -200,7 +194,7 @@ def _show_report(db: Path) -> None:
             if rest > 0:
                 st.caption(f"... and {rest:,} more error(s)")
         for w in rep.warnings[:20]:
-            st.warning(w)
+            st.warning(state.md(w))
 
 
 def _next_step(info: dict) -> str:
@@ -219,19 +213,14 @@ def _next_step(info: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- page
-st.text_input("Study folder", key="study.folder",
-              help="where study files (*.db) are kept; new files are created here and never outside it "
-                   f"(default from ${state.STUDIES_ENV}, else ./studies)")
 folder = _folder()
-if _outside_root(folder):
-    st.warning(f"{folder} is outside the studies folder {_root()} (set {state.STUDIES_ENV} to move that).")
-    st.checkbox("Use this folder for new study files", key="study.outside_ok",
-                help="new study files are created only inside the studies folder unless you confirm another one")
-files = sorted(p.name for p in folder.glob("*.db")) if folder.is_dir() else []
+st.caption(f"Study folder: {state.md(folder)} - set by the server (${state.STUDIES_ENV}, else ./studies); study files "
+           "are listed, opened and created only there.")
+files = sorted(p.name for p in folder.glob("*.db") if p.is_file() and not p.is_symlink()) if folder.is_dir() else []
 
 msg = st.session_state.pop(MSG_KEY, None)
 if msg:
-    (st.success if msg[0] == "ok" else st.error)(msg[1])
+    (st.success if msg[0] == "ok" else st.error)(state.md(msg[1]))
 
 c_open, c_new = st.columns(2)
 with c_open:
@@ -242,7 +231,7 @@ with c_open:
         st.selectbox("Study file", files, key="study.open", help=f"the *.db files in {folder}")
     else:
         st.session_state.pop("study.open", None)
-        st.info(f"No study file in {folder} yet: create one on the right.")
+        st.info(f"No study file in {state.md(folder)} yet: create one on the right.")
 with c_new:
     st.subheader("Create a study")
     st.radio("From", [SRC_DESIGN, SRC_PRESET, SRC_UPLOAD], key="study.source", horizontal=True,
@@ -254,13 +243,13 @@ with c_new:
         st.file_uploader("Study TOML", type=["toml"], key="upload.toml")
     else:
         cfg = state.design_config()
-        st.caption(f"Current design: {cfg.name}, {cfg.optimiser.method}, {cfg.schedule.label}, "
+        st.caption(f"Current design: {state.md(cfg.name)}, {cfg.optimiser.method}, {cfg.schedule.label}, "
                    f"{cfg.schedule.total_participants} participants.")
     st.text_input("New study file name", key="study.new_name", placeholder="e.g. pilot-2027",
                   help="letters, digits, '.', '-' and '_'; other characters become '_'; .db is added")
     planned, why = study_file_name(st.session_state.get("study.new_name"))
     if planned:
-        st.caption(f"The file will be {folder / planned}" + (" (it exists already)" if (folder / planned).exists()
+        st.caption(f"The file will be {state.md(folder / planned)}" + (" (it exists already)" if (folder / planned).exists()
                                                                else "") + ".")
     elif st.session_state.get("study.new_name"):
         st.caption(why)
@@ -272,11 +261,11 @@ if db is not None and db.is_file():
     try:
         info = _status(*stamp)
     except (StoreError, ConfigError) as exc:
-        st.error(state.one_line(exc))
+        st.error(state.md(state.one_line(exc)))
         st.stop()
     st.divider()
-    st.header(f"Study: {info['name']}")
-    st.caption(f"{db} - {info['method']}, {info['space']}, schedule {info['schedule']}, seed {info['seed']}")
+    st.header(f"Study: {state.md(info['name'])}")
+    st.caption(f"{state.md(db)} - {info['method']}, {info['space']}, schedule {info['schedule']}, seed {info['seed']}")
     if info["recovered"]:
         st.info("An interrupted write (a crash during the last change) was rolled back when the study was opened: "
                 "the study is exactly as it was before that change.")
@@ -333,7 +322,7 @@ if db is not None and db.is_file():
                                        mime="application/json", key="dl.study.prior",
                                        help="the round's per-action prior, feature names and the xTS rule")
                 except (StoreError, OSError) as exc:
-                    st.error(state.one_line(exc))
+                    st.error(state.md(state.one_line(exc)))
         with a2:
             label = f"Simulate round {nxt} (rehearsal)"
             if st.button(label, key="btn.study_simulate",
@@ -362,7 +351,7 @@ if db is not None and db.is_file():
         config, views = _views(*stamp)
         final_gp = _final_gp(*stamp)
     except (StoreError, ConfigError) as exc:
-        st.error(state.one_line(exc))
+        st.error(state.md(state.one_line(exc)))
         st.stop()
     if not any(v.has_data for v in views):
         st.info("No round has been recorded yet.")
@@ -389,4 +378,4 @@ if db is not None and db.is_file():
         st.download_button("Download the export", exp[1], file_name=f"{db.stem}-export.zip", mime="application/zip",
                            key="dl.study.export")
 elif db is not None:
-    st.warning(f"{db} no longer exists.")
+    st.warning(f"{state.md(db)} no longer exists.")

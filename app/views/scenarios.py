@@ -1,30 +1,32 @@
 """Scenarios: which design holds up across the dynamics we cannot know - a design × scenario × method sweep on Dask.
 
-The sweep runs as a background job (:class:`app.runs.SweepJob`) on a Dask cluster - a local one by
-default, or any scheduler typed in - and writes its results into a sweep folder as each task
-finishes, exactly as ``bots sweep`` does; the page shows the table and the heatmap as they grow.
-A folder written by ``bots sweep`` opens here too. One Dask client serves the whole app process.
+The sweep runs as a background job (:class:`app.runs.SweepJob`) on a Dask cluster - the server's
+own worker processes (:mod:`app.workers`) by default, or a scheduler the server's operator
+configured by name (``$BOTS_DASK_SCHEDULERS``; never an address typed into the page: a scheduler
+can run code in whatever connects to it) - and writes its results into a folder of the sweeps
+folder (``$BOTS_SWEEPS_DIR``, else ./sweeps) as each task finishes, exactly as ``bots sweep`` does;
+the page shows the table and the heatmap as they grow. Folders ``bots sweep`` wrote into the sweeps
+folder open here too; nothing outside it is read or written.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import streamlit as st
 import tomli_w
 
-from app import jobs, runs, state
+from app import jobs, runs, state, workers
 from bots_engine.config import ConfigError
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.sweeps.analysis import summary_table
 from bots_engine.sweeps.report import build_report, heatmap_figures, load_sweep, report_table
-from bots_engine.sweeps.runner import local_cluster
 from bots_engine.sweeps.scenarios import list_scenarios, load_scenario, presets_dir
 from bots_engine.sweeps.spec import sweep_from_dict
 from bots_engine.sweeps.store import DB_NAME
 
-LOCAL, REMOTE = "This machine (a local Dask cluster)", "A Dask scheduler"
+LOCAL = "This server's worker processes"
+PAGE_MAX_TASKS = 5_000  # the largest sweep the page expands (bots sweep takes up to 20,000, or --max-tasks N)
 CURRENT = "current design (Design & simulate page)"
 
 st.title("Scenarios: which design holds up?")
@@ -35,33 +37,60 @@ st.caption("Designs × dynamics scenarios × methods, each repeated: the operati
 
 
 class DaskPool:
-    """The app's Dask client (held in an object: Streamlit's cache refuses awaitables like a bare Client)."""
+    """A Dask client (held in an object: Streamlit's cache refuses awaitables like a bare Client)."""
 
-    def __init__(self, client, cluster=None):
-        self.client, self.cluster = client, cluster
+    def __init__(self, client):
+        self.client = client
 
 
-@st.cache_resource(show_spinner="Starting the Dask cluster ...")
-def dask_pool(address: str | None, workers: int) -> DaskPool:
-    """One Dask client per app process and address (a second Client would start a second cluster)."""
-    from dask.distributed import Client
+@st.cache_resource(show_spinner="Connecting to the Dask scheduler ...")
+def _remote_pool(name: str, address: str) -> DaskPool:
+    """One client per configured scheduler and server process (``connect`` checks the address and uses TLS)."""
+    from bots_engine.sweeps.schedulers import connect
 
-    if address:
-        try:
-            return DaskPool(Client(address, timeout="10s"))
-        except (OSError, TimeoutError) as exc:
-            raise ConfigError([f"Scheduler address {address}: no Dask scheduler answered within 10 s ({exc})"]) from None
-    cluster = local_cluster(workers)
-    return DaskPool(Client(cluster), cluster)
+    return DaskPool(connect(address))
+
+
+def _schedulers() -> tuple[dict[str, str], str | None]:
+    """The schedulers the server's operator configured, by name (and why none could be read)."""
+    from bots_engine.sweeps.schedulers import configured_schedulers
+
+    try:
+        return configured_schedulers(), None
+    except ConfigError as exc:
+        return {}, "; ".join(exc.problems)
+
+
+def _where_label(choice: str) -> str:
+    return choice if choice == LOCAL else f"Configured scheduler: {choice}"
+
+
+def _local_workers() -> int:
+    try:
+        return workers.worker_count()
+    except workers.WorkerError:
+        return 1
+
+
+def _root() -> Path:
+    """The sweeps folder: every sweep folder of this page lives directly inside it."""
+    return Path(state.sweeps_folder_default()).expanduser()
+
+
+def _sweep_folders() -> list[str]:
+    """The sweep folders in the sweeps folder (those holding a results file), newest first."""
+    root = _root()
+    if not root.is_dir():
+        return []
+    found = [p for p in root.iterdir() if p.is_dir() and not p.is_symlink() and (p / DB_NAME).is_file()]
+    return [p.name for p in sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)]
 
 
 names = state.preset_names()
 state.init_defaults({"sweep.designs": [n for n in names if n in ("figure1-r4b60.toml", "figure1-r14b10.toml")]
                      or names[:1], "sweep.scenarios": ["default", "fast-habituation", "noisy-context"],
                      "sweep.methods": ["bots-budget", "turbo-qei"], "sweep.spaces": ["beta"], "sweep.reps": 3, "sweep.seed": 0,
-                     "sweep.reference": "ts-update", "sweep.where": LOCAL, "sweep.address": "",
-                     "sweep.workers": max(1, os.cpu_count() or 1), "sweep.name": "my-sweep",
-                     "sweep.folder": state.sweeps_folder_default(), "sweep.open": ""})
+                     "sweep.reference": "ts-update", "sweep.where": LOCAL, "sweep.name": "my-sweep", "sweep.open": ""})
 scenario_names = list_scenarios()
 
 c1, c2 = st.columns(2)
@@ -83,23 +112,26 @@ with c2:
 with st.expander("What the chosen scenarios assume", expanded=False):
     for name in st.session_state.get("sweep.scenarios", []):
         try:
-            st.markdown(f"**{name}**: {load_scenario(name).description}")
+            st.markdown(f"**{state.md(name)}**: {state.md(load_scenario(name).description)}")
         except ConfigError as exc:
-            st.error("; ".join(exc.problems))
+            st.error(state.md("; ".join(exc.problems)))
 
-w1, w2, w3 = st.columns([2, 2, 2])
+schedulers, scheduler_problem = _schedulers()
+where_options = [LOCAL, *schedulers]
+state.valid_choice("sweep.where", where_options, LOCAL)
+w1, w2 = st.columns([3, 3])
 with w1:
-    st.radio("Where to run", [LOCAL, REMOTE], key="sweep.where")
+    st.radio("Where to run", where_options, key="sweep.where", format_func=_where_label,
+             help="this server's worker processes, or a Dask cluster the server's operator configured by name "
+                  "($BOTS_DASK_SCHEDULERS); the page takes no address")
+    if st.session_state.get("sweep.where") == LOCAL:
+        st.caption(f"{_local_workers()} worker process(es), one thread each, shared with the other pages' runs.")
+    if scheduler_problem:
+        st.error(state.md(scheduler_problem))
 with w2:
-    if st.session_state.get("sweep.where") == REMOTE:
-        st.text_input("Scheduler address", key="sweep.address", placeholder="tcp://host:8786",
-                      help="a running `dask scheduler` whose workers have this bots-engine installed")
-    else:
-        st.number_input("Local workers", key="sweep.workers", step=1, min_value=1, max_value=max(1, os.cpu_count() or 1),
-                        help="worker processes, one thread each (the cluster starts once per app process)")
-with w3:
-    st.text_input("Sweep name", key="sweep.name", help="the results go into a folder of this name")
-    st.text_input("Sweeps folder", key="sweep.folder", help=f"where sweep folders are kept (${state.SWEEPS_ENV})")
+    st.text_input("Sweep name", key="sweep.name", help="the results go into a folder of this name inside the sweeps "
+                                                       "folder")
+    st.caption(f"Sweeps folder: {state.md(_root())} (set by the server, ${state.SWEEPS_ENV})")
 
 
 def _sweep():
@@ -112,35 +144,42 @@ def _sweep():
             "designs": [{"name": "current design", "config": state.design_config().to_dict()} if n == CURRENT else
                         {"name": n.removesuffix(".toml"), "preset": n} for n in st.session_state.get("sweep.designs", [])]}
     text = "# made on the Scenarios page; `bots sweep THIS.toml --out DIR` runs it from the command line\n"
-    return sweep_from_dict(data, presets_dir(), "the sweep", text + tomli_w.dumps(data))
+    return sweep_from_dict(data, presets_dir(), "the sweep", text + tomli_w.dumps(data), max_tasks=PAGE_MAX_TASKS)
+
+
+def _folder_name() -> str:
+    name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(st.session_state.get("sweep.name") or ""))
+    return name.strip("._") or "sweep"
 
 
 def _folder() -> Path:
-    name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(st.session_state.get("sweep.name") or ""))
-    return Path(str(st.session_state.get("sweep.folder") or "sweeps")).expanduser() / (name.strip("._") or "sweep")
+    return _root() / _folder_name()
 
 
 def _start() -> None:
     try:
         sweep = _sweep()
-        remote = st.session_state.get("sweep.where") == REMOTE
-        address = str(st.session_state.get("sweep.address") or "").strip() if remote else None
-        if remote and not address:
-            raise ConfigError(["Scheduler address: type the address of a running Dask scheduler (tcp://host:8786)"])
-        client = dask_pool(address, int(st.session_state.get("sweep.workers", 1))).client
-    except ConfigError as exc:
-        st.session_state["_sweep_problem"] = "; ".join(exc.problems)
+        where = st.session_state.get("sweep.where") or LOCAL
+        if where == LOCAL:
+            client = workers.client()
+        else:
+            known, _ = _schedulers()  # the name is looked up on the server again: only configured ones exist
+            if where not in known:
+                raise ConfigError([f"Where to run: no scheduler named {where!r} is configured on this server"])
+            client = _remote_pool(where, known[where]).client
+    except (ConfigError, workers.WorkerError) as exc:
+        st.session_state["_sweep_problem"] = state.one_line(exc)
         return
     st.session_state.pop("_sweep_problem", None)
-    job = runs.SweepJob(sweep=sweep, folder=str(_folder()), client=client, where=address or "the local cluster")
-    state.follow(state.SWEEP_KEY, jobs.register(job))
-    st.session_state["sweep.open"] = str(_folder())
+    _root().mkdir(parents=True, exist_ok=True)
+    job = runs.SweepJob(sweep=sweep, folder=str(_folder()), client=client,
+                        where="this server's worker processes" if where == LOCAL else f"the scheduler {where}")
+    state.start_job(state.SWEEP_KEY, job)
+    st.session_state["sweep.open"] = _folder_name()
 
 
 def _stop() -> None:
-    job = state.job_of(state.SWEEP_KEY, "sweep")
-    if job is not None:
-        job.request_stop()
+    state.stop_job(state.SWEEP_KEY, "sweep")
 
 
 problems = []
@@ -152,22 +191,27 @@ job = state.job_of(state.SWEEP_KEY, "sweep")
 running = job is not None and job.running
 r1, r2, r3 = st.columns([2, 1, 5])
 r1.button("Run the sweep", key="btn.sweep_run", type="primary", on_click=_start, disabled=bool(problems) or running)
-r2.button("Stop", key="btn.sweep_stop", on_click=_stop, disabled=not running,
+r2.button("Stop", key="btn.sweep_stop", on_click=_stop, disabled=not running or not state.may_stop(job),
           help="stop after the tasks in flight; what has finished is kept, and Run resumes")
 if planned is not None:
     distinct = len({t.key for t in planned.tasks})
     seconds = sum(runs.estimate_seconds(t.config, 1) for t in {t.key: t for t in planned.tasks}.values())
-    workers = max(1, int(st.session_state.get("sweep.workers", 1)))
-    r3.caption(f"{len(planned.tasks)} tasks ({distinct} distinct) into {_folder()}: about "
-               f"{jobs.format_duration(seconds / workers)} on {workers} local worker(s); finished tasks in the folder "
-               "are not run again.")
+    n_workers = _local_workers()
+    r3.caption(f"{len(planned.tasks)} tasks ({distinct} distinct) into {state.md(_folder())}: about "
+               f"{jobs.format_duration(seconds / n_workers)} on {n_workers} local worker(s); finished tasks in the "
+               "folder are not run again.")
 for p in problems:
-    st.error(p)
+    st.error(state.md(p))
 if st.session_state.get("_sweep_problem"):
-    st.error(st.session_state["_sweep_problem"])
+    st.error(state.md(st.session_state["_sweep_problem"]))
 
-st.text_input("Open a sweep folder", key="sweep.open",
-              help="a folder written by this page or by `bots sweep SWEEP.toml --out DIR`")
+folders = _sweep_folders()
+if folders:
+    state.valid_choice("sweep.open", folders, st.session_state.get("sweep.open") if
+                       st.session_state.get("sweep.open") in folders else folders[0])
+    st.selectbox("Open a sweep folder", folders, key="sweep.open",
+                 help=f"the sweep folders in {_root()}: written by this page or by `bots sweep SWEEP.toml --out "
+                      f"{_root()}/NAME`")
 
 
 def _results(folder: Path) -> None:
@@ -175,11 +219,12 @@ def _results(folder: Path) -> None:
     try:
         sweep, rows = load_sweep(folder)
     except (FileNotFoundError, ConfigError) as exc:
-        st.info(str(exc) if isinstance(exc, FileNotFoundError) else "; ".join(exc.problems))
+        st.info(state.md(str(exc) if isinstance(exc, FileNotFoundError) else "; ".join(exc.problems)))
         return
     summary = summary_table(sweep, rows)
     done = sum(r["status"] == "done" for r in rows.values())
-    st.markdown(f"**{sweep.spec.name}** ({folder}): {done} of {len({t.key for t in sweep.tasks})} distinct tasks done.")
+    st.markdown(f"**{state.md(sweep.spec.name)}** ({state.md(folder)}): {done} of {len({t.key for t in sweep.tasks})} "
+                "distinct tasks done.")
     st.dataframe(report_table(summary), hide_index=True, key="df.sweep.summary")
     figs = heatmap_figures(summary, sweep.spec)
     for k, fig in enumerate(figs):
@@ -218,8 +263,8 @@ else:
         st.error(f"The sweep failed: {job.message}")
     elif job is not None and job.status == "stopped":
         st.warning("The sweep was stopped; what finished is kept, and Run resumes it.")
-    target = str(st.session_state.get("sweep.open") or "").strip()
-    if target:
-        _results(Path(target).expanduser())
+    target = st.session_state.get("sweep.open")
+    if target in folders:  # only a folder listed inside the sweeps folder is read
+        _results(_root() / target)
     st.caption("From the command line: `bots sweep SWEEP.toml --out DIR` runs the same kind of sweep (examples in "
                "presets/sweeps/), `bots report DIR --out report.html` writes its report, and the folder opens here.")

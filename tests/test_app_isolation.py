@@ -1,0 +1,93 @@
+"""Jobs of one dashboard server cannot change each other's numbers (issue: "Close the server ... to cross-talk").
+
+Several AppTest sessions share one server process (the job registry, the worker pool): four design
+runs with different seeds, a comparison and a real study's proposal are started one right after
+the other, so they run at the same time; each result must be bit-identical to the same work done
+alone, and the result cache must hold only such results. The reference values are computed alone
+in this test process, before any job starts.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+from contextlib import redirect_stdout
+
+import numpy as np
+from app_testing import TINY_PRESET, finish_jobs, load_tiny, new_app, tiny_config
+
+from bots_engine.cli import main as bots
+from bots_engine.export.cache import load_cached_summary
+from bots_engine.simulation import run_study
+from bots_engine.storage import create_study
+
+SEEDS = [11, 12, 13, 14]
+
+
+def _design_session(monkeypatch, tmp_path, seed: int):
+    at = new_app(monkeypatch, tmp_path)
+    load_tiny(at)
+    at.number_input(key="cfg.seed").set_value(seed).run()
+    assert not at.exception, at.exception
+    return at
+
+
+def test_concurrent_jobs_give_the_numbers_they_give_alone(monkeypatch, tmp_path):
+    from app import jobs
+
+    base = tiny_config()
+    # --- alone, in this process, one after the other
+    alone = {seed: run_study(base.with_overrides(seed=seed), 0) for seed in SEEDS}
+    study = tmp_path / "studies" / "pilot.db"
+    study.parent.mkdir(parents=True)
+    create_study(base, study)
+    with redirect_stdout(io.StringIO()):  # the MRT and the Sobol round rehearsed: round 2 is a BO proposal
+        for _ in range(2):
+            assert bots(["study", "next", "--db", str(study), "--out", str(tmp_path / "warmup")]) == 0
+            assert bots(["study", "simulate-round", "--db", str(study)]) == 0
+    solo = tmp_path / "solo.db"
+    shutil.copyfile(study, solo)
+    with redirect_stdout(io.StringIO()):
+        assert bots(["study", "next", "--db", str(solo), "--out", str(tmp_path / "solo-next")]) == 0
+    solo_files = {p.name: p.read_bytes() for p in (tmp_path / "solo-next").iterdir()}
+
+    # --- at once, from six sessions of one server
+    sessions = [_design_session(monkeypatch, tmp_path, seed) for seed in SEEDS]
+    cmp = new_app(monkeypatch, tmp_path, page="views/compare.py")
+    cmp.multiselect(key="cmp.presets").set_value([TINY_PRESET])
+    cmp.multiselect(key="cmp.methods").set_value(["ts-update"])
+    cmp.number_input(key="cmp.reps").set_value(2).run()
+    real = new_app(monkeypatch, tmp_path, page="views/real_study.py")
+    for at in sessions:
+        at.button(key="btn.run").click().run()
+        assert not at.exception, at.exception
+    cmp.button(key="btn.cmp_run").click().run()
+    assert not cmp.exception, cmp.exception
+    running = [j.kind for j in jobs.all_jobs() if j.running]
+    assert len(running) >= 4, running  # they run at once (two in the workers, the others queued)
+    real.button(key="btn.study_propose").click().run()  # proposed in a worker while the other jobs run
+    assert not real.exception, real.exception
+    for at in [*sessions, cmp]:
+        finish_jobs(at)
+
+    for seed, at in zip(SEEDS, sessions):
+        run = jobs.get(at.session_state["run"], "design")
+        assert run.status == "finished", run.message
+        assert run.config == base.with_overrides(seed=seed)
+        want = alone[seed]
+        assert run.result.metrics == want.metrics, seed  # every metric equal to the last bit
+        assert run.result.recommended_return == want.recommended_return
+        np.testing.assert_array_equal(run.result.recommendation.values, want.recommendation.values)
+        for got, exp in zip(run.rounds, want.rounds, strict=True):
+            np.testing.assert_array_equal(got.returns, exp.returns)
+    job = jobs.get(cmp.session_state["compare"], "compare")
+    assert job.status == "finished", job.message
+    (combo, summary, _), = job.results
+    want = [run_study(combo["config"], r).metrics["study_average_return"] for r in range(2)]  # alone, now
+    assert list(summary.study_average_return.values) == want
+    cached = load_cached_summary(combo["config"], 2, str(tmp_path / "cache"))  # the cache holds the clean numbers
+    assert cached is not None and list(cached.study_average_return.values) == want
+    # the real study's BO proposal, made beside the other jobs, is the one `bots study next` makes alone
+    with redirect_stdout(io.StringIO()):
+        assert bots(["study", "next", "--db", str(study), "--out", str(tmp_path / "app-next")]) == 0
+    assert {p.name: p.read_bytes() for p in (tmp_path / "app-next").iterdir()} == solo_files
