@@ -17,6 +17,7 @@ if str(ROOT) not in sys.path:  # `streamlit run app/main.py` puts app/ on the pa
 import streamlit as st  # noqa: E402
 
 from app import form, state  # noqa: E402
+from app.pages import PAGES as RECORDS  # noqa: E402
 
 PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
 
@@ -32,21 +33,13 @@ if problem:
 if state.DESIGN_KEY not in st.session_state:
     state.set_design(*form.build_config())
 
-design = st.Page(PAGES / "design.py", title="Design & simulate", icon=":material/tune:", url_path="design",
-                 default=True)
-pages = {
-    "Plan a study": [
-        design,
-        st.Page(PAGES / "compare.py", title="Compare", icon=":material/compare_arrows:", url_path="compare"),
-        st.Page(PAGES / "scenarios.py", title="Scenarios", icon=":material/grid_view:", url_path="scenarios"),
-        st.Page(PAGES / "plan.py", title="Study plan", icon=":material/calendar_month:", url_path="plan"),
-        st.Page(PAGES / "method.py", title="Method", icon=":material/menu_book:", url_path="method"),
-    ],
-    "Run a real study": [
-        st.Page(PAGES / "real_study.py", title="Run a study", icon=":material/play_circle:", url_path="run"),
-    ],
-}
-page = st.navigation(pages)
+sections: dict[str, list] = {}  # the sidebar, from app/pages.py: one record per page
+for record in RECORDS:
+    sections.setdefault(record.section, []).append(
+        st.Page(PAGES / record.file, title=record.title, icon=record.icon, url_path=record.url_path,
+                default=record.default))
+design = next(r for r in RECORDS if r.default)
+page = st.navigation(sections)
 
 if page.title != design.title:
     form.refresh_schedule_table()  # the table editor restarts from the last edited rows on the next visit

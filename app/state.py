@@ -16,7 +16,7 @@ from pathlib import Path
 
 import streamlit as st
 
-from app import jobs
+from app import jobs, pages
 from bots_engine.config import ConfigError, StudyConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -27,13 +27,12 @@ STUDIES_ENV = "BOTS_STUDIES_DIR"
 DESIGN_KEY = "design_config"  # the last valid StudyConfig of the design form
 DESIGN_ERRORS_KEY = "design_errors"
 LINK_PROBLEM_KEY = "_link_problem"  # why the URL's design could not be opened (shown once on Design & simulate)
-RUN_KEY = "run"  # the id of the simulated study this session follows (also in the URL: ?run=...)
-COMPARE_KEY = "compare"  # the comparison job
-TOY_KEY = "toy"  # the toy-MDP job
-SWEEP_KEY = "sweep"  # the scenario-sweep job
+# the ids of the jobs this session follows, in the session and in the URL (?run=..., ?compare=...): app/pages.py
+RUN_KEY, COMPARE_KEY, TOY_KEY, SWEEP_KEY = (pages.RUN_JOB.key, pages.COMPARE_JOB.key, pages.TOY_JOB.key,
+                                            pages.SWEEP_JOB.key)
 SWEEPS_ENV = "BOTS_SWEEPS_DIR"
 FORM_STORE = "_widget_values"
-WIDGET_PREFIXES = ("cfg.", "cmp.", "toy.", "study.", "design.")  # value widgets only (not buttons, uploads, charts)
+WIDGET_PREFIXES = pages.widget_prefixes()  # value widgets only (not buttons, uploads, charts), from the page records
 
 
 # ----------------------------------------------------------------------------- widget state
@@ -151,7 +150,7 @@ def follow(key: str, job) -> None:
 
 def keep_job_ids_in_url() -> None:
     """Page switches clear the URL's query: put back the ids of the jobs this session follows."""
-    for key in (RUN_KEY, COMPARE_KEY, TOY_KEY, SWEEP_KEY):
+    for key in (slot.key for slot in pages.job_slots()):
         job_id = st.session_state.get(key)
         if job_id and st.query_params.get(key) != job_id:
             st.query_params[key] = job_id

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 from app_testing import new_app
 
-KEPT_PREFIXES = ("cfg.", "cmp.", "toy.", "study.", "design.")
+from app.pages import PAGES, widget_prefixes
+
+KEPT_PREFIXES = widget_prefixes()  # from the page records, as the app reads them
 
 
 def _shown(widget):
@@ -35,7 +37,15 @@ EDITS = {
     "views/compare.py": [("multiselect", "cmp.methods", ["bo-qei", "ts-update"]), ("number_input", "cmp.reps", 4),
                          ("number_input", "toy.episodes", 30), ("selectbox", "toy.mdp", 3)],
     "views/real_study.py": [("text_input", "study.new_name", "pilot-2027"), ("radio", "study.source", "Preset")],
+    "views/scenarios.py": [("number_input", "sweep.reps", 7), ("multiselect", "sweep.scenarios", ["default"]),
+                           ("text_input", "sweep.name", "robust-2027"), ("number_input", "sweep.seed", 5)],
 }
+
+
+def test_every_page_with_inputs_is_checked_and_kept():
+    """Each page's record names its inputs' prefix; a page with inputs is in the round-trip test below."""
+    with_inputs = {p.view for p in PAGES if p.widget_prefixes}
+    assert with_inputs == set(EDITS), with_inputs ^ set(EDITS)
 
 
 @pytest.mark.parametrize("page", list(EDITS))
