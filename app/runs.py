@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from app.jobs import Job
 from bots_engine.config import DynamicsConfig, StudyConfig
 from bots_engine.environment.oracle import optimal_return
-from bots_engine.export.cache import cached_summary, load_cached_summary
+from bots_engine.export.cache import CacheEntryWarning, cached_summary, load_cached_summary
 from bots_engine.simulation import SteppedStudy, run_study
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.results import finish_study
@@ -192,12 +193,13 @@ class DesignRun(Job):
 class CompareJob(Job):
     """Designs × methods, each a set of repetitions read from the result cache or computed (then stored there)."""
 
-    published = ("results",)
+    published = ("results", "warnings")
 
     kind: str = "compare"
     combos: list = field(default_factory=list)  # dicts: source, method, config, reps
     cache_dir: str = ""
     results: list = field(default_factory=list)  # (combo, StudySummary, cached) in the order of ``combos``
+    warnings: list = field(default_factory=list)  # cache entries that were refused (and recomputed), in words
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -208,7 +210,11 @@ class CompareJob(Job):
             self.checkpoint()
             cfg, reps = combo["config"], combo["reps"]
             label = f"{k + 1} of {len(self.combos)}: {combo['source']} with {combo['method']}"
-            cached = load_cached_summary(cfg, reps, self.cache_dir)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", CacheEntryWarning)
+                cached = load_cached_summary(cfg, reps, self.cache_dir)
+            self.warnings.extend(f"{label}: {w.message} - recomputed" for w in caught
+                                 if issubclass(w.category, CacheEntryWarning))
             if cached is None:
                 self.detail = f"{label}, repetition 1 of {reps}"
 

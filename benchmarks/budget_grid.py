@@ -24,7 +24,7 @@ from bots_engine.study.summary import MeanSE
 from bots_engine.sweeps.analysis import summary_table
 from bots_engine.sweeps.runner import run_sweep
 from bots_engine.sweeps.spec import read_sweep
-from bots_engine.sweeps.store import SweepResults
+from bots_engine.sweeps.store import open_results
 
 SCHEDULES = ["R4B60", "R8B20", "R14B10", "R26B5", "R32B4", "R62B2", "R122B1"]
 
@@ -69,7 +69,7 @@ def main() -> None:
     sweep = read_sweep(args.sweep)
     if not args.no_run:
         run_sweep(sweep, args.out, workers=args.workers)
-    with SweepResults(args.out) as res:
+    with open_results(args.out) as res:
         rows = res.rows()
     table = summary_table(sweep, rows)
     table = table[table["method"] != "ts-update"].copy()

@@ -23,7 +23,7 @@ from bots_engine.provenance import versions
 from bots_engine.sweeps.report import write_report
 from bots_engine.sweeps.runner import run_sweep
 from bots_engine.sweeps.spec import read_sweep
-from bots_engine.sweeps.store import SweepResults
+from bots_engine.sweeps.store import open_results
 
 
 def main() -> None:
@@ -49,7 +49,7 @@ def main() -> None:
                 print(f"  {workers} worker(s): {p.done}/{p.total} tasks, {time.perf_counter() - t0:,.0f} s", flush=True)
 
         out = run_sweep(sweep, folder, workers=workers, on_progress=progress)
-        with SweepResults(folder) as res:
+        with open_results(folder) as res:
             timings = res.timings().values()
         per_worker: dict[str, float] = {}
         for t in timings:

@@ -59,6 +59,11 @@ def _no_errors(page) -> None:
         '[data-testid="stAlertContentError"]').first.inner_text()
 
 
+def _visible(locator, timeout_ms: int = 60_000) -> None:
+    """Wait until (the first of) ``locator`` is drawn: the browser shows a rerun's elements one by one."""
+    locator.first.wait_for(state="visible", timeout=timeout_ms)
+
+
 def _screenshot(page, name: str) -> None:
     height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
                            " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
@@ -146,8 +151,9 @@ def test_dashboard_in_browser(server):
             timings["tiny_study_ui_s"] = round(time.perf_counter() - t1, 2)
             _idle(page)
             _no_errors(page)
+            _visible(page.locator('[data-testid="stMetric"]', has_text="Study-average return"))
             assert page.locator('[data-testid="stMetric"]', has_text="Study-average return").count() == 1
-            assert page.locator('[data-testid="stPlotlyChart"]').count() >= 1
+            _visible(page.locator('[data-testid="stPlotlyChart"]'))
             assert "run=" in page.url and "design=" in page.url
             _screenshot(page, "01-design-results")
             _tab(page, "GP posterior")
@@ -181,7 +187,7 @@ def test_dashboard_in_browser(server):
 
             _go(page, "Study plan", "Study plan")
             _no_errors(page)
-            assert page.get_by_role("button", name="Decisions (CSV)").count() == 1
+            _visible(page.get_by_role("button", name="Decisions (CSV)"))
             _screenshot(page, "04-study-plan")
 
             _go(page, "Compare", "Compare methods and schedules")
@@ -195,7 +201,7 @@ def test_dashboard_in_browser(server):
             timings["tiny_compare_ui_s"] = round(time.perf_counter() - t2, 2)
             _idle(page)
             _no_errors(page)
-            assert page.get_by_role("button", name="Report (HTML)").count() == 1
+            _visible(page.get_by_role("button", name="Report (HTML)"))
             _screenshot(page, "05-compare")
             _tab(page, "Toy MDPs")
             _fill(page, "Episodes", "20")
@@ -219,7 +225,7 @@ def test_dashboard_in_browser(server):
             timings["tiny_sweep_ui_s"] = round(time.perf_counter() - t3, 2)
             _idle(page)
             _no_errors(page)
-            assert page.get_by_text("share of each scenario's ceiling").count() >= 1
+            _visible(page.get_by_text("share of each scenario's ceiling"))
             _screenshot(page, "09-scenarios")
 
             _go(page, "Method", "Method")

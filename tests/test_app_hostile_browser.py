@@ -129,11 +129,17 @@ def test_the_scenarios_page_cannot_reach_a_scheduler_of_the_visitor(attacker, tm
                     button = page.locator(f".st-key-{key}").get_by_role("button", name=f"Remove {chip}")
                     button.click()
                     button.wait_for(state="detached", timeout=30_000)
-            page.locator(".st-key-sweep-designs").get_by_role("combobox").first.click()
-            page.get_by_role("option", name="tiny-demo.toml").first.click()
-            page.keyboard.press("Escape")
-            page.locator(".st-key-sweep-designs").get_by_role("button", name="Remove tiny-demo.toml").wait_for(
-                timeout=30_000)
+            chip = page.locator(".st-key-sweep-designs").get_by_role("button", name="Remove tiny-demo.toml")
+            for attempt in range(4):  # a rerun of the page may close the list under the click: open it again
+                page.locator(".st-key-sweep-designs").get_by_role("combobox").first.click()
+                page.get_by_role("option", name="tiny-demo.toml").first.click()
+                page.keyboard.press("Escape")
+                try:
+                    chip.wait_for(timeout=15_000)
+                    break
+                except sync_api.TimeoutError:
+                    if attempt == 3:
+                        raise
             reps = page.get_by_label("Repetitions", exact=True).first
             reps.fill("1")
             reps.press("Enter")

@@ -19,6 +19,8 @@ import pytest
 from bots_engine import storage
 from bots_engine.cli import main
 from bots_engine.config import StudyConfig
+from bots_engine.storage.ingest import LogSpec, read_table, validate
+from bots_engine.storage.lifecycle import _recorded_round, _study_at
 from bots_engine.storage.store import StoreError, StudyStore
 from bots_engine.study.core import Study
 from bots_engine.study.simulated import simulated_rounds
@@ -241,20 +243,118 @@ def test_a_trigger_cannot_make_record_report_success(study, tmp_path):
         storage.next_round(study, tmp_path / "r")
 
 
-def test_a_schema_1_store_is_upgraded_by_its_next_write(study, tmp_path):
-    """A store written before the audit chain: readable, reported unverified, and chained by the next write."""
+def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path, capsys):
+    """A store written before the audit chain: readable, reported unverified, refused for writing until `migrate`."""
     with sqlite3.connect(study) as c:
         for col in ("source_id", "content_hash", "source_hash", "chain_hash"):
             c.execute(f"ALTER TABLE events DROP COLUMN {col}")
         c.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
+        c.execute("PRAGMA user_version = 1")  # what bots-engine wrote into a schema-1 file's header
     st = storage.status(study)
-    assert not st["verified"] and "schema 1" in st["audit"]
+    assert not st["verified"] and "schema 1" in st["audit"] and "bots study migrate" in st["next_step"]
+    before = _fingerprint(study)
+    with pytest.raises(StoreError, match="bots study migrate --db"):
+        storage.next_round(study, tmp_path / "r")
+    assert _fingerprint(study) == before
+    assert main(["study", "migrate", "--db", str(study)]) == 0
+    assert "migrated from store schema version 1 to 2" in capsys.readouterr().out
     storage.next_round(study, tmp_path / "r")
     st = storage.status(study)
     assert st["verified"], st["audit"]
     with StudyStore.open(study, readonly=True) as store:
         kinds = [k for (k,) in store.query("SELECT kind FROM events ORDER BY event_id")]
-    assert "migrate" in kinds and kinds[-1] == "propose"
+    assert kinds[-2:] == ["migrate", "propose"]
+
+
+# ----------------------------------------------------------------------------- a full disk
+def _record_inputs(study: Path, tmp: Path) -> Path:
+    """The store with round 2 proposed, and round 2's log simulated on a copy (what a site would hand in)."""
+    storage.next_round(study, tmp / "r")
+    copy = tmp / "copy" / study.name
+    copy.parent.mkdir()
+    shutil.copyfile(study, copy)
+    rep = storage.simulate_round(copy)
+    return copy.parent / f"{copy.name}.logs" / f"round_{rep.round_index}.csv"
+
+
+def test_a_full_database_is_the_disk_is_full_and_nothing_changes(study, tmp_path):
+    """A real SQLITE_FULL (the file may not grow: ``PRAGMA max_page_count``) inside a write: one message, no damage."""
+    log = _record_inputs(study, tmp_path)
+    before = _fingerprint(study)
+    with StudyStore.open(study) as store:
+        pages = store.conn.execute("PRAGMA page_count").fetchone()[0]
+        store.conn.execute(f"PRAGMA max_page_count = {pages}")
+        info = store.study()
+        proposal = store.proposal(2)
+        spec = LogSpec.from_config(info.config)
+        data = log.read_bytes()
+        round_ = store.round(2)
+        parsed, _ = validate(read_table(data, spec)[0], spec, round_.slots)[:2]
+        outcome = parsed.outcome(round_.slots, spec.episode_length)
+        study_ = _study_at(store, info, 2)
+        study_.tell(outcome, proposal=proposal)
+        rec = _recorded_round(2, round_, parsed, outcome.returns, study_.state_dict(), data, "log.csv",
+                              hashlib.sha256(data).hexdigest())
+        with pytest.raises(StoreError) as err:
+            store.record_round(rec, replace=False)
+    message = str(err.value)
+    assert message.startswith(f"{study}: the disk is full") and "damaged" not in message
+    assert "nothing was written" in message
+    assert _fingerprint(study) == before
+    assert storage.verify(study)["ok"]
+
+
+def _can_mount_a_tmpfs() -> bool:
+    if not sys.platform.startswith("linux") or shutil.which("unshare") is None:
+        return False
+    probe = subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c",
+                            "mount -t tmpfs -o size=64k tmpfs /mnt 2>/dev/null || mount -t tmpfs -o size=64k tmpfs "
+                            "/tmp"], capture_output=True, timeout=30)
+    return probe.returncode == 0
+
+
+@pytest.mark.skipif(not _can_mount_a_tmpfs(), reason="needs a user namespace to mount a tiny tmpfs (Linux)")
+def test_study_commands_on_a_full_tmpfs_say_the_disk_is_full(study, tmp_path):
+    """A real full file system: a 2 MB tmpfs (in a user and mount namespace), filled up, then record / next / new."""
+    log = _record_inputs(study, tmp_path)
+    pending = tmp_path / "pending.db"  # round 2 proposed, its log not recorded
+    shutil.copyfile(study, pending)
+    script = f"""
+set -u
+M={tmp_path}/mnt; mkdir -p $M; mount -t tmpfs -o size=2m tmpfs $M || exit 97
+cp {pending} $M/s.db; sha256sum $M/s.db > $M/../before.txt
+dd if=/dev/zero of=$M/fill bs=1k 2>/dev/null
+{sys.executable} -m bots_engine.cli study record --db $M/s.db {log} > {tmp_path}/record.out 2>&1; echo $? >> {tmp_path}/record.out
+{sys.executable} -m bots_engine.cli study new {ROOT}/presets/default.toml --db $M/new.db > {tmp_path}/new.out 2>&1
+echo $? >> {tmp_path}/new.out; ls -a $M > {tmp_path}/ls.out
+sha256sum $M/s.db > {tmp_path}/after.txt
+rm $M/fill; {sys.executable} -m bots_engine.cli study verify --db $M/s.db > {tmp_path}/verify.out 2>&1
+"""
+    done = subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "bash", "-c", script], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    record_out = (tmp_path / "record.out").read_text()
+    assert "the disk is full" in record_out and "damaged" not in record_out and record_out.strip().endswith("2")
+    new_out = (tmp_path / "new.out").read_text()
+    assert "new.db: the disk is full" in new_out and "no study was created" in new_out, new_out
+    assert "new.db" not in (tmp_path / "ls.out").read_text().split()  # nothing left behind
+    assert (tmp_path / "before.txt").read_text() == (tmp_path / "after.txt").read_text()
+    assert "verified:" in (tmp_path / "verify.out").read_text()
+
+
+def test_a_file_size_limit_is_a_disk_message_not_damage(study, tmp_path):
+    """RLIMIT_FSIZE (SIGXFSZ ignored): SQLite's write fails (EFBIG: "disk I/O error"); the store is as it was."""
+    log = _record_inputs(study, tmp_path)
+    before = _fingerprint(study)
+    code = ("import resource, signal, sys\nsignal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({study.stat().st_size + 100}, {study.stat().st_size + 100}))\n"
+            "from bots_engine.cli import main\n"
+            f"sys.exit(main(['study', 'record', '--db', {str(study)!r}, {str(log)!r}]))\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert f"{study}: the disk" in done.stderr and "damaged" not in done.stderr and "Traceback" not in done.stderr
+    assert _fingerprint(study) == before
+    assert storage.verify(study)["ok"]
 
 
 # ----------------------------------------------------------------------------- 4./11. files that are not configs

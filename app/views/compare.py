@@ -7,6 +7,8 @@ they go on while the user looks elsewhere, and a reload finds them again (``?com
 
 from __future__ import annotations
 
+import warnings
+
 import pandas as pd
 import streamlit as st
 
@@ -14,7 +16,7 @@ from app import jobs, panels, runs, state, workers
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError
 from bots_engine.export import charts
-from bots_engine.export.cache import cache_path, default_cache_dir
+from bots_engine.export.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.export.report import Section, html_report
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
@@ -82,6 +84,13 @@ def _start() -> None:
 
 def _stop() -> None:
     state.stop_job(state.COMPARE_KEY, "compare")
+
+
+def _cached(config, reps: int) -> bool:
+    """Whether the cache holds a valid entry (read and checked as the comparison will read it; a bad one is a miss)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CacheEntryWarning)  # the comparison itself says so when it recomputes
+        return cache_path(config, reps).is_file() and load_cached_summary(config, reps) is not None
 
 
 def _ceiling_columns(config, s: StudySummary) -> dict:
@@ -182,7 +191,7 @@ with tab_cmp:
         for p in problems:
             st.error(state.md(p))
     else:
-        cached = [c for c in combos if cache_path(c["config"], c["reps"]).exists()]
+        cached = [c for c in combos if _cached(c["config"], c["reps"])]
         todo = [c for c in combos if c not in cached]
         seconds = sum(runs.estimate_seconds(c["config"], c["reps"]) for c in todo)
         with b3:
@@ -202,6 +211,8 @@ with tab_cmp:
                        "cache.")
         elif job.status == "failed":
             st.error(f"The comparison failed: {state.md(job.message)}")
+        for w in job.warnings[:10]:
+            st.warning(state.md(w))
         if job.results:
             table = results_table(job.results)
             n_cached = int((table["source"] == "cached").sum())

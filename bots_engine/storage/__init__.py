@@ -2,12 +2,14 @@
 
 See :mod:`.store` (the file format and its transaction rules), :mod:`.ingest` (what a decision log
 must contain), :mod:`.lifecycle` (create / next / record / status), :mod:`.rehearsal` (simulated
-participants for a round) and :mod:`.bundle` (the export of all data and a reproducibility bundle).
+participants for a round), :mod:`.bundle` (the export of all data and a reproducibility bundle) and
+:mod:`.migration` (the explicit, checked upgrade of an older study file).
 """
 
 from .bundle import export
 from .ingest import IngestReport, LogError, LogSpec
 from .lifecycle import RoundFiles, create_study, next_round, record, status, verify
+from .migration import migrate
 from .rehearsal import simulate_round
 from .store import SCHEMA_VERSION, StoreError, StudyStore
 
@@ -21,6 +23,7 @@ __all__ = [
     "StudyStore",
     "create_study",
     "export",
+    "migrate",
     "next_round",
     "record",
     "simulate_round",

@@ -134,35 +134,46 @@ def append_event(c: sqlite3.Connection, time: str, kind: str, round_index: int |
 
 
 # ----------------------------------------------------------------------------- checks
-def check_schema(c: sqlite3.Connection, version: int) -> list[str]:
-    """Problems with the tables, columns, types, indexes, triggers and views (empty when the schema is the store's)."""
+def schema_problems(c: sqlite3.Connection, columns: dict[str, dict[str, str]], indexes: frozenset[str] | set[str] = frozenset(),
+                    what: str = "bots-engine") -> list[str]:
+    """Problems with the tables, columns, declared types, indexes, triggers and views of an SQLite file.
+
+    ``columns`` maps each table to ``{column: declared type}``: anything else - an unknown table,
+    index, trigger or view, a missing table, a column added, missing or of another type - is a
+    problem. Shared by the study store and the sweep store (``sweeps/store.py``).
+    """
     problems = []
     objects = c.execute("SELECT type, name FROM sqlite_master WHERE name NOT LIKE 'sqlite_%'").fetchall()
     for kind, name in objects:
         if kind in ("trigger", "view"):
-            problems.append(f"it has a {kind} {name!r} that bots-engine did not create (it could change what is "
+            problems.append(f"it has a {kind} {name!r} that {what} did not create (it could change what is "
                             "stored or read)")
-        elif kind == "table" and name not in COLUMNS:
+        elif kind == "table" and name not in columns:
             problems.append(f"it has an unknown table {name!r}")
-        elif kind == "index" and name not in INDEXES:
+        elif kind == "index" and name not in indexes:
             problems.append(f"it has an unknown index {name!r}")
     tables = {n for k, n in objects if k == "table"}
-    for table, columns in COLUMNS.items():
+    for table, want in columns.items():
         if table not in tables:
             problems.append(f"table {table!r} is missing")
             continue
         found = {row[1]: (row[2] or "").upper() for row in c.execute(f"PRAGMA table_info({table})")}
-        want = dict(columns)
-        if table == "events" and version < 2:
-            want = {k: v for k, v in want.items() if k not in CHAIN_COLUMNS}
         if found != want:
             extra = sorted(set(found) - set(want))
             missing = sorted(set(want) - set(found))
             retyped = sorted(k for k in set(found) & set(want) if found[k] != want[k])
             parts = [f"extra column(s) {extra}" if extra else "", f"missing column(s) {missing}" if missing else "",
                      f"column(s) of another type {retyped}" if retyped else ""]
-            problems.append(f"table {table!r} is not as bots-engine writes it: " + "; ".join(p for p in parts if p))
+            problems.append(f"table {table!r} is not as {what} writes it: " + "; ".join(p for p in parts if p))
     return problems
+
+
+def check_schema(c: sqlite3.Connection, version: int) -> list[str]:
+    """Problems with the tables, columns, types, indexes, triggers and views (empty when the schema is the store's)."""
+    want = {table: dict(cols) for table, cols in COLUMNS.items()}
+    if version < 2:
+        want["events"] = {k: v for k, v in want["events"].items() if k not in CHAIN_COLUMNS}
+    return schema_problems(c, want, INDEXES)
 
 
 def check_types(c: sqlite3.Connection) -> list[str]:
@@ -199,14 +210,28 @@ class VerifyReport:
         return "NOT verified: " + self.problems[0]
 
 
-def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
-    """Walk the chain from the first event and recompute what each event wrote.
+KINDS = ("create", "propose", "record", "replace", "migrate")
 
-    Always: every link; the study row and every proposal (small) against their events; every
-    proposed round has its propose event, every recorded round a record event for its active log,
-    each round's assignments, observations and returns the counts the round and its source say, and
-    numeric columns hold numbers. With ``full`` also the recorded logs: their bytes and every
+
+def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
+    """Walk the chain from the first event and recompute what each event wrote; then check what no event covers.
+
+    Always: every link; the study row and every proposal (small) against their events; and the
+    structure (:func:`structure`): every row of every table covered by the event that wrote it
+    (no proposal, log, observation, return, assignment, prior or study state without one), every
+    event's rows present, round statuses and the stored study states agreeing with the events,
+    numeric columns holding numbers. With ``full`` also the recorded logs: their bytes and every
     observation, return and state derived from them (what opening a store skips, to stay quick).
+
+    **What the file alone cannot show.** The chain vouches for every event *up to the last one
+    stored*: removing the last events together with exactly the rows they wrote - and restoring what
+    they changed (a round's status back to ``proposed``, a replaced log back to active) - leaves a
+    file that is, byte for byte in its tables, the store as it was before those events; it
+    verifies, and the removed round can be recorded again. No check of the file alone can tell
+    such a consistent truncation of the tail from the earlier store: that needs the chain head
+    (the last ``chain_hash``, or the event count) kept outside the file - issue 20's outside
+    anchor. Every other deletion (an event alone, a round's rows alone, a round in the middle)
+    is found here.
     """
     problems: list[str] = []
     events = c.execute("SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, "
@@ -233,62 +258,179 @@ def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
                                 "recorded value)")
                 break
     if not problems:
-        problems += _structure(c, events)
+        problems += structure(c, events)
     return VerifyReport(not problems, len(events), "full" if full else "chain", problems)
 
 
-def _structure(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
-    problems = []
-    proposed = {rnd for _, _, kind, rnd, *_ in events if kind == "propose"}
-    recorded = {}
-    for _, _, kind, rnd, _, sid, *_ in events:
-        if kind in ("record", "replace"):
-            recorded[rnd] = sid
-    if not events or events[0][2] not in ("create", "migrate"):
+def schema1_events(c: sqlite3.Connection) -> list[tuple]:
+    """The events of a schema-1 store (no chain columns) in :func:`verify`'s shape, each record event given its log.
+
+    A schema-1 event does not name its log: the ``k``-th record/replace event of a round is taken to
+    have stored the ``k``-th log (by ``source_id``) of that round - as :func:`migrate_to_chain` hashes them.
+    """
+    sources: dict[int, list[int]] = {}
+    for sid, rnd in c.execute("SELECT source_id, round_index FROM sources ORDER BY source_id"):
+        sources.setdefault(rnd, []).append(sid)
+    out = []
+    for event_id, time, kind, rnd, message in c.execute(
+            "SELECT event_id, time, kind, round_index, message FROM events ORDER BY event_id").fetchall():
+        sid = sources[rnd].pop(0) if kind in ("record", "replace") and sources.get(rnd) else None
+        out.append((event_id, time, kind, rnd, message, sid, None, None, None))
+    return out
+
+
+def structure(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
+    """Problems with what the tables hold that the events do not account for (and the reverse); see :func:`verify`."""
+    problems: list[str] = []
+    kinds = [e[2] for e in events]
+    if not events or kinds[0] != "create":
         problems.append("the first event is not the study's creation")
-    for rnd, size, status in c.execute("SELECT round_index, size, status FROM rounds ORDER BY round_index"):
+    odd = sorted({k for k in kinds if k not in KINDS})
+    if odd:
+        problems.append(f"event kind(s) {odd} are not ones bots-engine writes")
+    if kinds.count("create") > 1:
+        problems.append("the study's creation is recorded more than once")
+    proposed: dict[int, int] = {}
+    recorded: dict[int, tuple[int, int | None]] = {}  # round -> (event id, source id) of its last record/replace
+    named: dict[int, int] = {}  # source id -> the event that stored it
+    for event_id, _, kind, rnd, _, sid, *_ in events:
+        if kind == "propose":
+            if rnd in proposed:
+                problems.append(f"round {rnd} was proposed twice (events {proposed[rnd]} and {event_id})")
+            proposed.setdefault(rnd, event_id)
+        elif kind in ("record", "replace"):
+            if rnd not in proposed:
+                problems.append(f"event {event_id} records round {rnd} before any event proposed it")
+            recorded[rnd] = (event_id, sid)
+            if sid is None:
+                problems.append(f"event {event_id} ({kind} round {rnd}) names no stored log: the log it recorded is "
+                                "gone")
+            elif sid in named:
+                problems.append(f"log source {sid} is claimed by two events ({named[sid]} and {event_id})")
+            else:
+                named[sid] = event_id
+    rounds = c.execute("SELECT round_index, phase, size, status FROM rounds ORDER BY round_index").fetchall()
+    indices = [r[0] for r in rounds]
+    if indices != list(range(len(indices))):
+        gaps = sorted(set(range(max(indices, default=-1) + 1)) - set(indices))
+        problems.append(f"round(s) {gaps} are missing between the stored rounds {indices[0]}..{indices[-1]}")
+    statuses = [r[3] for r in rounds]
+    if "proposed" in statuses[:-1]:
+        problems.append(f"round {indices[statuses.index('proposed')]} is marked proposed but a later round is stored")
+    for rnd in sorted(set(proposed) - set(indices)):
+        problems.append(f"round {rnd} was proposed (event {proposed[rnd]}) but is not in the store: it was removed "
+                        "behind the store's back")
+    sources = {sid: (rnd, active, rows) for sid, rnd, active, rows in
+               c.execute("SELECT source_id, round_index, active, rows FROM sources")}
+    for sid in sorted(set(named) - set(sources)):
+        problems.append(f"event {named[sid]} recorded log source {sid}, which is no longer in the store")
+    for sid in sorted(set(sources) - set(named)):
+        problems.append(f"log source {sid} (round {sources[sid][0]}) was stored by no event: it was added, or its "
+                        "event removed, behind the store's back")
+    round_of_event = {e[0]: e[3] for e in events}
+    for sid, (rnd, _, _) in sorted(sources.items()):
+        if sid in named and round_of_event[named[sid]] != rnd:
+            problems.append(f"log source {sid} is filed under round {rnd} but event {named[sid]} recorded it for round "
+                            f"{round_of_event[named[sid]]}")
+    for rnd, _, size, status in rounds:
         if rnd not in proposed:
             problems.append(f"round {rnd} has no propose event (it was added behind the store's back)")
             continue
         n = c.execute("SELECT COUNT(*) FROM assignments WHERE round_index = ?", (rnd,)).fetchone()[0]
         if n != size:
             problems.append(f"round {rnd} has {n} assignment(s) for its {size} participant(s)")
-        if status == "recorded":
-            sid = recorded.get(rnd)
-            src = c.execute("SELECT source_id, rows FROM sources WHERE round_index = ? AND active = 1", (rnd,)).fetchone()
-            if sid is None or src is None or src[0] != sid:
-                problems.append(f"round {rnd} is marked recorded but its recorded log is not the one its last event "
-                                "recorded")
-                continue
-            rows = c.execute("SELECT COUNT(*) FROM observations WHERE source_id = ?", (sid,)).fetchone()[0]
-            if rows != src[1]:
-                problems.append(f"round {rnd}: {rows} observation(s) stored of the {src[1]} its log had")
-            back = c.execute("SELECT COUNT(*) FROM returns WHERE source_id = ?", (sid,)).fetchone()[0]
-            if back != size:
-                problems.append(f"round {rnd}: {back} return(s) stored for its {size} participant(s)")
-    stray = c.execute("SELECT COUNT(*) FROM observations WHERE source_id NOT IN (SELECT source_id FROM sources WHERE "
-                      "active = 1)").fetchone()[0]
-    if stray:
-        problems.append(f"{stray} observation(s) belong to no recorded log")
+        if status != "recorded":
+            if rnd in recorded:
+                problems.append(f"round {rnd} was recorded (event {recorded[rnd][0]}) but is marked {status!r}: its "
+                                "status was changed behind the store's back")
+            continue
+        if rnd not in recorded:
+            problems.append(f"round {rnd} is marked recorded but no event recorded it")
+            continue
+        sid = recorded[rnd][1]
+        src = c.execute("SELECT source_id, rows FROM sources WHERE round_index = ? AND active = 1", (rnd,)).fetchall()
+        if len(src) != 1 or src[0][0] != sid:
+            problems.append(f"round {rnd} is marked recorded but its recorded log is not the one its last event "
+                            "recorded")
+            continue
+        rows = c.execute("SELECT COUNT(*) FROM observations WHERE source_id = ?", (sid,)).fetchone()[0]
+        if rows != src[0][1]:
+            problems.append(f"round {rnd}: {rows} observation(s) stored of the {src[0][1]} its log had")
+        back = c.execute("SELECT COUNT(*) FROM returns WHERE source_id = ?", (sid,)).fetchone()[0]
+        if back != size:
+            problems.append(f"round {rnd}: {back} return(s) stored for its {size} participant(s)")
+    problems += _uncovered_rows(c)
+    problems += _states(c, rounds)
     return problems + check_types(c)
 
 
-def migrate_to_chain(c: sqlite3.Connection, now: str) -> None:
+def _uncovered_rows(c: sqlite3.Connection) -> list[str]:
+    """Rows of the data tables that belong to no stored round or no recorded log."""
+    problems = []
+    for table in ("observations", "returns"):  # one pass each: no active log, or another round than the log's
+        stray, moved = c.execute(
+            f"SELECT COALESCE(SUM(s.source_id IS NULL OR s.active != 1), 0), "
+            f"COALESCE(SUM(s.round_index IS NOT NULL AND s.round_index != t.round_index), 0) "
+            f"FROM {table} t LEFT JOIN sources s ON s.source_id = t.source_id").fetchone()
+        what = "observation(s)" if table == "observations" else "return(s)"
+        if stray:
+            problems.append(f"{stray} {what} belong to no recorded log")
+        if moved:
+            problems.append(f"{moved} {what} are filed under another round than their log")
+    checks = [
+        ("assignments", "assignment(s) belong to no stored round", "round_index NOT IN (SELECT round_index FROM rounds)"),
+        ("assignments", "assignment(s) name another prior than their round's",
+         "prior_id != (SELECT r.prior_id FROM rounds r WHERE r.round_index = assignments.round_index)"),
+        ("sources", "log source(s) belong to no stored round", "round_index NOT IN (SELECT round_index FROM rounds)"),
+        ("priors", "prior(s) are used by no round",
+         "prior_id NOT IN (SELECT prior_id FROM rounds UNION SELECT prior_id FROM assignments)"),
+    ]
+    for table, what, where in checks:
+        n = c.execute(f"SELECT COUNT(*) FROM {table} WHERE {where}").fetchone()[0]
+        if n:
+            problems.append(f"{n} {what}")
+    return problems
+
+
+def _states(c: sqlite3.Connection, rounds: list[tuple]) -> list[str]:
+    """Every recorded round has the study state after it, no other round has one, and each is at the round after it."""
+    problems = []
+    recorded = {rnd: (phase, size) for rnd, phase, size, status in rounds if status == "recorded"}
+    states = [r for (r,) in c.execute("SELECT round_index FROM snapshots ORDER BY round_index")]
+    for rnd in sorted(set(recorded) - set(states)):
+        problems.append(f"round {rnd} is recorded but no study state is stored after it")
+    for rnd in states:
+        if rnd not in recorded:
+            problems.append(f"a study state is stored after round {rnd}, which is not recorded: the round's record "
+                            "was removed behind the store's back")
+            continue
+        try:  # one parse of the state, in SQLite
+            found = c.execute("SELECT json_extract(state_json, '$.round_index', '$.rounds') FROM snapshots "
+                              "WHERE round_index = ?", (rnd,)).fetchone()[0]
+            at, done = json.loads(found) if isinstance(found, str) else (None, None)
+        except (sqlite3.OperationalError, ValueError, TypeError):
+            problems.append(f"the study state stored after round {rnd} is not valid JSON")
+            continue
+        want = [[recorded[r][0], recorded[r][1]] if r in recorded else None for r in range(rnd + 1)]
+        if at != rnd + 1 or done != want:
+            n = len(done) if isinstance(done, list) else None
+            problems.append(f"the study state stored after round {rnd} is at round {at!r} with {n!r} round(s) done; "
+                            f"after round {rnd} it must be at round {rnd + 1} with rounds 0..{rnd} done as stored")
+    return problems
+
+
+def migrate_to_chain(c: sqlite3.Connection, now: str, from_version: int = 1, to_version: int = 2,
+                     by: str = "") -> None:
     """Schema 1 -> 2: add the chain columns and hash every existing event from the data as they are now.
 
     The chain then vouches for the store from this moment on: events written before the upgrade are
-    hashed as found (an edit made before the upgrade cannot be detected), and a ``migrate`` event
-    says so in the log.
+    hashed as found (``bots study migrate`` checks those data against the stored logs first), and a
+    ``migrate`` event, the last, says so in the log.
     """
     for col, ty in (("source_id", "INTEGER"), ("content_hash", "TEXT"), ("source_hash", "TEXT"), ("chain_hash", "TEXT")):
         c.execute(f"ALTER TABLE events ADD COLUMN {col} {ty}")
-    sources: dict[int, list[int]] = {}
-    for sid, rnd in c.execute("SELECT source_id, round_index FROM sources ORDER BY source_id"):
-        sources.setdefault(rnd, []).append(sid)
     previous = GENESIS
-    for event_id, time, kind, rnd, message in c.execute(
-            "SELECT event_id, time, kind, round_index, message FROM events ORDER BY event_id").fetchall():
-        sid = sources.get(rnd, [None]).pop(0) if kind in ("record", "replace") and sources.get(rnd) else None
+    for event_id, time, kind, rnd, message, sid, *_ in schema1_events(c):
         if kind in ("record", "replace") and sid is None:
             kind_content, src = _sha("orphan-record", str(rnd)), None
         else:
@@ -301,5 +443,6 @@ def migrate_to_chain(c: sqlite3.Connection, now: str) -> None:
         c.execute("UPDATE events SET source_id = ?, content_hash = ?, source_hash = ?, chain_hash = ? WHERE event_id = ?",
                   (sid, kind_content, src, chain, event_id))
         previous = chain
-    append_event(c, now, "migrate", None, "store upgraded to schema 2: the audit chain starts here (earlier events "
-                                          "hashed as found)")
+    append_event(c, now, "migrate", None, f"store migrated from schema version {from_version} to {to_version}"
+                                          f"{f' by bots-engine {by}' if by else ''}: the audit chain starts here "
+                                          "(earlier events hashed as found, after their data were checked)")

@@ -7,10 +7,12 @@
     bots study simulate-round --db FILE
     bots study export --db FILE --out DIR
     bots study verify --db FILE                 # the audit trail, checked in full; exit 1 at the first broken link
+    bots study migrate --db FILE                # upgrade an older study file (checked first; an audit event)
 
 Every subcommand handles its own errors: a store problem, an invalid configuration or a rejected
 decision log prints a clear message (a rejected log: a ``line / column / reason`` table of the
-first :data:`MAX_SHOWN_ERRORS` problems and a count of the rest) to stderr and returns 2.
+first :data:`MAX_SHOWN_ERRORS` problems and a count of the rest) to stderr and returns 2. A full
+disk is "the disk is full", naming the file - never "the study store is damaged".
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from ..study.summary import format_number
 from .bundle import export
 from .ingest import IngestReport
 from .lifecycle import create_study, next_round, record, status, verify
+from .migration import migrate
 from .rehearsal import simulate_round
-from .store import StoreError
+from .store import StoreError, disk_failed, disk_full, disk_message
 
 MAX_SHOWN_ERRORS = 50
 
@@ -49,9 +52,15 @@ def _guarded(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
             for problem in exc.problems:
                 _err(f"  - {problem}")
         except OSError as exc:
-            _err(f"error: {exc.filename or ''}: {exc.strerror or exc}")
+            if disk_full(exc):
+                _err(f"error: {disk_message(exc.filename or getattr(args, 'db', ''), exc, 'the file was not written')}")
+            else:
+                _err(f"error: {exc.filename or ''}: {exc.strerror or exc}")
         except sqlite3.Error as exc:  # a last line of defence: the store layer turns these into StoreErrors
-            _err(f"error: {getattr(args, 'db', '')}: the study store is damaged ({exc})")
+            if disk_full(exc) or disk_failed(exc):
+                _err(f"error: {disk_message(getattr(args, 'db', ''), exc)}")
+            else:
+                _err(f"error: {getattr(args, 'db', '')}: the study store is damaged ({exc})")
         return 2
 
     run.__name__ = fn.__name__
@@ -134,6 +143,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if report["ok"] else 1
 
 
+def cmd_migrate(args: argparse.Namespace) -> int:
+    result = migrate(args.db)
+    print(result["message"])
+    return 0 if result["migrated"] or result["verified"] else 1
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
@@ -144,7 +159,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``bots study {new,next,record,status,simulate-round,export}`` on the ``bots`` subparsers."""
+    """Register ``bots study {new,next,record,status,simulate-round,export,verify,migrate}`` on the ``bots`` subparsers."""
     st = subparsers.add_parser("study", help="run a real study round by round from a study store (SQLite file)",
                                description="Run a real study round by round; all state lives in the --db file.")
     sub = st.add_subparsers(dest="study_command", required=True, metavar="COMMAND")
@@ -171,3 +186,6 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
     p = command("export", cmd_export, "write all data and a reproducibility bundle")
     p.add_argument("--out", required=True, metavar="DIR")
     command("verify", cmd_verify, "check the audit trail in full: every event's hash chain and content")
+    command("migrate", cmd_migrate, "upgrade a study file written by an older bots-engine to the current store schema "
+                                    "(checked first, refused if its data do not hold together; recorded as an audit "
+                                    "event); no other command upgrades a file")

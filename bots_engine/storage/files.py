@@ -4,8 +4,9 @@ Every file is written to a fresh temporary file created exclusively (``O_EXCL``,
 :func:`tempfile.mkstemp`) in the target's own folder and renamed over the target when complete, so
 a reader never sees half a file, a crash leaves at most a stray temporary file, and a symbolic link
 planted under the temporary or the target name cannot redirect the write elsewhere (a target that
-*is* a symbolic link is refused). :func:`inside` refuses any path that would resolve outside the
-output folder. CSV floats are written exactly (``repr``) and None as an empty cell.
+*is* a symbolic link is refused). A full disk is a :class:`StoreError` saying so (the target
+untouched). :func:`inside` refuses any path that would resolve outside the output folder. CSV
+floats are written exactly (``repr``) and None as an empty cell.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .store import StoreError, is_within
+from .store import StoreError, disk_full, disk_message, is_within
 
 
 @contextlib.contextmanager
@@ -31,7 +32,12 @@ def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO]:
         raise StoreError(f"refusing to write {path}: it is a symbolic link (remove it, or write somewhere else)")
     if path.is_dir():
         raise StoreError(f"refusing to write {path}: it is a folder")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        if disk_full(exc):
+            raise StoreError(disk_message(path, exc, "the file was not written")) from None
+        raise
     try:
         with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": ""} if "b" not in mode else {})) as fh:
             yield fh
@@ -39,9 +45,11 @@ def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO]:
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and disk_full(exc):  # the old file, if any, is kept as it was
+            raise StoreError(disk_message(path, exc, "the file was not written (an older one there is kept)")) from None
         raise
 
 

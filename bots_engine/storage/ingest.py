@@ -18,17 +18,25 @@ features        yes       the configured feature columns (``feature_names(config
 
 Rules (every violation is reported with its CSV line number - the header is line 1; for a quoted
 cell spanning lines, the line the record ends on - the column and the reason; a file with any
-error ingests nothing; a report keeps the first :data:`MAX_ERRORS` errors and counts the rest):
+error ingests nothing):
 
-* The file is UTF-8 (a BOM is allowed), comma-separated, at most :data:`MAX_FILE_BYTES` bytes and
-  :data:`MAX_ROWS` data rows. Numbers are plain decimal / scientific notation; ``nan``, ``inf``,
-  empty cells and anything else are rejected, and so is any number whose magnitude exceeds
-  :data:`MAX_MAGNITUDE` (1e9). Integers may be written ``3`` or ``3.0``. Cells are
+* **Bounds, checked before the work they bound:** at most :data:`MAX_FILE_BYTES` bytes (50 MiB, the
+  dashboard's upload limit), :data:`MAX_ROWS` data rows, :data:`MAX_LINE_CHARS` characters per line
+  and :attr:`LogSpec.max_columns` columns (the study's own columns and :data:`COLUMN_ALLOWANCE`
+  = 50 others); a report lists the first :data:`MAX_ERRORS` problems by line and counts the rest, and a
+  message names at most :data:`MAX_NAMES_SHOWN` columns. Reading and validating are one pass each,
+  linear in the file's size; only the study's columns are kept, packed as text (:class:`Cells`),
+  so memory stays a small multiple of the file's size.
+* The file is UTF-8 (a BOM is allowed) and comma-separated. Numbers are plain decimal /
+  scientific notation; ``nan``, ``inf``, empty cells and anything else are rejected, and so is any
+  number whose magnitude exceeds :data:`MAX_MAGNITUDE` (1e9). Integers may be written ``3`` or ``3.0``. Cells are
   read as text and converted with Python's exact float parser - never with ``eval`` or pickle - so
   a log written with ``repr`` floats reads back bit for bit.
-* Each ``(participant, day)`` appears at most once; rows of one participant may come in any order.
+* Each ``(participant, day)`` appears at most once (found by one sort of the keys, never a copy of
+  the rows); rows of one participant may come in any order.
 * **Early stopping is valid.** A participant may log fewer than ``episode_length`` days (days may
-  also be missing in between; each gap is reported as a warning). Their return is the sum of the
+  also be missing in between; each gap is reported as a warning, for the first
+  :data:`MAX_GAP_WARNINGS` participants and a count of the rest). Their return is the sum of the
   rewards on the days they logged.
 * **Disengagement day.** A row with ``disengaged = 1`` counts toward the return but is *not*
   used for learning (the simulator's ``learn`` mask: the leaving day's reward is 0 and unobserved).
@@ -45,10 +53,13 @@ feature vectors ``[1, features...]``, actions and rewards - the same arrays, in 
 
 from __future__ import annotations
 
+import array
+import bisect
 import csv
 import io
 import re
-from collections.abc import Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -57,9 +68,13 @@ import numpy as np
 from ..config import NUM_ACTIONS, StudyConfig, feature_names
 from ..study.core import RoundOutcome
 
-MAX_FILE_BYTES = 50 * 1024 * 1024
+MAX_FILE_BYTES = 50 * 1024 * 1024  # = the dashboard's upload limit (.streamlit/config.toml: maxUploadSize = 50 MB)
 MAX_ROWS = 2_000_000
-MAX_ERRORS = 100_000  # errors kept in a report; the count of the rest is kept too
+MAX_ERRORS = 200  # problems listed in a report (the first ones, by line); the count of all of them is kept too
+COLUMN_ALLOWANCE = 50  # columns a log may have besides the study's own (ignored, with a warning)
+MAX_LINE_CHARS = 1 << 20  # one physical line of a log; a row of a decision log is a few hundred characters
+MAX_NAMES_SHOWN = 20  # column names / participants listed in one message; the rest are counted
+MAX_GAP_WARNINGS = 20
 MAX_MAGNITUDE = 1e9  # |feature| and |reward| above this are typos or unit errors, and would overflow the regressions
 
 PARTICIPANT, DAY, ACTION, REWARD, PROBABILITY, DISENGAGED = (
@@ -68,6 +83,12 @@ PARTICIPANT, DAY, ACTION, REWARD, PROBABILITY, DISENGAGED = (
 _NON_NUMERIC = re.compile(r"[^0-9.eE+\-\x20\t\x00]")  # characters no plain decimal number contains
 _NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\s*", re.ASCII)  # ASCII digits only
 _NON_FINITE = {"nan", "inf", "infinity"}
+_LINE = re.compile(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+\Z")  # one physical line, with its ending
+_LINE_END = re.compile(r"[\r\n]")
+_OTHER_BREAKS = re.compile("[\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")  # str.splitlines breaks there, csv does not
+_BLOCK_CHARS = 4 * MAX_LINE_CHARS  # text split into lines at a time
+_CHUNK_ROWS = 8192  # rows gathered before their cells are packed into a column's chunk
+_SEP = "\x00"  # separates the cells packed into one string (a NUL inside a cell becomes U+FFFD: never a number)
 
 
 class LogError(NamedTuple):
@@ -87,6 +108,7 @@ class LogSpec:
     num_actions: int = NUM_ACTIONS
     max_bytes: int = MAX_FILE_BYTES
     max_rows: int = MAX_ROWS
+    column_allowance: int = COLUMN_ALLOWANCE
 
     @classmethod
     def from_config(cls, config: StudyConfig) -> LogSpec:
@@ -100,13 +122,81 @@ class LogSpec:
     def known(self) -> tuple[str, ...]:
         return (*self.required, PROBABILITY, DISENGAGED)
 
+    @property
+    def max_columns(self) -> int:
+        """The most columns a log of this study may have: its own (:attr:`known`) and :attr:`column_allowance` others."""
+        return len(self.known) + self.column_allowance
+
+
+class Cells(Sequence):
+    """One column's cells as text, packed: chunks of cells joined by NUL into one string each.
+
+    A sequence of ``str`` (``len``, indexing, iteration), stored in about the size of its text
+    rather than one Python object per cell; :meth:`chunks` yields it chunk by chunk.
+    """
+
+    def __init__(self, cells: Sequence[str] = ()) -> None:
+        self._chunks: list[str] = []
+        self._starts: list[int] = []
+        self._n = 0
+        self._cache: tuple[int, list[str]] = (-1, [])
+        for start in range(0, len(cells), _CHUNK_ROWS):
+            self.extend(cells[start:start + _CHUNK_ROWS])
+
+    def extend(self, cells: Sequence[str]) -> None:
+        """Append ``cells`` as one chunk."""
+        if not len(cells):
+            return
+        joined = _SEP.join(cells)
+        if joined.count(_SEP) != len(cells) - 1:
+            joined = _SEP.join(c.replace(_SEP, "\ufffd") for c in cells)
+        self._chunks.append(joined)
+        self._starts.append(self._n)
+        self._n += len(cells)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _chunk(self, k: int) -> list[str]:
+        if self._cache[0] != k:
+            self._cache = (k, self._chunks[k].split(_SEP))
+        return self._cache[1]
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self._n))]
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            raise IndexError(i)
+        k = bisect.bisect_right(self._starts, i) - 1
+        return self._chunk(k)[i - self._starts[k]]
+
+    def __iter__(self) -> Iterator[str]:
+        for joined in self._chunks:
+            yield from joined.split(_SEP)
+
+    def chunks(self) -> Iterator[tuple[int, str, list[str]]]:
+        """``(index of the first cell, the chunk's cells joined by NUL, the cells)`` per chunk."""
+        for k, joined in enumerate(self._chunks):
+            yield self._starts[k], joined, joined.split(_SEP)
+
+
+def _chunks_of(cells: Sequence[str]) -> Iterator[tuple[int, str, list[str]]]:
+    if isinstance(cells, Cells):
+        yield from cells.chunks()
+        return
+    for start in range(0, len(cells), _CHUNK_ROWS):
+        part = list(cells[start:start + _CHUNK_ROWS])
+        yield start, _SEP.join(part), part
+
 
 @dataclass
 class LogTable:
     """A structurally sound CSV: its header, each known column's cells as text, and CSV line numbers."""
 
     header: tuple[str, ...]
-    columns: dict[str, list[str]]
+    columns: dict[str, Sequence[str]]  # :class:`Cells` when read by :func:`read_table`
     lines: np.ndarray  # (n,) int64
 
     @property
@@ -174,8 +264,19 @@ def error_total(errors: list[LogError]) -> int:
     return max(len(errors), getattr(errors, "total", 0))
 
 
+def first_errors(errors: list[LogError], total: int | None = None) -> ErrorList:
+    """``errors`` sorted by line and column, the first :data:`MAX_ERRORS` kept, ``total`` (default: all) counted."""
+    out = ErrorList(sorted(errors, key=_error_key)[:MAX_ERRORS])
+    out.total = max(len(errors), total or 0)
+    return out
+
+
+def _error_key(e: LogError) -> tuple:
+    return (-1 if e.line is None else e.line, e.column or "")
+
+
 class _Problems:
-    """Collects :class:`LogError` s, keeping at most :data:`MAX_ERRORS` but counting all."""
+    """Collects :class:`LogError` s: keeps the first :data:`MAX_ERRORS` by line (and column), counts all."""
 
     def __init__(self) -> None:
         self.items: list[LogError] = []
@@ -183,26 +284,133 @@ class _Problems:
 
     def add(self, line: int | None, column: str | None, reason: str) -> None:
         self.count += 1
-        if len(self.items) < MAX_ERRORS:
-            self.items.append(LogError(None if line is None else int(line), column, reason))
+        self.items.append(LogError(None if line is None else int(line), column, reason))
+        if len(self.items) >= 4 * MAX_ERRORS:
+            self.items = sorted(self.items, key=_error_key)[:MAX_ERRORS]
+
+    def add_rows(self, rows: np.ndarray, lines: np.ndarray, column: str | None, reason: Callable[[int], str]) -> None:
+        """Problems at the table rows ``rows``; ``reason(row)`` is only called for the ones that can be listed."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if not rows.size:
+            return
+        first = rows[np.argsort(lines[rows], kind="stable")[:MAX_ERRORS]]
+        for k in first.tolist():
+            self.add(int(lines[k]), column, reason(k))
+        self.count += int(rows.size - first.size)
 
     def sorted(self) -> ErrorList:
-        out = ErrorList(sorted(self.items, key=lambda e: (-1 if e.line is None else e.line, e.column or "")))
-        out.total = self.count
-        return out
+        return first_errors(self.items, self.count)
+
+
+class BadCells:
+    """The cells of a column that are not valid: ``mask`` (all of them), ``reasons`` (the first :data:`MAX_ERRORS`)."""
+
+    def __init__(self, n: int) -> None:
+        self.mask = np.zeros(n, dtype=bool)
+        self.reasons: dict[int, str] = {}
+        self._last = -1  # the highest index with a reason kept
+
+    @property
+    def count(self) -> int:
+        return int(self.mask.sum())
+
+    def add(self, index: int, reason, *args) -> None:
+        """Mark cell ``index`` bad; ``reason`` is a text, or a function of ``args`` called only if it is listed."""
+        if self.mask[index]:
+            return
+        self.mask[index] = True
+        if len(self.reasons) < MAX_ERRORS or index < self._last:
+            self.reasons[index] = reason(*args) if callable(reason) else reason
+            self._trim()
+
+    def add_many(self, indices: np.ndarray, reason: Callable[[int], str]) -> None:
+        """Mark ``indices`` bad; ``reason(i)`` is only called for the ones among the first :data:`MAX_ERRORS`."""
+        indices = np.asarray(indices, dtype=np.int64)
+        indices = np.sort(indices[~self.mask[indices]])
+        self.mask[indices] = True
+        for i in indices[:MAX_ERRORS].tolist():
+            if len(self.reasons) < MAX_ERRORS or i < self._last:
+                self.reasons[i] = reason(i)
+        self._trim()
+
+    def _trim(self) -> None:
+        if len(self.reasons) > MAX_ERRORS:
+            self.reasons = dict(sorted(self.reasons.items())[:MAX_ERRORS])
+        self._last = max(self.reasons, default=-1)
+
+    def items(self):
+        return self.reasons.items()
+
+    def __contains__(self, index: int) -> bool:
+        return bool(self.mask[index])
+
+    def __len__(self) -> int:
+        return self.count
 
 
 def _show(cell: str) -> str:
     return repr(cell if len(cell) <= 40 else cell[:37] + "...")
 
 
+def _names(names: Sequence[str], limit: int = MAX_NAMES_SHOWN) -> str:
+    """``a, b, c`` - the first ``limit`` names (each cut to 40 characters) and a count of the rest."""
+    shown = [n if len(n) <= 40 else n[:37] + "..." for n in names[:limit]]
+    rest = len(names) - len(shown)
+    return ", ".join(shown) + (f", ... and {rest:,} more" if rest > 0 else "")
+
+
 # ---------------------------------------------------------------------- reading
+class _Refused(Exception):
+    """The file as a whole is unusable (the message says why)."""
+
+
+def _physical_lines(text: str, header_seen: list[bool]) -> Iterator[str]:
+    """The lines of ``text`` with their endings (``\n``, ``\r\n`` or ``\r``, as the csv module reads them).
+
+    Cut into blocks of whole lines and split in C; a line longer than :data:`MAX_LINE_CHARS` is
+    refused before it is parsed (:class:`_Refused`), so no single record can cost more than that.
+    """
+    n, pos, number = len(text), 0, 0
+    while pos < n:
+        end = min(n, pos + _BLOCK_CHARS)
+        if end < n:
+            cut = max(text.rfind("\n", pos, end), text.rfind("\r", pos, end))
+            if cut < pos:  # no line ends in a whole block: that line is far too long
+                _too_long(text, pos, number + 1, header_seen[0])
+            end = cut + 1
+            if text[cut] == "\r" and end < n and text[end] == "\n":
+                end += 1
+        block = text[pos:end]
+        lines = block.splitlines(keepends=True) if not _OTHER_BREAKS.search(block) else [
+            m.group() for m in _LINE.finditer(block)]  # splitlines also breaks at \v, \f, \x1c.., U+2028..: csv does not
+        if max(map(len, lines), default=0) > MAX_LINE_CHARS:
+            k = next(k for k, line in enumerate(lines) if len(line) > MAX_LINE_CHARS)
+            yield from lines[:k]  # the lines before it are read first (the header among them, or not)
+            _too_long(text, pos + sum(map(len, lines[:k])), number + k + 1, header_seen[0])
+        number += len(lines)
+        pos = end
+        yield from lines
+
+
+def _too_long(text: str, start: int, number: int, in_body: bool) -> None:
+    m = _LINE_END.search(text, start)
+    stop = len(text) if m is None else m.start()
+    if not in_body:
+        raise _Refused(f"the header line is {stop - start:,} characters long ({text.count(',', start, stop) + 1:,} "
+                       f"columns, counting commas); the limit is {MAX_LINE_CHARS:,} characters")
+    raise _Refused(f"line {number} is {stop - start:,} characters long; the limit for a line of a decision log is "
+                   f"{MAX_LINE_CHARS:,}")
+
+
 def read_table(data: bytes, spec: LogSpec) -> tuple[LogTable | None, list[LogError], list[str]]:
-    """Decode and split a CSV file into a :class:`LogTable`.
+    """Decode and split a CSV file into a :class:`LogTable`, in one pass, linear in the file's size.
 
     Returns ``(table, errors, warnings)``; ``table`` is None when the file as a whole is unusable
-    (too large, not UTF-8, no header, missing or repeated columns, too many rows). Rows with the
-    wrong number of fields are errors and are left out of the table.
+    (too large, not UTF-8, no header, more than :attr:`LogSpec.max_columns` columns, missing or
+    repeated columns, a line over :data:`MAX_LINE_CHARS` characters, too many rows) - checked
+    before the rows are read where the bound allows. Rows with the wrong number of fields are
+    errors and are left out of the table. Only the study's own columns are kept, packed as text
+    (:class:`Cells`).
     """
     if len(data) > spec.max_bytes:
         return None, [LogError(None, None, f"file is {len(data):,} bytes; the limit is {spec.max_bytes:,}")], []
@@ -210,128 +418,163 @@ def read_table(data: bytes, spec: LogSpec) -> tuple[LogTable | None, list[LogErr
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         return None, [LogError(None, None, f"not UTF-8 text (invalid byte at offset {exc.start})")], []
-    rows, lines, problems = _split_rows(text, spec)
-    if problems.count and not rows and not lines:
-        return None, problems.sorted(), []
-    if not rows:
-        return None, [LogError(None, None, "the file is empty (no header line)")], []
-    header = tuple(h.strip() for h in rows[0])
-    head_errors, warnings = _check_header(header, spec)
-    if head_errors:
-        return None, head_errors, warnings
-    body, body_lines = rows[1:], lines[1:]
-    if not body:
-        return None, [LogError(None, None, "no data rows after the header")], warnings
-    good = [i for i, r in enumerate(body) if len(r) == len(header)]
-    for i, r in enumerate(body):
-        if len(r) != len(header):
-            problems.add(body_lines[i], None, f"expected {len(header)} fields, found {len(r)}")
-    columns = _columns([body[i] for i in good], header, spec)
-    return LogTable(header, columns, np.asarray([body_lines[i] for i in good], dtype=np.int64)), problems.sorted(), warnings
-
-
-def _split_rows(text: str, spec: LogSpec) -> tuple[list[list[str]], list[int], _Problems]:
-    """Non-blank CSV records and their line numbers (the physical line a record ends on)."""
     problems = _Problems()
-    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
-    rows: list[list[str]] = []
-    lines: list[int] = []
+    header_seen = [False]
+    reader = csv.reader(_physical_lines(text, header_seen), strict=True)
+    header: tuple[str, ...] | None = None
+    warnings: list[str] = []
     try:
         for row in reader:
-            if not row or (len(row) == 1 and not row[0].strip()):
-                continue
-            rows.append(row)
-            lines.append(reader.line_num)
-            if len(rows) > spec.max_rows + 1:
-                problems.add(None, None, f"more than {spec.max_rows:,} data rows; split the log or raise the limit")
-                return [], [], problems
+            if row and not (len(row) == 1 and not row[0].strip()):
+                header = tuple(h.strip() for h in row)
+                break
+        header_seen[0] = True
+        if header is None:
+            return None, [LogError(None, None, "the file is empty (no header line)")], []
+        head_errors, warnings = _check_header(header, spec)
+        if head_errors:
+            return None, head_errors, warnings
+        columns, lines = _read_rows(reader, header, spec, problems)
+    except _Refused as exc:
+        return None, [LogError(None, None, str(exc))], warnings
     except csv.Error as exc:
-        problems.add(None, None, f"not a readable CSV file (line {reader.line_num}: {exc})")
-        return [], [], problems
-    return rows, lines, problems
+        return None, [LogError(None, None, f"not a readable CSV file (line {reader.line_num}: {exc})")], warnings
+    if not lines.size and not problems.count:
+        return None, [LogError(None, None, "no data rows after the header")], warnings
+    return LogTable(header, columns, lines), problems.sorted(), warnings
+
+
+def _read_rows(reader, header: tuple[str, ...], spec: LogSpec, problems: _Problems) -> tuple[dict[str, Cells], np.ndarray]:
+    """The known columns' cells of every row with as many fields as the header, packed chunk by chunk."""
+    width = len(header)
+    wanted = [(name, j) for j, name in enumerate(header) if name in spec.known]
+    columns = {name: Cells() for name, _ in wanted}
+    lines = array.array("q")
+    batch: list[list[str]] = []
+    batch_lines: list[int] = []
+    rows = 0
+
+    def flush() -> None:
+        if not batch:
+            return
+        cells = list(zip(*batch))  # every row of the batch has the header's width
+        for name, j in wanted:
+            columns[name].extend(cells[j])
+        lines.extend(batch_lines)
+        batch.clear()
+        batch_lines.clear()
+
+    for row in reader:
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue
+        rows += 1
+        if len(row) != width:
+            if rows > spec.max_rows:
+                break
+            problems.add(reader.line_num, None, f"expected {width} fields, found {len(row):,}")
+            continue
+        batch.append(row)
+        batch_lines.append(reader.line_num)
+        if len(batch) >= _CHUNK_ROWS:
+            if rows > spec.max_rows:
+                break
+            flush()
+    if rows > spec.max_rows:
+        raise _Refused(f"more than {spec.max_rows:,} data rows; split the log or raise the limit")
+    flush()
+    return columns, np.frombuffer(lines, dtype=np.int64).copy() if len(lines) else np.zeros(0, dtype=np.int64)
 
 
 def _check_header(header: tuple[str, ...], spec: LogSpec) -> tuple[list[LogError], list[str]]:
+    if len(header) > spec.max_columns:
+        return [LogError(1, None, f"the header has {len(header):,} columns; a decision log of this study has at most "
+                                  f"{spec.max_columns}: its {len(spec.known)} columns ({', '.join(spec.known)}) and up "
+                                  f"to {spec.column_allowance} others (which are ignored)")], []
     errors: list[LogError] = []
-    repeated = sorted({h for h in header if header.count(h) > 1})
+    counts = Counter(header)
+    repeated = sorted(h for h, n in counts.items() if n > 1)
     if repeated:
-        errors.append(LogError(1, None, f"repeated column(s): {', '.join(repeated)}"))
-    missing = [c for c in spec.required if c not in header]
+        errors.append(LogError(1, None, f"repeated column(s): {_names(repeated)}"))
+    missing = [c for c in spec.required if c not in counts]
     hint = ""
     if len(header) == 1 and ";" in header[0]:
         hint = " (the file looks semicolon-separated; columns must be separated by commas)"
     for c in missing:
-        errors.append(LogError(1, c, f"missing required column {c!r}{hint}; found columns: {', '.join(header)}"))
-    extra = [h for h in header if h not in spec.known]
-    warnings = [f"ignored column(s) not used by the study: {', '.join(extra)}"] if extra and not missing else []
+        errors.append(LogError(1, c, f"missing required column {c!r}{hint}; found columns: {_names(header)}"))
+    known = set(spec.known)
+    extra = [h for h in header if h not in known]
+    warnings = [f"ignored column(s) not used by the study: {_names(extra)}"] if extra and not missing else []
     return errors, warnings
 
 
-def _columns(rows: list[list[str]], header: tuple[str, ...], spec: LogSpec) -> dict[str, list[str]]:
-    if not rows:
-        return {c: [] for c in header if c in spec.known}
-    transposed = list(zip(*rows))
-    return {name: list(transposed[j]) for j, name in enumerate(header) if name in spec.known}
-
-
 # ---------------------------------------------------------------------- cell conversion
-def parse_numbers(cells: Sequence[str]) -> tuple[np.ndarray, dict[int, str]]:
-    """Finite floats of ``cells`` ``(n,)`` and ``{index: reason}`` for the cells that are not.
+def parse_numbers(cells: Sequence[str], blank: float | None = None) -> tuple[np.ndarray, BadCells]:
+    """Finite floats of ``cells`` ``(n,)`` and the :class:`BadCells` (every bad cell; reasons for the first).
 
-    Fast path: when no cell has a character outside ``0-9 . e E + -`` and blanks, the whole column is
-    converted at once; otherwise (or when that fails) cell by cell with a reason per bad cell.
-    Bad cells hold 0.0 in the returned array.
+    Chunk by chunk: when no cell of a chunk has a character outside ``0-9 . e E + -`` and blanks,
+    the chunk is converted at once; otherwise cell by cell with a reason per bad cell. Bad cells
+    hold 0.0 in the returned array. With ``blank`` set, empty cells hold that value and are not bad.
     """
-    if not _NON_NUMERIC.search("\x00".join(cells)):
-        try:
-            values = np.array(cells, dtype=float)
-        except ValueError:
-            pass
-        else:
-            if (np.abs(values) <= MAX_MAGNITUDE).all():  # also False for NaN/inf
-                return values, {}
-    return _parse_cells(cells)
-
-
-def _parse_cells(cells: Sequence[str]) -> tuple[np.ndarray, dict[int, str]]:
-    values = np.zeros(len(cells))
-    bad: dict[int, str] = {}
-    for i, cell in enumerate(cells):
-        text = cell.strip()
-        if _NUMBER.fullmatch(cell):
-            v = float(text)
-            if abs(v) <= MAX_MAGNITUDE:
-                values[i] = v
-                continue
-            if np.isfinite(v):
-                bad[i] = f"out of range: the magnitude must be at most {MAX_MAGNITUDE:g} (got {_show(cell)})"
+    n = len(cells)
+    values = np.zeros(n)
+    bad = BadCells(n)
+    for start, joined, part in _chunks_of(cells):
+        if not _NON_NUMERIC.search(joined):
+            try:
+                chunk = np.array(part, dtype=float)
+            except ValueError:
+                pass
             else:
-                bad[i] = f"not a finite number (got {_show(cell)})"
-        elif not text:
-            bad[i] = "missing value"
-        elif text.lower().lstrip("+-") in _NON_FINITE:
-            bad[i] = f"NaN/inf is not allowed (got {_show(cell)})"
-        else:
-            bad[i] = f"not a number (got {_show(cell)})"
+                if (np.abs(chunk) <= MAX_MAGNITUDE).all():  # also False for NaN/inf
+                    values[start:start + len(part)] = chunk
+                    continue
+        _parse_cells(part, start, values, bad, blank)
     return values, bad
 
 
-def parse_integers(cells: Sequence[str], low: int, high: int, what: str) -> tuple[np.ndarray, dict[int, str]]:
-    """Integers of ``cells`` in ``[low, high]`` (``"3"`` or ``"3.0"``) and ``{index: reason}``."""
+def _parse_cells(cells: list[str], start: int, values: np.ndarray, bad: BadCells, blank: float | None) -> None:
+    for k, cell in enumerate(cells):
+        if _NUMBER.fullmatch(cell):
+            v = float(cell)
+            if abs(v) <= MAX_MAGNITUDE:
+                values[start + k] = v
+                continue
+        elif blank is not None and not cell.strip():
+            values[start + k] = blank
+            continue
+        bad.add(start + k, _number_reason, cell)
+
+
+def _number_reason(cell: str) -> str:
+    """Why ``cell`` is not a number a log may hold."""
+    if _NUMBER.fullmatch(cell):
+        if np.isfinite(float(cell)):
+            return f"out of range: the magnitude must be at most {MAX_MAGNITUDE:g} (got {_show(cell)})"
+        return f"not a finite number (got {_show(cell)})"
+    text = cell.strip()
+    if not text:
+        return "missing value"
+    if text.lower().lstrip("+-") in _NON_FINITE:
+        return f"NaN/inf is not allowed (got {_show(cell)})"
+    return f"not a number (got {_show(cell)})"
+
+
+def parse_integers(cells: Sequence[str], low: int, high: int, what: str,
+                   blank: float | None = None) -> tuple[np.ndarray, BadCells]:
+    """Integers of ``cells`` in ``[low, high]`` (``"3"`` or ``"3.0"``) and the :class:`BadCells`."""
     return _integers(cells, lambda v: (v >= low) & (v <= high), f"{what} must be an integer",
-                     lambda cell: f"{what} {cell} out of range {low}..{high}")
+                     lambda cell: f"{what} {cell} out of range {low}..{high}", blank)
 
 
-def _integers(cells: Sequence[str], in_range, not_integer: str, out_of_range) -> tuple[np.ndarray, dict[int, str]]:
+def _integers(cells: Sequence[str], in_range, not_integer: str, out_of_range,
+              blank: float | None = None) -> tuple[np.ndarray, BadCells]:
     """Parse ``cells`` as integers; ``in_range(values)`` marks the allowed ones, the messages name the others."""
-    values, bad = parse_numbers(cells)
+    values, bad = parse_numbers(cells, blank)
     integral = np.floor(values) == values
     allowed = in_range(values)
-    for i in np.nonzero(~(integral & allowed))[0]:
-        i = int(i)
-        if i in bad:
-            continue
-        bad[i] = f"{not_integer} (got {_show(cells[i])})" if not integral[i] else out_of_range(cells[i].strip())
+    wrong = np.nonzero(~(integral & allowed) & ~bad.mask)[0]
+    bad.add_many(wrong, lambda i: f"{not_integer} (got {_show(cells[i])})" if not integral[i]
+                 else out_of_range(cells[i].strip()))
     return _as_int(values), bad
 
 
@@ -339,9 +582,7 @@ def _integers(cells: Sequence[str], in_range, not_integer: str, out_of_range) ->
 def table_participants(table: LogTable) -> np.ndarray:
     """The participant numbers of a table that parse as non-negative integers (to find its round)."""
     values, bad = parse_numbers(table.columns[PARTICIPANT])
-    ok = np.ones(values.size, dtype=bool)
-    ok[list(bad)] = False
-    ok &= (values >= 0) & (np.floor(values) == values) & (values < 2.0**62)
+    ok = ~bad.mask & (values >= 0) & (np.floor(values) == values) & (values < 2.0**62)
     return values[ok].astype(np.int64)
 
 
@@ -350,19 +591,19 @@ def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool =
     """Check every row of ``table`` against ``spec`` and the round's participant ``slots``.
 
     Returns ``(log, errors, warnings)``; ``log`` is None when there is any error. ``errors`` lists
-    every bad cell and row (capped at :data:`MAX_ERRORS`); see the module docstring for the rules.
+    the first :data:`MAX_ERRORS` bad cells and rows by line (their ``total`` counts all); see the
+    module docstring for the rules. Linear in the number of rows (a sort of the keys aside).
     """
     problems = _Problems()
     lines = table.lines
     good: dict[str, np.ndarray] = {}
 
-    def take(column: str, parsed: tuple[np.ndarray, dict[int, str]]) -> np.ndarray:
+    def take(column: str, parsed: tuple[np.ndarray, BadCells]) -> np.ndarray:
         values, bad = parsed
-        mask = np.ones(table.num_rows, dtype=bool)
         for i, reason in bad.items():
             problems.add(lines[i], column, reason)
-            mask[i] = False
-        good[column] = mask
+        problems.count += bad.count - len(bad.reasons)
+        good[column] = ~bad.mask
         return values
 
     cols = table.columns
@@ -381,7 +622,8 @@ def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool =
     _check_duplicates(slot[order], day[order], lines[order], keyed[order], problems)
     _check_after_disengagement(slot[order], day[order], lines[order], disengaged[order],
                                keyed[order] & good[DISENGAGED][order], problems)
-    missing = sorted(set(slots) - set(slot[good[PARTICIPANT]].tolist()))
+    seen = np.unique(slot[good[PARTICIPANT]])
+    missing = np.setdiff1d(np.arange(slots.start, slots.stop), seen).tolist()
     if missing and not allow_missing:
         problems.add(None, PARTICIPANT, f"no rows for participant(s) {_ranges(missing)} of {round_label} (slots "
                                         f"{slots.start}..{slots.stop - 1}); record them with return 0 via "
@@ -396,7 +638,7 @@ def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool =
     return log, [], warnings
 
 
-def _participants(cells: list[str], slots: range, round_label: str) -> tuple[np.ndarray, dict[int, str]]:
+def _participants(cells: Sequence[str], slots: range, round_label: str) -> tuple[np.ndarray, BadCells]:
     return _integers(cells, lambda v: (v >= slots.start) & (v < slots.stop),
                      "participant must be an integer slot number",
                      lambda cell: (f"unknown participant {cell}: not a slot of {round_label} "
@@ -407,28 +649,21 @@ def _as_int(values: np.ndarray) -> np.ndarray:
     return np.where(np.abs(values) < 2.0**62, values, 0.0).astype(np.int64)
 
 
-def _probabilities(cells: list[str] | None, n: int) -> tuple[np.ndarray, dict[int, str]]:
+def _probabilities(cells: Sequence[str] | None, n: int) -> tuple[np.ndarray, BadCells]:
     if cells is None:
-        return np.full(n, np.nan), {}
-    blank = np.array([not c.strip() for c in cells], dtype=bool)
-    values, bad = parse_numbers(cells)
-    values[blank] = np.nan
-    for i in np.nonzero(blank)[0]:
-        bad.pop(int(i), None)
-    for i in np.nonzero(~blank & ((values < 0) | (values > 1)))[0]:
-        bad.setdefault(int(i), f"probability {cells[int(i)].strip()} outside [0, 1]")
+        return np.full(n, np.nan), BadCells(n)
+    values, bad = parse_numbers(cells, blank=np.nan)
+    outside = np.nonzero(~bad.mask & ~np.isnan(values) & ((values < 0) | (values > 1)))[0]
+    bad.add_many(outside, lambda i: f"probability {cells[i].strip()} outside [0, 1]")
     return values, bad
 
 
-def _flags(cells: list[str] | None, n: int) -> tuple[np.ndarray, dict[int, str]]:
+def _flags(cells: Sequence[str] | None, n: int) -> tuple[np.ndarray, BadCells]:
     if cells is None:
-        return np.zeros(n, dtype=np.int64), {}
-    blank = [i for i, c in enumerate(cells) if not c.strip()]
-    filled = list(cells)
-    for i in blank:
-        filled[i] = "0"
-    values, bad = parse_integers(filled, 0, 1, "disengaged")
-    return values, {i: r.replace("out of range 0..1", "must be 0 or 1") for i, r in bad.items()}
+        return np.zeros(n, dtype=np.int64), BadCells(n)
+    values, bad = parse_integers(cells, 0, 1, "disengaged", blank=0.0)
+    bad.reasons = {i: r.replace("out of range 0..1", "must be 0 or 1") for i, r in bad.reasons.items()}
+    return values, bad
 
 
 def _check_duplicates(slot: np.ndarray, day: np.ndarray, lines: np.ndarray, ok: np.ndarray,
@@ -440,36 +675,40 @@ def _check_duplicates(slot: np.ndarray, day: np.ndarray, lines: np.ndarray, ok: 
         return
     starts = np.r_[True, (s[1:] != s[:-1]) | (d[1:] != d[:-1])]
     first = np.maximum.accumulate(np.where(starts, np.arange(s.size), 0))
-    for k in np.nonzero(~starts)[0]:
-        problems.add(ln[k], DAY, f"duplicate (participant {s[k]}, day {d[k]}): also on line {ln[first[k]]}")
+    problems.add_rows(np.nonzero(~starts)[0], ln, DAY,
+                      lambda k: f"duplicate (participant {s[k]}, day {d[k]}): also on line {ln[first[k]]}")
 
 
 def _check_after_disengagement(slot: np.ndarray, day: np.ndarray, lines: np.ndarray, disengaged: np.ndarray,
                                ok: np.ndarray, problems: _Problems) -> None:
-    """Rows of a participant on a later day than a row marked ``disengaged = 1``."""
-    leaving: dict[int, tuple[int, int]] = {}
-    for k in np.nonzero(ok & disengaged)[0]:
-        leaving.setdefault(int(slot[k]), (int(day[k]), int(lines[k])))
-    if not leaving:
+    """Rows of a participant on a later day than a row marked ``disengaged = 1``; arrays sorted by (slot, day)."""
+    leaving = np.nonzero(ok & disengaged)[0]
+    if not leaving.size:
         return
-    for k in np.nonzero(ok)[0]:
-        hit = leaving.get(int(slot[k]))
-        if hit is not None and day[k] > hit[0]:
-            problems.add(lines[k], DAY, f"participant {slot[k]} disengaged on day {hit[0]} (line {hit[1]}); "
-                                        f"no later day may follow (got day {day[k]})")
+    who, first = np.unique(slot[leaving], return_index=True)  # sorted by day within a slot: its first such row
+    leave_day, leave_line = day[leaving[first]], lines[leaving[first]]
+    rows = np.nonzero(ok)[0]
+    pos = np.minimum(np.searchsorted(who, slot[rows]), who.size - 1)
+    later = rows[(who[pos] == slot[rows]) & (day[rows] > leave_day[pos])]
+    at = dict(zip(who.tolist(), zip(leave_day.tolist(), leave_line.tolist())))
+    problems.add_rows(later, lines, DAY,
+                      lambda k: (f"participant {slot[k]} disengaged on day {at[int(slot[k])][0]} (line "
+                                 f"{at[int(slot[k])][1]}); no later day may follow (got day {day[k]})"))
 
 
 def _gap_warnings(log: DecisionLog) -> list[str]:
-    out = []
+    out: list[str] = []
     if log.num_rows == 0:
         return out
     starts = np.r_[0, np.nonzero(np.diff(log.slot))[0] + 1]
-    for s, e in zip(starts, np.r_[starts[1:], log.num_rows]):
+    ends = np.r_[starts[1:], log.num_rows]
+    gapped = [(s, e) for s, e in zip(starts.tolist(), ends.tolist()) if e - s != int(log.day[e - 1]) + 1]
+    for s, e in gapped[:MAX_GAP_WARNINGS]:
         days = log.day[s:e]
-        expected = np.arange(days[-1] + 1)
-        if days.size != expected.size:
-            gaps = sorted(set(expected.tolist()) - set(days.tolist()))
-            out.append(f"participant {log.slot[s]}: no rows for day(s) {_ranges(gaps)} (before day {days[-1]})")
+        gaps = np.setdiff1d(np.arange(days[-1] + 1), days).tolist()
+        out.append(f"participant {log.slot[s]}: no rows for day(s) {_ranges(gaps)} (before day {days[-1]})")
+    if len(gapped) > MAX_GAP_WARNINGS:
+        out.append(f"... and {len(gapped) - MAX_GAP_WARNINGS:,} more participant(s) with days missing")
     return out
 
 

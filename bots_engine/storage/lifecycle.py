@@ -47,11 +47,13 @@ from .ingest import (
     LogError,
     LogSpec,
     error_total,
+    first_errors,
     read_table,
     table_participants,
     validate,
 )
 from .store import (
+    SCHEMA_VERSION,
     STATUS_RECORDED,
     RecordedRound,
     RoundRow,
@@ -154,18 +156,22 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
     """
     out = Path(out_dir)
     with _open(db_path) as store:
+        store.require_current_schema()  # an old file is upgraded by `bots study migrate` only, never by a write
         info = store.study()
         pending = store.pending_round()
         reused = pending is not None
         # the phone app gets these files: never from data someone changed. A new proposal is checked by its
-        # write transaction (which also chains a schema-1 store); a stored one is checked here.
+        # write transaction; a stored one is checked here.
         if reused:
             audit = store.verify(full=True)
-            if store.version >= 2 and not audit.ok:
+            if not audit.ok:
                 raise StoreError(f"{store.path}: the store's audit trail does not verify ({audit.problems[0]}); "
                                  "nothing was written (no assignments) - run `bots study verify` and restore the "
                                  "file from a backup")
         else:
+            if not store.integrity.ok:  # refused before the minutes an acquisition may take (the write would refuse)
+                raise StoreError(f"{store.path}: the store's audit trail does not verify ({store.integrity.problems[0]}); "
+                                 "nothing was written - run `bots study verify` and restore the file from a backup")
             i = _next_round_index(store)
             study = _study_at(store, info, i)
             if study.done:
@@ -296,6 +302,7 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
     name = safe_file_name(raw_name)
     sha = hashlib.sha256(data).hexdigest()
     with _open(db_path) as store:
+        store.require_current_schema()
         info = store.study()
         same = next((s for s in store.sources(active_only=True) if s.sha256 == sha), None)
         if same is not None:
@@ -338,7 +345,7 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
     i = target.round_index
     log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}")
     total = error_total(structure_errors) + error_total(errors)
-    errors = sorted(structure_errors + errors, key=lambda e: (-1 if e.line is None else e.line, e.column or ""))
+    errors = first_errors(structure_errors + errors, total)
     if errors or log is None:
         return _rejected(errors, f"{name}: {total:,} problem(s); nothing was recorded", name, sha, i,
                          error_count=total, warnings=warnings)
@@ -399,6 +406,7 @@ def status(db_path: str | Path) -> dict:
         info = store.study()
         audit = store.verify(full=True)
         recovered = store.recovered
+        version = store.version
         with store.reading("its rounds"):
             rounds = _round_summaries(store)
             state = store.latest_state()
@@ -412,13 +420,21 @@ def status(db_path: str | Path) -> dict:
         "rounds_recorded": sum(r["status"] == STATUS_RECORDED for r in rounds), "rounds": rounds,
         "participants_used": study.participants_used, "participants_budget": cfg.schedule.total_participants,
         "pending_round": None if pending is None else pending.round_index, "complete": study.done,
-        "best": _best(study), "best_observed": best_observed, "next_step": _next_step(db_path, study, pending),
+        "best": _best(study), "best_observed": best_observed,
+        "next_step": (f"upgrade the study file first with `bots study migrate --db {db_path}` (it is at store schema "
+                      f"version {version}, before the audit trail; no command writes to it until then)"
+                      if version < SCHEMA_VERSION else _next_step(db_path, study, pending)),
         "verified": audit.ok, "audit": audit.summary, "recovered": recovered,
     }
 
 
 def verify(db_path: str | Path) -> dict:
-    """The whole audit trail checked: ``{"ok", "events", "summary", "problems"}`` (the first broken link first)."""
+    """The whole audit trail checked: ``{"ok", "events", "summary", "problems"}`` (the first broken link first).
+
+    See :func:`.audit.verify` for what is checked - and for what no check of the file alone can
+    find: a consistent truncation of the tail (the last events removed with exactly the rows they
+    wrote) leaves an earlier, valid store; catching it needs the chain head kept outside the file.
+    """
     with _open(db_path, readonly=True) as store:
         report = store.verify(full=True)
     return {"ok": report.ok, "events": report.events, "summary": report.summary, "problems": report.problems}

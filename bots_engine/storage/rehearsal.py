@@ -27,6 +27,7 @@ def simulate_round(db_path: str | Path) -> IngestReport:
     Raises :class:`StoreError` when no round is pending.
     """
     with StudyStore.open(db_path, readonly=True) as store:
+        store.require_current_schema()  # refused before simulating anything: only `bots study migrate` upgrades
         info = store.study()
         pending = store.pending_round()
         if pending is None:

@@ -13,12 +13,20 @@ Rules:
   :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, a
   store written with a newer schema, or one whose tables, columns, column types, indexes, triggers
   or views are not exactly the store's (:func:`.audit.check_schema`) raises :class:`StoreError`
-  naming the file and the problem - never a traceback. A schema-1 store (before the audit chain)
-  is upgraded by the first write (:func:`.audit.migrate_to_chain`).
+  naming the file and the problem - never a traceback.
+* **Migration is a command of its own.** No ordinary write upgrades a file: a store at an older
+  schema version (schema 1, before the audit chain) is read - ``status`` says it is not verified
+  and why - but every write is refused with a message saying to run ``bots study migrate --db
+  FILE``. That command (:meth:`StudyStore.migrate_schema`, :func:`.migration.migrate`) checks the file
+  first and refuses one whose data do not hold together, then upgrades it in one transaction and
+  appends a ``migrate`` event (from version, to version) to the audit chain.
 * **Audit trail.** Every event carries a hash of what it wrote and a hash chained to the event
   before it (:mod:`.audit`). Opening a store checks the chain's links; a store whose chain is
   broken can still be read (``status`` says it is not verified) but is never written to.
   ``bots study verify`` recomputes every content hash and names the first broken link.
+* **A full disk** (SQLite's ``database or disk is full``, ``ENOSPC`` / ``EDQUOT`` / ``EFBIG``) is
+  one message - "the disk is full", naming the file - and, being a failed transaction, leaves the
+  store exactly as it was; never "the study store is damaged" (:func:`disk_full`).
 * **One transaction per write.** Every public write method runs inside one
   ``BEGIN IMMEDIATE ... COMMIT`` (:meth:`StudyStore.transaction`); any exception rolls it back, so
   a crash or error mid-write leaves the store exactly as it was. ``BEGIN IMMEDIATE`` also
@@ -47,10 +55,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import errno
 import json
 import os
 import sqlite3
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -197,6 +206,37 @@ def _busy(exc: BaseException) -> bool:
     return "locked" in str(exc) or "busy" in str(exc)
 
 
+_FULL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
+def _sqlite_code(exc: BaseException) -> int | None:
+    code = getattr(exc, "sqlite_errorcode", None)
+    return None if code is None else int(code) & 0xFF
+
+
+def disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk (or a quota, or a file-size limit) is full - not that a file is damaged."""
+    if isinstance(exc, sqlite3.Error):
+        return _sqlite_code(exc) == sqlite3.SQLITE_FULL or "disk is full" in str(exc)
+    return isinstance(exc, OSError) and exc.errno in _FULL_ERRNOS
+
+
+def disk_failed(exc: BaseException) -> bool:
+    """Whether ``exc`` is SQLite's ``disk I/O error`` (what a write past a file-size limit also gives)."""
+    return isinstance(exc, sqlite3.Error) and (_sqlite_code(exc) == sqlite3.SQLITE_IOERR or "disk I/O error" in str(exc))
+
+
+def disk_message(path: Path | str, exc: BaseException, what: str = "nothing was written - the study is as it was "
+                 "before") -> str:
+    """The one message for a full disk (or a failed one) at ``path``: what happened, what was kept, what to do."""
+    if disk_full(exc):
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        return (f"{path}: the disk is full ({detail}); {what}. Free some space on the disk (or raise the quota or "
+                "file-size limit) and try again")
+    return (f"{path}: the disk could not be written or read ({exc}; a full disk or a file-size limit gives this "
+            f"too); {what}. Check the free space and the disk, then try again")
+
+
 class StudyStore:
     """An open study store. Use :meth:`create` or :meth:`open`; close it (or use ``with``) when done.
 
@@ -232,6 +272,8 @@ class StudyStore:
             with open(tmp, "xb"):
                 pass
         except OSError as exc:
+            if disk_full(exc):
+                raise StoreError(disk_message(path, exc, "no study was created")) from None
             raise StoreError(f"{path}: cannot create the store ({exc.strerror or exc})") from None
         conn = None
         try:
@@ -249,12 +291,17 @@ class StudyStore:
                 if path.exists():
                     raise StoreError(f"{path}: already exists; choose another --db file") from None
                 os.replace(tmp, path)
-        except BaseException:
+        except BaseException as exc:
             if conn is not None:
                 conn.close()
             tmp.unlink(missing_ok=True)
             for side in (tmp.with_name(tmp.name + "-journal"),):
                 side.unlink(missing_ok=True)
+            cause = exc.__context__ if isinstance(exc, StoreError) else exc  # a transaction's StoreError keeps it there
+            if isinstance(cause, (sqlite3.Error, OSError)) and (disk_full(cause) or disk_failed(cause)):
+                raise StoreError(disk_message(path, cause, "no study was created")) from None
+            if isinstance(exc, StoreError) and str(exc).startswith(f"{tmp}:"):  # the temporary name is no one's business
+                raise StoreError(str(path) + str(exc)[len(str(tmp)):]) from None
             raise
         tmp.unlink(missing_ok=True)
         return cls.open(path)
@@ -284,6 +331,8 @@ class StudyStore:
                     raise
                 conn = _connect(path, "ro", busy_ms)  # a file we may not write: read it as it is
         except sqlite3.OperationalError as exc:
+            if disk_full(exc) or disk_failed(exc):
+                raise StoreError(disk_message(path, exc, "the study was not opened, and is as it was")) from None
             raise StoreError(f"{path}: cannot open the store ({exc})") from None
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{path}: not a BOTS study store (not an SQLite database: {exc})") from None
@@ -306,6 +355,8 @@ class StudyStore:
             if _busy(exc):
                 raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
                                  "moment") from None
+            if disk_full(exc) or disk_failed(exc):  # rolling back an interrupted write needs the disk
+                raise StoreError(disk_message(self.path, exc, "the study was not read, and is as it was")) from None
             if "readonly" in str(exc) or "read-only" in str(exc):
                 raise StoreError(f"{self.path}: an interrupted write must be rolled back before the study can be read, "
                                  "but the file cannot be written here (check its permissions, or copy it somewhere "
@@ -333,16 +384,17 @@ class StudyStore:
         if problems:
             raise StoreError(f"{self.path}: not a study store bots-engine can trust: " + "; ".join(problems))
         self.version = version
-        if version < 2:
-            self.integrity = audit.VerifyReport(False, 0, "chain", ["written before the audit trail (store schema 1): "
-                                                                    "the next write to this study adds it"])
+        if version < SCHEMA_VERSION:
+            self.integrity = audit.VerifyReport(False, 0, "chain", [
+                f"written with store schema {version}, before the audit trail: it is read but not written to until it "
+                f"is checked and upgraded with `bots study migrate --db {self.path}`"])
             return
         with self.reading("its audit chain"):
             self.integrity = audit.verify(self.conn, full=False)
 
     def verify(self, full: bool = True) -> audit.VerifyReport:
         """Check the whole audit trail (``full``: every content hash too); see :func:`.audit.verify`."""
-        if self.version < 2:
+        if self.version < SCHEMA_VERSION:
             return self.integrity
         with self.reading("its audit chain"):
             return audit.verify(self.conn, full=full)
@@ -374,16 +426,19 @@ class StudyStore:
 
     # ------------------------------------------------------------------ transactions
     @contextlib.contextmanager
-    def transaction(self) -> Iterator[sqlite3.Connection]:
+    def transaction(self, migrating: bool = False) -> Iterator[sqlite3.Connection]:
         """``BEGIN IMMEDIATE`` ... ``COMMIT``; any exception (``KeyboardInterrupt`` too) rolls back.
 
-        Refused on a store opened read-only, and on one whose audit trail does not verify in full
-        (checked under the write lock: a write would vouch for data someone changed). A schema-1
-        store is upgraded to the audit chain first.
+        Refused on a store opened read-only, on one at an older schema version (unless
+        ``migrating``: only :meth:`migrate_schema` upgrades a file), and on one whose audit trail does
+        not verify in full (checked under the write lock: a write would vouch for data someone
+        changed). A full disk is a :class:`StoreError` saying so; the store is as it was.
         """
         if self.readonly:
             raise StoreError(f"{self.path}: opened for reading only")
-        if self.version >= 2 and not self.integrity.ok:
+        if self.version < SCHEMA_VERSION and not migrating:
+            raise StoreError(self._old_schema_refusal())
+        if self.version >= SCHEMA_VERSION and not self.integrity.ok:
             raise StoreError(f"{self.path}: the store's audit trail does not verify ({self.integrity.problems[0]}); "
                              "nothing was written - run `bots study verify` and restore the file from a backup")
         try:
@@ -392,27 +447,72 @@ class StudyStore:
             if _busy(exc):
                 raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
                                  "moment") from None
+            if disk_full(exc) or disk_failed(exc):
+                raise StoreError(disk_message(self.path, exc)) from None
             raise StoreError(f"{self.path}: cannot write to the store ({exc})") from None
         try:
-            if self.version >= 2 and not self.fresh:  # under the write lock: the full check, so no write vouches for edited data
+            stored = self._stored_version()
+            if stored != self.version:  # changed by another program since this one opened the file
+                raise StoreError(f"{self.path}: the store's schema version changed to {stored} while it was open; "
+                                 "nothing was written - try again")
+            if self.version >= SCHEMA_VERSION and not self.fresh:  # under the write lock: no write vouches for edits
                 with self.reading("its audit chain"):
                     self.integrity = audit.verify(self.conn, full=True)
                 if not self.integrity.ok:
                     raise StoreError(f"{self.path}: the store's audit trail does not verify "
                                      f"({self.integrity.problems[0]}); nothing was written - run `bots study verify` "
                                      "and restore the file from a backup")
-            if self.version < 2:
-                audit.migrate_to_chain(self.conn, utc_now())
-                self.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
-                self.conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-                self.version = SCHEMA_VERSION
             yield self.conn
             self.conn.execute("COMMIT")
-        except BaseException:
+        except BaseException as exc:
             if self.conn.in_transaction:  # SQLite may already have rolled back (e.g. disk full)
-                self.conn.execute("ROLLBACK")
+                with contextlib.suppress(sqlite3.Error):
+                    self.conn.execute("ROLLBACK")
             self.version = self._stored_version()
+            if isinstance(exc, sqlite3.Error) and (disk_full(exc) or disk_failed(exc)):
+                raise StoreError(disk_message(self.path, exc)) from None
             raise
+
+    def require_current_schema(self) -> None:
+        """:class:`StoreError` (say to run ``bots study migrate``) when the file is at an older schema version."""
+        if self.version < SCHEMA_VERSION:
+            raise StoreError(self._old_schema_refusal())
+
+    def _old_schema_refusal(self) -> str:
+        return (f"{self.path}: written with store schema version {self.version}, before the audit trail; this "
+                f"bots-engine writes schema {SCHEMA_VERSION} and never upgrades a study as a side effect of another "
+                f"command - nothing was written. Upgrade it with `bots study migrate --db {self.path}` (it checks the "
+                "file first and records the upgrade in the audit trail), then run this command again")
+
+    def migrate_schema(self, check: Callable[[StudyStore], list[str]]) -> tuple[int, int]:
+        """Upgrade the file to :data:`SCHEMA_VERSION` in one transaction; ``(from version, to version)``.
+
+        ``check(store)`` runs under the write lock first and returns the problems that refuse the
+        upgrade (:func:`.migration.migrate` passes the consistency checks); any problem raises
+        :class:`StoreError` naming the first, and nothing is written. An up-to-date store is left as
+        it is (``(v, v)``). After the upgrade the whole new audit trail must verify, or nothing is kept.
+        """
+        start = self.version
+        if start >= SCHEMA_VERSION:
+            return start, start
+        with self.transaction(migrating=True) as c:
+            problems = check(self)
+            if problems:
+                more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+                raise StoreError(f"{self.path}: not migrated - the file does not hold together: {problems[0]}{more}; "
+                                 "nothing was written. Restore it from a backup made before it was changed")
+            audit.migrate_to_chain(c, utc_now(), start, SCHEMA_VERSION, package_version())
+            c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+            c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('migrated_by', ?)", (package_version(),))
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self.version = SCHEMA_VERSION
+            with self.reading("its new audit chain"):
+                report = audit.verify(c, full=True)
+            if not report.ok:
+                raise StoreError(f"{self.path}: not migrated - the upgraded file would not verify ({report.problems[0]}); "
+                                 "nothing was written")
+        self.integrity = report
+        return start, SCHEMA_VERSION
 
     def _stored_version(self) -> int:
         try:
@@ -436,6 +536,9 @@ class StudyStore:
             if _busy(exc):
                 raise StoreError(f"{self.path}: the study is busy (another program is writing to it); try again in a "
                                  "moment") from None
+            if disk_full(exc) or disk_failed(exc):  # e.g. no room for SQLite's temporary files: not damage
+                raise StoreError(disk_message(self.path, exc, f"{what} could not be read; the study is as it "
+                                                              "was")) from None
             raise StoreError(f"{self.path}: the study store is damaged ({what}: {exc})") from None
         except (UnicodeDecodeError, json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError,
                 AttributeError) as exc:  # AttributeError: stored JSON of the wrong shape (a list for an object)

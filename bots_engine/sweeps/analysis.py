@@ -29,9 +29,12 @@ import pandas as pd
 from ..config import DynamicsConfig
 from ..environment.ceiling import Ceiling, ceiling
 from ..study.summary import MeanSE
-from .spec import Sweep
-from .store import SweepResults
+from .spec import Sweep, Task
+from .store import SweepResults, write_atomic
 from .tasks import METRICS
+
+RETURN_METRICS = ("study_average_return", "post_mrt_average_return", "late_average_return", "final_round_return",
+                  "recommended_return")
 
 SHARED_DRAWS = ("at a design point and scenario, repetition r of every BOTS and TS method runs the same MRT cohort; "
                 "every BOTS method of the same space the same Sobol round; every method's recommendation is scored "
@@ -46,6 +49,65 @@ def _ceiling(dynamics_json: str, episode_length: int) -> Ceiling:
 def ceiling_of(config) -> Ceiling:
     """The scenario ceiling of a task's config (exact DP or a Monte Carlo lower bound; cached)."""
     return _ceiling(config.dynamics.model_dump_json(), config.schedule.episode_length)
+
+
+def return_bound(config) -> float:
+    """The largest return a participant can have under ``config``'s dynamics (a generous bound).
+
+    A day's step count is the baseline of its context plus at most the largest message gain; the
+    stochastic variant draws it from a Gamma around that mean, bounded here at 50 standard
+    deviations above it (never reached in practice).
+    """
+    d = config.dynamics
+    per_day = max(d.baseline_steps) + max(d.generic_reward, d.tailored_reward, d.wrong_tailored_reward)
+    if d.variant == "stochastic":
+        per_day += 50.0 * d.step_noise_sd
+    return config.schedule.episode_length * per_day * (1 + 1e-9) + 1e-6
+
+
+def check_outcome(task: Task, row: dict) -> str | None:
+    """What is impossible about a stored row for its task (a forged or misplaced result), or None.
+
+    Returns are at least 0 and at most :func:`return_bound` of the task's config, the disengagement
+    rate a share, the participants, rounds and calendar days those of its schedule; the post-MRT
+    mean may be missing (NaN) only in a one-round study. The store has already checked types and
+    finiteness (:func:`.store.parse_row`).
+    """
+    if row.get("status") != "done":
+        return None
+    cfg, m, per_round = task.config, row["metrics"], row["per_round"]
+    where = f"task {task.key[:12]} ({task.design}, {task.scenario}, {task.method}, rep {task.repetition})"
+    bound = return_bound(cfg)
+    schedule = cfg.schedule
+    if m["participants"] != schedule.total_participants or len(per_round) != schedule.num_rounds:
+        return f"{where}: it holds {m['participants']} participant(s) in {len(per_round)} round(s); its schedule has " \
+               f"{schedule.total_participants} in {schedule.num_rounds}"
+    if m["duration_days"] != schedule.duration_days:
+        return f"{where}: duration {m['duration_days']} days; its schedule takes {schedule.duration_days}"
+    values = [(name, m[name]) for name in RETURN_METRICS] + [(f"round {r} mean return", v) for r, v in
+                                                             enumerate(per_round)]
+    for name, v in values:
+        if v != v:
+            if name == "post_mrt_average_return" and schedule.num_rounds == 1:
+                continue
+            return f"{where}: {name} is NaN"
+        if not -1e-6 <= v <= bound:
+            return f"{where}: {name} = {v:.6g} is impossible under its dynamics (0..{bound:,.1f})"
+    rate = m["disengagement_rate"]
+    if rate != rate or not 0.0 <= rate <= 1.0:
+        return f"{where}: disengagement_rate = {rate!r} is not a share"
+    return None
+
+
+def row_checker(sweep: Sweep):
+    """``check(key, row)`` for the store: :func:`check_outcome` of the task with that key (other keys pass)."""
+    by_key = {t.key: t for t in sweep.tasks}
+
+    def check(key: str, row: dict) -> str | None:
+        task = by_key.get(key)
+        return None if task is None else check_outcome(task, row)
+
+    return check
 
 
 def tasks_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
@@ -145,15 +207,12 @@ def per_round_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
 
 
 def write_tables(sweep: Sweep, results: SweepResults, folder: str | Path) -> list[Path]:
-    """``tasks.csv``, ``summary.csv`` and ``per_round.csv`` in ``folder`` (written atomically)."""
+    """``tasks.csv``, ``summary.csv`` and ``per_round.csv`` in ``folder`` (each under a unique temporary name, then
+    moved into place: two writers never share a temporary file, and a failed write leaves nothing behind)."""
     rows = results.rows()
     folder = Path(folder)
     paths = []
     for name, table in (("tasks", tasks_table(sweep, rows)), ("summary", summary_table(sweep, rows)),
                         ("per_round", per_round_table(sweep, rows))):
-        path = folder / f"{name}.csv"
-        tmp = path.with_name(path.name + ".tmp")
-        table.to_csv(tmp, index=False)
-        tmp.replace(path)
-        paths.append(path)
+        paths.append(write_atomic(folder / f"{name}.csv", lambda f, t=table: t.to_csv(f, index=False)))
     return paths

@@ -18,28 +18,57 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..config import ConfigError
 from ..export import charts
 from ..export.report import Section, html_report
 from ..methods import get_method
 from ..provenance import engine_fingerprint
 from ..study.summary import format_number
-from .analysis import SHARED_DRAWS, summary_table, tasks_table
-from .spec import Sweep, sweep_from_dict
-from .store import open_results
+from .analysis import SHARED_DRAWS, row_checker, summary_table, tasks_table
+from .spec import MAX_TASKS, Sweep, sweep_from_dict
+from .store import DB_NAME, DamagedResults, SweepError, open_results, write_atomic
 
 
-def load_sweep(folder: str | Path) -> tuple[Sweep, dict[str, dict]]:
-    """The sweep stored in a results folder, expanded again, and its stored task results."""
+def load_sweep(folder: str | Path, max_tasks: int | None = MAX_TASKS) -> tuple[Sweep, dict[str, dict]]:
+    """The sweep stored in a results folder, expanded again, and its stored task results (read-only).
+
+    The folder is never written to. A damaged, altered or foreign results file, a stored sweep file
+    that is not valid TOML, a stored row impossible for its task, or a stored sweep of more than
+    ``max_tasks`` tasks is one ``ConfigError`` (a :class:`~.store.SweepError` where it is the
+    folder's fault) naming the file and what to do; no folder is ``FileNotFoundError``.
+    """
     import tomllib
 
     with open_results(folder) as results:
         meta = results.meta()
         rows = results.rows()
+    path = Path(folder) / DB_NAME
     text = meta.get("sweep_toml")
     if not text:
-        raise FileNotFoundError(f"{folder}: the results hold no sweep file")
+        raise SweepError([f"{path} holds no sweep file; run `bots sweep SWEEP.toml --out {folder}` to store it"])
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError, ValueError) as exc:
+        raise DamagedResults([f"{path}: the sweep file stored in it is not valid TOML ({' '.join(str(exc).split())[:120]}"
+                              f"); run `bots sweep SWEEP.toml --out {folder}` with the sweep file to store it again"]
+                             ) from None
     base = Path(meta.get("sweep_base") or folder)
-    sweep = sweep_from_dict(tomllib.loads(text), base, meta.get("sweep_source") or f"{folder}/sweep", text)
+    source = meta.get("sweep_source") or f"{folder}/sweep"
+    try:
+        sweep = sweep_from_dict(data, base, source[:500], text, max_tasks=max_tasks)
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise DamagedResults([f"{path}: the folder its sweep's presets were read from ({str(base)[:200]}) cannot be "
+                              f"read ({' '.join(str(exc).split())[:120]}); run `bots sweep SWEEP.toml --out {folder}` "
+                              "with the sweep file to store it again"]) from None
+    check = row_checker(sweep)
+    problems = [p for p in (check(k, r) for k, r in rows.items()) if p]
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise DamagedResults([f"{path} holds results that cannot be its tasks': {'; '.join(problems[:3])}{more}. "
+                              f"Running `bots sweep SWEEP.toml --out {folder}` again moves the file aside, keeps the "
+                              f"{len(rows) - len(problems)} valid finished task(s) and runs the rest"])
     return sweep, rows
 
 
@@ -113,9 +142,9 @@ def heatmap_figures(summary: pd.DataFrame, spec) -> list:
     return figs
 
 
-def build_report(folder: str | Path) -> str:
-    """The HTML report of the sweep in ``folder`` (see the module docstring)."""
-    sweep, rows = load_sweep(folder)
+def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: tuple | None = None) -> str:
+    """The HTML report of the sweep in ``folder`` (see the module docstring); ``loaded``: :func:`load_sweep`'s result."""
+    sweep, rows = loaded if loaded is not None else load_sweep(folder, max_tasks)
     summary = summary_table(sweep, rows)
     tasks = tasks_table(sweep, rows)
     spec = sweep.spec
@@ -194,15 +223,17 @@ def build_report(folder: str | Path) -> str:
                        subtitle=f"sweep {folder}; {len(tasks)} tasks; seed {spec.seed}")
 
 
-def write_report(folder: str | Path, out: str | Path) -> tuple[Path, Path]:
-    """Write the HTML report to ``out`` and the formatted table beside it as CSV; returns both paths."""
+def write_report(folder: str | Path, out: str | Path, max_tasks: int | None = MAX_TASKS) -> tuple[Path, Path]:
+    """Write the HTML report to ``out`` and the formatted table beside it as CSV; returns both paths.
+
+    Both are built before anything is written, then written under unique temporary names and moved
+    into place: a failed write (a full disk: :class:`~.store.DiskFull`) leaves nothing behind.
+    """
     out = Path(out)
+    loaded = load_sweep(folder, max_tasks)
+    html = build_report(folder, loaded=loaded)
+    summary = summary_table(*loaded)
     out.parent.mkdir(parents=True, exist_ok=True)
-    html = build_report(folder)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(html, encoding="utf-8")
-    tmp.replace(out)
-    sweep, rows = load_sweep(folder)
-    csv = out.with_suffix(".csv")
-    summary_table(sweep, rows).to_csv(csv, index=False)
+    write_atomic(out, lambda f: f.write(html))
+    csv = write_atomic(out.with_suffix(".csv"), lambda f: summary.to_csv(f, index=False))
     return out, csv

@@ -30,7 +30,19 @@ of its resolved simulation settings, the repetition and the engine fingerprint
 (:func:`task_key`), so a finished task is never run again and a grown sweep reuses what is there.
 
 Everything is checked before any task runs: an unknown scenario, design, method, space or field,
-or an empty grid, is one message naming it (:class:`~bots_engine.config.ConfigError`).
+or an empty grid, is one message naming it (:class:`~bots_engine.config.ConfigError`). So are:
+
+* a sweep of more than ``max_tasks`` tasks (:data:`MAX_TASKS` by default; ``bots sweep --max-tasks N``):
+  the count (:func:`count_tasks`) is the product of the grid's sizes, computed before anything is
+  expanded, so a 1e10-task sweep is a message, not a hang;
+* two different scenario files under one name (the name keys the results: their rows would be
+  merged), including a file that takes a shipped scenario's name but differs from it;
+* a ``vary`` or an ``overrides`` of a field the sweep itself sets in every task - ``seed``,
+  ``repetitions``, ``optimiser.method``, ``policy.space``, ``name``, or a field one of its scenarios
+  sets - since the sweep would silently override the value.
+
+``vary`` values that are equal once validated (``[2, 2.0]``, or any two that give the same study
+config) are **one** design point, labelled with the first of them.
 """
 
 from __future__ import annotations
@@ -38,6 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +62,12 @@ from ..export.cache import simulation_settings
 from ..methods import METHOD_NAMES, get_method
 from ..provenance import engine_fingerprint
 from .scenarios import Scenario, load_scenario, presets_dir
+
+MAX_TASKS = 20_000  # the default bound on a sweep's tasks (bots sweep --max-tasks N to change it)
+# fields every task of a sweep gets from the sweep itself (a vary or overrides of them would be silently overridden)
+SWEEP_SET = {"seed": "the sweep's seed", "repetitions": "one repetition per task (the sweep's repetitions)",
+             "optimiser.method": "the sweep's methods", "policy.space": "the sweep's spaces",
+             "name": "the design point's label"}
 
 
 class Vary(BaseModel):
@@ -151,6 +170,14 @@ def task_key(config: StudyConfig, repetition: int) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+def _task_keys(config: StudyConfig, repetitions: int) -> list[str]:
+    """:func:`task_key` of repetitions 0..n-1 (the settings serialised once; the same keys)."""
+    settings = json.dumps(simulation_settings(config), sort_keys=True, separators=(",", ":"))
+    engine = json.dumps(engine_fingerprint())
+    return [hashlib.sha256(f'{{"engine":{engine},"rep":{rep},"settings":{settings}}}'.encode("utf-8")).hexdigest()
+            for rep in range(repetitions)]
+
+
 @dataclass(frozen=True)
 class Sweep:
     """A sweep ready to run: its spec, the scenarios and design points it names, and every task in order."""
@@ -164,7 +191,64 @@ class Sweep:
     tasks: list[Task]
 
 
-def read_sweep(path: str | Path) -> Sweep:
+def _value_key(value: Any) -> Any:
+    """A hashable key under which equal values (2 and 2.0, [1, 2] and [1.0, 2]) coincide."""
+    if isinstance(value, bool):
+        return ("bool", value)
+    if isinstance(value, (int, float)):
+        return ("number", value)
+    if isinstance(value, (list, tuple)):
+        return ("list", tuple(_value_key(v) for v in value))
+    if isinstance(value, dict):
+        return ("dict", tuple(sorted((str(k), _value_key(v)) for k, v in value.items())))
+    return (type(value).__name__, repr(value))
+
+
+def _spec_of(data: dict | SweepSpec, source: str = "sweep") -> SweepSpec:
+    if isinstance(data, SweepSpec):
+        return data
+    if not isinstance(data, dict):
+        raise ConfigError([f"{source}: a sweep is a table of settings, got {type(data).__name__}"])
+    try:
+        return SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([f"{source}: {p}" for p in format_validation_error(exc)]) from None
+
+
+def grid_sizes(data: dict | SweepSpec, source: str = "sweep") -> dict[str, int]:
+    """The sizes whose product is the number of tasks: design points, scenarios, method/space runs, repetitions."""
+    spec = _spec_of(data, source)
+    points = sum(len({_value_key(v) for v in e.vary.values}) if e.vary else 1 for e in spec.designs)
+    runs = sum(len(spec.spaces) if get_method(m).searches_space else 1 for m in spec.all_methods)
+    return {"design points": points, "scenarios": len(dict.fromkeys(spec.scenarios)), "method/space runs": runs,
+            "repetitions": spec.repetitions}
+
+
+def count_tasks(data: dict | SweepSpec, source: str = "sweep") -> int:
+    """The number of tasks of a sweep (a dict as in a sweep file, or a :class:`SweepSpec`), without expanding it.
+
+    The product of the grid's sizes (:func:`grid_sizes`): microseconds for any sweep. It is an upper
+    bound of ``len(sweep.tasks)`` - equal unless two ``vary`` values or two scenario entries turn out
+    to be the same once validated. ``ConfigError`` when ``data`` is not a valid sweep.
+    """
+    n = 1
+    for size in grid_sizes(data, source).values():
+        n *= size
+    return n
+
+
+def check_task_count(data: dict | SweepSpec, max_tasks: int | None = MAX_TASKS, source: str = "sweep") -> int:
+    """:func:`count_tasks`, or ``ConfigError`` giving the count, its factors and the limit when it is above ``max_tasks``."""
+    sizes = grid_sizes(data, source)
+    n = count_tasks(data, source)
+    if max_tasks is not None and n > max_tasks:
+        factors = " x ".join(f"{v:,} {k}" for k, v in sizes.items())
+        raise ConfigError([f"{source}: {factors} = {n:,} tasks, more than the limit of {max_tasks:,} tasks; make the "
+                           "grid smaller, or raise the limit (bots sweep/report --max-tasks N) if you mean it"])
+    return n
+
+
+def read_sweep(path: str | Path, max_tasks: int | None = MAX_TASKS) -> Sweep:
     """Read, validate and expand a sweep file; ``ConfigError`` names every problem before anything runs."""
     path = Path(path)
     if path.is_dir():
@@ -178,33 +262,109 @@ def read_sweep(path: str | Path) -> Sweep:
         data = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ConfigError([f"{path}: not a valid TOML sweep file ({exc})"]) from None
-    return sweep_from_dict(data, path.parent.resolve(), str(path), text)
+    return sweep_from_dict(data, path.parent.resolve(), str(path), text, max_tasks=max_tasks)
 
 
-def sweep_from_dict(data: dict, base: Path, source: str = "sweep", text: str = "") -> Sweep:
-    """Validate and expand a sweep given as a dict (presets are looked up next to ``base``, then in presets/)."""
-    try:
-        spec = SweepSpec.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError([f"{source}: {p}" for p in format_validation_error(exc)]) from None
+def _first(problems: list[str], n: int = 20) -> list[str]:
+    return problems if len(problems) <= n else [*problems[:n], f"... and {len(problems) - n:,} more"]
+
+
+def _same_scenario(a: Scenario, b: Scenario) -> bool:
+    return a.dynamics == b.dynamics and a.schedule == b.schedule
+
+
+def _load_scenarios(spec: SweepSpec, base: Path) -> tuple[list[Scenario], list[str]]:
+    """The sweep's scenarios, one per name; two different files under one name are a problem naming both."""
     problems: list[str] = []
-    scenarios = []
+    scenarios: dict[str, Scenario] = {}
     for name in dict.fromkeys(spec.scenarios):
         try:
-            scenarios.append(load_scenario(name if not (base / name).is_file() else base / name))
+            sc = load_scenario(name if not (base / name).is_file() else base / name)
         except ConfigError as exc:
             problems += exc.problems
+            continue
+        prior = scenarios.get(sc.name)
+        if prior is not None:
+            if not _same_scenario(prior, sc):
+                problems.append(f"scenarios: two different files are both named {sc.name!r} ({prior.source} and "
+                                f"{sc.source}); their results would be merged under one name - give each scenario a "
+                                "name of its own")
+            continue  # the same scenario twice (a name and its file): one
+        shipped = presets_dir() / "scenarios" / f"{sc.name}.toml"
+        if shipped.is_file() and Path(sc.source).resolve() != shipped.resolve():
+            try:
+                original = load_scenario(shipped)
+            except ConfigError:
+                original = None
+            if original is not None and original.name == sc.name and not _same_scenario(original, sc):
+                problems.append(f"scenario file {sc.source} is named {sc.name!r}, the name of the shipped scenario "
+                                f"{shipped}, but its dynamics differ from it; give it a name of its own")
+                continue
+        scenarios[sc.name] = sc
+    return list(scenarios.values()), problems
+
+
+def _dotted(tree: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        out += _dotted(value, path + ".") if isinstance(value, dict) and value else [path]
+    return out
+
+
+def _overlaps(a: str, b: str) -> bool:
+    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def _sweep_set_fields(scenarios: list[Scenario]) -> dict[str, str]:
+    fields = dict(SWEEP_SET)
+    for sc in scenarios:
+        for section, values in (("dynamics", sc.dynamics), ("schedule", sc.schedule)):
+            for key in values:
+                fields.setdefault(f"{section}.{key}", f"scenario {sc.name!r}")
+    return fields
+
+
+def _overridden(spec: SweepSpec, scenarios: list[Scenario]) -> list[str]:
+    """A ``vary`` or ``overrides`` of a field the sweep sets in every task: it would be silently overridden."""
+    fields = _sweep_set_fields(scenarios)
+    problems = []
+    for entry in spec.designs:
+        asked = [(f"overrides {f}", f) for f in _dotted(entry.overrides)]
+        if entry.vary is not None:
+            asked.append((f"vary {entry.vary.field}", entry.vary.field))
+        for what, field in asked:
+            hit = next((g for g in fields if _overlaps(field, g)), None)
+            if hit is not None:
+                problems.append(f"design {entry.name!r}: {what}: the sweep itself sets {hit} ({fields[hit]}), so "
+                                "these values would be silently overridden; list them in the sweep's own setting "
+                                "(seed, methods, spaces, scenarios) instead, or vary another field")
+    return problems
+
+
+def sweep_from_dict(data: dict, base: Path, source: str = "sweep", text: str = "",
+                    max_tasks: int | None = MAX_TASKS) -> Sweep:
+    """Validate and expand a sweep given as a dict (presets are looked up next to ``base``, then in presets/).
+
+    The number of tasks is checked against ``max_tasks`` (``None``: no limit) before anything is
+    expanded (:func:`check_task_count`).
+    """
+    spec = _spec_of(data, source)
+    check_task_count(spec, max_tasks, source)
+    scenarios, problems = _load_scenarios(spec, base)
+    problems += _overridden(spec, scenarios)
     points: list[DesignPoint] = []
     for entry in spec.designs:
         try:
             points += _design_points(entry, base)
         except ConfigError as exc:
             problems += [f"design {entry.name!r}: {p}" for p in exc.problems]
-    labels = [p.label for p in points]
-    if len(set(labels)) != len(labels):
-        problems.append(f"designs: two design points share a name ({sorted({x for x in labels if labels.count(x) > 1})})")
+    counts = Counter(p.label for p in points)
+    shared = sorted(label for label, n in counts.items() if n > 1)
+    if shared:
+        problems.append(f"designs: two design points share a name ({shared[:10]})")
     if problems:
-        raise ConfigError([f"{source}: {p}" if not p.startswith(source) else p for p in problems])
+        raise ConfigError(_first([f"{source}: {p}" if not p.startswith(source) else p for p in problems]))
     tasks = []
     for point in points:
         for scenario in scenarios:
@@ -218,12 +378,12 @@ def sweep_from_dict(data: dict, base: Path, source: str = "sweep", text: str = "
                         problems += [f"design {point.label!r} with {scenario.name}, {method}, {space}: {p}"
                                      for p in exc.problems]
                         continue
-                    for rep in range(spec.repetitions):
-                        tasks.append(Task(task_key(base_cfg, rep), point.label, point.entry, point.axis_field,
+                    for rep, key in enumerate(_task_keys(base_cfg, spec.repetitions)):
+                        tasks.append(Task(key, point.label, point.entry, point.axis_field,
                                           point.axis_value, scenario.name, method, space if searches else "-", rep,
                                           base_cfg))
     if problems:
-        raise ConfigError([f"{source}: {p}" for p in problems[:20]])
+        raise ConfigError(_first([f"{source}: {p}" for p in problems]))
     if not tasks:
         raise ConfigError([f"{source}: the grid is empty (no design, scenario or method)"])
     return Sweep(spec, source, text, base, scenarios, points, tasks)
@@ -247,6 +407,7 @@ def _design_points(entry: DesignEntry, base: Path) -> list[DesignPoint]:
         return [DesignPoint(entry.name, entry.name, None, None, config)]
     section_path = entry.vary.field.split(".")
     points = []
+    seen: set[str] = set()
     for value in entry.vary.values:
         override: dict = {section_path[-1]: value}
         for part in reversed(section_path[:-1]):
@@ -255,6 +416,10 @@ def _design_points(entry: DesignEntry, base: Path) -> list[DesignPoint]:
             cfg = config.with_overrides(**override)
         except ConfigError as exc:
             raise ConfigError([f"vary {entry.vary.field} = {value!r}: {p}" for p in exc.problems]) from None
+        settings = json.dumps(simulation_settings(cfg), sort_keys=True, default=str)
+        if settings in seen:  # equal to an earlier value once validated (2 and 2.0): one design point
+            continue
+        seen.add(settings)
         label = f"{entry.name}: {section_path[-1]}={value}"
         points.append(DesignPoint(entry.name, label, entry.vary.field, value, cfg.with_overrides(name=label)))
     return points
