@@ -32,6 +32,7 @@ from bots_engine.config import (
     StudyConfig,
     TrustRegionConfig,
 )
+from bots_engine.features import get_feature
 from bots_engine.methods import METHOD_NAMES, get_method, methods_help
 
 DESIGN_PARAM = "design"  # the URL query parameter that holds the current design
@@ -40,8 +41,6 @@ SCHED_VERSION = "sched_version"  # bumped whenever the base changes, so the edit
 SCHED_ROWS = "sched_rows"  # the batch sizes as last edited (kept across page switches)
 MODE_SHORTHAND, MODE_TABLE = "Shorthand (e.g. R14B10)", "Round by round (table)"
 
-FEATURE_HELP = {"C": "true context", "P": "probability of context 1", "L": "inferred context", "H": "habituation",
-                "D": "disengagement risk", "S": "step count (last reward)", "T": "day parity"}
 SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃, shared σ_Y (4)",
               "beta+sigma_a": "β₁..β₃, σ_Y0..σ_Y3 (7)"}
 
@@ -83,32 +82,135 @@ def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-# ----------------------------------------------------------------------------- config -> widget state
+# ----------------------------------------------------------------------------- config <-> widget state
+class FieldEncoder:
+    """How one config field lives in the form's widgets (``key`` is the field's ``cfg.<path>``).
+
+    ``to_widgets`` puts the widget values for ``value`` into ``out``; ``from_widgets`` reads them
+    back from ``state`` (the session state) as the value for ``StudyConfig.from_dict`` - unchecked:
+    what the engine refuses, it names. The base class is a plain widget holding the value itself.
+    """
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        out[key] = value
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        return state.get(key)
+
+
+class _DateField(FieldEncoder):
+    """A date input; the config reads ISO text."""
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        v = state.get(key)
+        return v.isoformat() if isinstance(v, dt.date) else v
+
+
+class _PairField(FieldEncoder):
+    """A fixed-length tuple: one number input per item, ``<key>.0``, ``<key>.1``, ..."""
+
+    def __init__(self, size: int):
+        self.size = size
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        for k, v in enumerate(value):
+            out[f"{key}.{k}"] = v
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        return [state.get(f"{key}.{k}") for k in range(self.size)]
+
+
+class _IntListField(FieldEncoder):
+    """A tuple of any length of integers (hidden layer sizes): one text input, comma-separated."""
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        out[key] = ", ".join(str(v) for v in value)
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        text = str(state.get(key, ""))
+        parts = [p.strip() for p in text.replace(";", ",").split(",") if p.strip()]
+        try:
+            return [int(p) for p in parts]
+        except ValueError:
+            return text  # the engine names the field and shows what was given
+
+
+class _FeaturesField(FieldEncoder):
+    """``dynamics.observed_features``: a multiselect holding the list of letters."""
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        out[key] = list(value)
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        return list(state.get(key, []))
+
+
+class _BudgetField(FieldEncoder):
+    """``schedule.budget``: a checkbox ``<key>.on`` and a number input (140 while off)."""
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        out[key + ".on"] = value is not None
+        out[key] = int(value) if value is not None else 140
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        return state.get(key) if state.get(key + ".on") else None
+
+
+class _MrtProbabilitiesField(FieldEncoder):
+    """``policy.mrt_action_probabilities``: a checkbox ``<key>.on`` and one input per action (0.25 each while off)."""
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        out[key + ".on"] = value is not None
+        for a, p in enumerate(value or (0.25,) * 4):
+            out[f"{key}.{a}"] = float(p)
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        return [state.get(f"{key}.{a}") for a in range(4)] if state.get(key + ".on") else None
+
+
+class _BatchSizesField(FieldEncoder):
+    """``schedule.batch_sizes``: the shorthand text or the round-by-round table, as the mode radio says.
+
+    The table editor's rows are set by :func:`set_schedule_table` (its state is more than a value).
+    """
+
+    def to_widgets(self, key: str, value: Any, out: dict[str, Any]) -> None:
+        sizes = list(value)
+        out["cfg.schedule.mode"] = MODE_SHORTHAND if len(set(sizes)) == 1 else MODE_TABLE
+        out["cfg.schedule.shorthand"] = f"R{2 + len(sizes)}B{sizes[0]}"  # the schedule's label when uniform
+
+    def from_widgets(self, key: str, state: Any) -> Any:
+        if state.get("cfg.schedule.mode", MODE_SHORTHAND) == MODE_SHORTHAND:
+            return str(state.get("cfg.schedule.shorthand", ""))
+        return list(state.get(SCHED_ROWS, []))
+
+
+SPECIAL_FIELDS: dict[str, FieldEncoder] = {
+    "cfg.schedule.batch_sizes": _BatchSizesField(),
+    "cfg.schedule.budget": _BudgetField(),
+    "cfg.dynamics.observed_features": _FeaturesField(),
+    "cfg.policy.mrt_action_probabilities": _MrtProbabilitiesField(),
+}
+"""The fields whose widgets are not one widget of the field's type, by widget key."""
+
+
+def _encoder(key: str, tp: Any) -> FieldEncoder:
+    """The encoder of the field at ``key`` of (unwrapped) type ``tp``: its special one, else by type."""
+    if key in SPECIAL_FIELDS:
+        return SPECIAL_FIELDS[key]
+    if get_origin(tp) is tuple:
+        return _IntListField() if get_args(tp)[-1] is Ellipsis else _PairField(len(get_args(tp)))
+    return _DateField() if tp is dt.date else FieldEncoder()
+
+
 def _flatten(model: BaseModel, path: str, out: dict[str, Any]) -> None:
+    """Every widget value of ``model`` (a section, recursively) into ``out``."""
     for name, info in type(model).model_fields.items():
-        value = getattr(model, name)
-        key = f"{path}.{name}"
-        tp, _ = _unwrap_optional(info.annotation)
+        key, (tp, _) = f"{path}.{name}", _unwrap_optional(info.annotation)
         if _is_model(tp):
-            _flatten(value, key, out)
-        elif key == "cfg.schedule.batch_sizes":
-            continue
-        elif key == "cfg.dynamics.observed_features":
-            out[key] = list(value)
-        elif key == "cfg.schedule.budget":
-            out[key + ".on"] = value is not None
-            out[key] = int(value) if value is not None else 140
-        elif key == "cfg.policy.mrt_action_probabilities":
-            out[key + ".on"] = value is not None
-            for a, p in enumerate(value or (0.25,) * 4):
-                out[f"{key}.{a}"] = float(p)
-        elif get_origin(tp) is tuple and get_args(tp)[-1] is Ellipsis:
-            out[key] = ", ".join(str(v) for v in value)
-        elif get_origin(tp) is tuple:
-            for k, v in enumerate(value):
-                out[f"{key}.{k}"] = v
+            _flatten(getattr(model, name), key, out)
         else:
-            out[key] = value
+            _encoder(key, tp).to_widgets(key, getattr(model, name), out)
 
 
 def load_config_into_form(config: StudyConfig) -> None:
@@ -117,11 +219,7 @@ def load_config_into_form(config: StudyConfig) -> None:
     _flatten(config, "cfg", values)
     for k, v in values.items():
         st.session_state[k] = v
-    sizes = list(config.schedule.batch_sizes)
-    uniform = len(set(sizes)) == 1
-    st.session_state["cfg.schedule.mode"] = MODE_SHORTHAND if uniform else MODE_TABLE
-    st.session_state["cfg.schedule.shorthand"] = config.schedule.label if uniform else f"R{2 + len(sizes)}B{sizes[0]}"
-    set_schedule_table(sizes)
+    set_schedule_table(list(config.schedule.batch_sizes))
 
 
 def set_schedule_table(sizes: list) -> None:
@@ -255,44 +353,14 @@ def _value(path: str, model_cls: type[BaseModel]) -> dict[str, Any]:
     """Read the widgets of a section (recursively) back into a dict for ``StudyConfig.from_dict``."""
     out: dict[str, Any] = {}
     for name, info in model_cls.model_fields.items():
-        key = f"{path}.{name}"
-        tp, _ = _unwrap_optional(info.annotation)
-        if _is_model(tp):
-            out[name] = _value(key, tp)
-        elif key == "cfg.schedule.batch_sizes":
-            continue
-        elif key == "cfg.schedule.budget":
-            out[name] = st.session_state.get(key) if st.session_state.get(key + ".on") else None
-        elif key == "cfg.policy.mrt_action_probabilities":
-            out[name] = ([st.session_state.get(f"{key}.{a}") for a in range(4)]
-                         if st.session_state.get(key + ".on") else None)
-        elif key == "cfg.dynamics.observed_features":
-            out[name] = list(st.session_state.get(key, []))
-        elif get_origin(tp) is tuple and get_args(tp)[-1] is Ellipsis:
-            text = str(st.session_state.get(key, ""))
-            parts = [p.strip() for p in text.replace(";", ",").split(",") if p.strip()]
-            try:
-                out[name] = [int(p) for p in parts]
-            except ValueError:
-                out[name] = text  # the engine names the field and shows what was given
-        elif get_origin(tp) is tuple:
-            out[name] = [st.session_state.get(f"{key}.{k}") for k in range(len(get_args(tp)))]
-        elif tp is dt.date:
-            v = st.session_state.get(key)
-            out[name] = v.isoformat() if isinstance(v, dt.date) else v
-        else:
-            out[name] = st.session_state.get(key)
+        key, (tp, _) = f"{path}.{name}", _unwrap_optional(info.annotation)
+        out[name] = _value(key, tp) if _is_model(tp) else _encoder(key, tp).from_widgets(key, st.session_state)
     return out
 
 
 def form_dict() -> dict[str, Any]:
     """The whole form as a config dict (unvalidated)."""
-    data = _value("cfg", StudyConfig)
-    if st.session_state.get("cfg.schedule.mode", MODE_SHORTHAND) == MODE_SHORTHAND:
-        data["schedule"]["batch_sizes"] = str(st.session_state.get("cfg.schedule.shorthand", ""))
-    else:
-        data["schedule"]["batch_sizes"] = list(st.session_state.get(SCHED_ROWS, []))
-    return data
+    return _value("cfg", StudyConfig)
 
 
 def build_config() -> tuple[StudyConfig | None, list[str]]:
@@ -389,7 +457,7 @@ def render_form() -> None:
         _schedule_tab()
     with tabs[2]:
         st.multiselect("Observed features (in this order)", list(FEATURE_NAMES), key="cfg.dynamics.observed_features",
-                       format_func=lambda f: f"{f} - {FEATURE_HELP[f]}",
+                       format_func=lambda f: f"{f} - {get_feature(f).label}",
                        help="what the policy sees each day; the order is the feature order. The paper uses C, H, D")
         stochastic = st.session_state.get("cfg.dynamics.variant") == "stochastic"
         _fields(DynamicsConfig, "cfg.dynamics", skip=("observed_features",),
@@ -413,7 +481,7 @@ def render_form() -> None:
         _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
         st.markdown("**GP hyper-priors**")
         _fields(GPConfig, "cfg.optimiser.gp")
-        st.markdown("**Budget-aware BOTS** (method bots-budget only)")
+        st.markdown("**Budget-aware BOTS** (methods bots-budget and bots-ucb only)")
         _fields(BudgetAwareConfig, "cfg.optimiser.budget_aware")
     with tabs[5]:
         st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")

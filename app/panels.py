@@ -12,7 +12,7 @@ import pandas as pd
 import streamlit as st
 
 from app import state, workers
-from bots_engine.config import StudyConfig
+from bots_engine.config import StudyConfig, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import get_method
@@ -284,6 +284,6 @@ def class_ceiling_line(config: StudyConfig, key: str, study_average: float | Non
             f"{format_number(bound)}")
     if study_average is not None and bound > 0:
         text += f" - this study reached {study_average / bound:.0%} of that bound"
-    if config.policy.prior_mode == "update" or _method(config.optimiser.method).prior_mode == "update":
+    if effective_prior_mode(config) == "update":
         text += " (the prior is updated every round here, so later participants can exceed it)"
     st.markdown(text + ".", help=CEILING_HELP)

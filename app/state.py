@@ -17,10 +17,9 @@ from pathlib import Path
 import streamlit as st
 
 from app import jobs, pages
+from bots_engine.common import presets_dir
 from bots_engine.config import ConfigError, StudyConfig
 
-ROOT = Path(__file__).resolve().parent.parent
-PRESETS_DIR = ROOT / "presets"
 DEFAULT_PRESET = "default.toml"
 STUDIES_ENV = "BOTS_STUDIES_DIR"
 
@@ -77,20 +76,25 @@ def valid_choice(key: str, options: list, default=None) -> None:
 
 
 # ----------------------------------------------------------------------------- presets
-@st.cache_data(show_spinner=False, ttl=30)  # presets added on disk appear within half a minute
 def preset_names() -> list[str]:
-    """The ``*.toml`` files in ``presets/``, the default first."""
-    names = sorted(p.name for p in PRESETS_DIR.glob("*.toml"))
+    """The ``*.toml`` files in the presets folder (``$BOTS_PRESETS_DIR``, else ``presets/``), the default first."""
+    return _preset_names(str(presets_dir()))
+
+
+@st.cache_data(show_spinner=False, ttl=30)  # presets added on disk appear within half a minute
+def _preset_names(folder: str) -> list[str]:
+    names = sorted(p.name for p in Path(folder).glob("*.toml"))
     return sorted(names, key=lambda n: (n != DEFAULT_PRESET, n))
 
 
 def preset_config_json(name: str) -> str:
     """The preset's validated config as JSON (``ConfigError`` for a broken preset file)."""
-    path = (PRESETS_DIR / name).resolve()
-    if path.parent != PRESETS_DIR.resolve():
-        raise ConfigError([f"preset {name!r} is not a file in {PRESETS_DIR}"])
+    folder = presets_dir()
+    path = (folder / name).resolve()
+    if path.parent != folder.resolve():
+        raise ConfigError([f"preset {name!r} is not a file in {folder}"])
     if not path.is_file():
-        raise ConfigError([f"preset {name!r} does not exist in {PRESETS_DIR}"])
+        raise ConfigError([f"preset {name!r} does not exist in {folder}"])
     return _preset_json(str(path), path.stat().st_mtime_ns)
 
 

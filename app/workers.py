@@ -68,6 +68,20 @@ def client():
         return c
 
 
+class DaskPool:
+    """A Dask client (held in an object: Streamlit's cache refuses awaitables like a bare Client)."""
+
+    def __init__(self, client):
+        self.client = client
+
+
+def remote_pool(address: str) -> DaskPool:
+    """A client of a scheduler the operator configured (``sweeps.schedulers.connect`` checks the address, uses TLS)."""
+    from bots_engine.sweeps.schedulers import connect
+
+    return DaskPool(connect(address))
+
+
 def shutdown() -> None:
     """Close the cluster (tests; a server closes it when its process ends)."""
     with _LOCK:

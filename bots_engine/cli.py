@@ -64,14 +64,13 @@ def _check_workers(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    import torch
-
     _check_workers(args)
     from .export.tables import write_outputs
+    from .numerics import use_engine_threads_in_process
     from .simulation.parallel import run_repetitions
     from .study.summary import summarise
 
-    torch.set_num_threads(1)  # small GP algebra: one thread is faster and leaves cores to the workers
+    use_engine_threads_in_process()  # small GP algebra: one thread is faster and leaves cores to the workers
     cfg = _config_with_overrides(args)
     reps = cfg.repetitions
     print(f"running {cfg.name}: method {cfg.optimiser.method}, space {cfg.policy.space}, schedule "
@@ -177,13 +176,12 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
 def cmd_mdp(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    import torch
-
     from .baselines.q_learning import QLearningConfig
+    from .numerics import use_engine_threads_in_process
     from .simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
     from .simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 
-    torch.set_num_threads(1)
+    use_engine_threads_in_process()
     _check_workers(args)
     q = QLearningConfig() if args.q_epsilon_decay is None else replace(QLearningConfig(), epsilon_decay_rate=args.q_epsilon_decay)
     settings = ToyDemoSettings(episodes=args.episodes, repetitions=args.reps, seed=args.seed, q_learning=q)

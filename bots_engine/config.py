@@ -32,11 +32,10 @@ from typing import Annotated, Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .features import FEATURE_NAMES
 from .methods import get_method
 
-FEATURE_NAMES: tuple[str, ...] = ("C", "P", "L", "H", "D", "S", "T")
-"""Observable features: C true context, P probability of context 1, L inferred context,
-H habituation, D disengagement risk, S step count (last reward), T day parity."""
+# FEATURE_NAMES (re-exported here): the observable features, one row each in bots_engine.features.FEATURES
 
 SPACES: tuple[str, ...] = ("beta", "beta+sigma", "beta+sigma_a")
 NUM_ACTIONS = 4
@@ -295,7 +294,7 @@ class GPConfig(_Section):
 
 
 class BudgetAwareConfig(_Section):
-    """The budget-aware BOTS method ``bots-budget`` (docs/method.md §4b); the paper's methods ignore it."""
+    """The budget-aware BOTS methods ``bots-budget`` and ``bots-ucb`` (docs/method.md §4b); the paper's methods ignore it."""
 
     explore_power: float = Field(3.0, ge=0.0, le=10.0, description="a round explores (BO participants left after it / "
                                  "all BO participants) ** explore_power of its batch; the rest get the GP-mean maximiser")
@@ -305,6 +304,8 @@ class BudgetAwareConfig(_Section):
                               "unregularised noise, floored at 1e-6)")
     noise_prior_gamma: tuple[float, float] = Field((1.1, 0.05), description="Gamma(concentration, rate) of that "
                                                    "prior, on the noise variance in standardised units")
+    ucb_beta: float = Field(2.0, ge=0.0, le=100.0, description="bots-ucb: the qUCB exploration weight, scaled by "
+                            "(BO participants left after the round / all of them) ** explore_power")
 
     @field_validator("noise_prior_gamma")
     @classmethod
@@ -557,6 +558,38 @@ def feature_names(config: StudyConfig) -> list[str]:
     if config.dynamics.day_one_hot:
         names += [f"day_{t}" for t in range(config.schedule.episode_length)]
     return names
+
+
+def effective_prior_mode(config: StudyConfig) -> str:
+    """``fixed`` or ``update``: the prior mode a study of ``config`` runs in.
+
+    The method's own where it fixes one (the TS baselines: ``ts-fixed``, ``ts-update``), else the
+    configured ``policy.prior_mode``. Summaries, the study and the dashboard all name it from here.
+    """
+    return get_method(config.optimiser.method).prior_mode or config.policy.prior_mode
+
+
+COSMETIC: dict[str, tuple[str, ...]] = {"": ("name", "repetitions"),
+                                        "schedule": ("start_date", "days_between_rounds", "budget")}
+"""Fields that never change a simulated result, by section (``""``: the top level): the name, the repetitions
+field, the calendar (start date, days between rounds) and the budget check."""
+
+
+def simulation_settings(config: StudyConfig) -> dict:
+    """The config as a dict without the fields that do not change a simulated result (:data:`COSMETIC`).
+
+    What changes a result, and so what keys it: the result cache (``export.cache``), the sweeps'
+    task keys (``sweeps.spec``). The budget-aware method's section is dropped for every other method
+    (only that method reads it).
+    """
+    data = config.to_dict()
+    for section, names in COSMETIC.items():
+        target = data if not section else data.get(section, {})
+        for name in names:
+            target.pop(name, None)
+    if not get_method(config.optimiser.method).budget_aware:  # only the budget-aware methods read that section
+        data.get("optimiser", {}).pop("budget_aware", None)
+    return data
 
 
 def format_validation_error(exc: ValidationError) -> list[str]:

@@ -3,9 +3,11 @@
 Every place that depends on the method - the config's allowed values, the CLI's ``--method``
 choices, the study core's round phases and priors, the proposer of a BO round, the agent of a
 deep-RL baseline, the dashboard's selectboxes and the method page - reads the spec here instead
-of comparing strings. Adding a method is one entry in :data:`METHODS` plus its proposer (a key of
-``optimisation.acquisition.PROPOSERS``) or agent (a key of ``baselines.rl_study.AGENTS``); the
-tests check that every entry has both its label and help text and that its key resolves.
+of comparing strings. Adding a method is one entry in :data:`METHODS` plus its BO strategy (its
+``proposer`` is the key of a file ``optimisation/strategies/<key>.py``, see
+``optimisation.strategy``) or agent (a key of ``baselines.rl_study.AGENTS``); the tests check that
+every entry has both its label and help text and that its key resolves. :func:`register_method`
+adds one from outside the package.
 
 Families:
 
@@ -62,7 +64,7 @@ class MethodSpec:
     @property
     def budget_aware(self) -> bool:
         """The method reads ``optimiser.budget_aware``: the batch split, the restart rule and the GP noise prior."""
-        return self.proposer == "budget"
+        return self.proposer in ("budget", "budget_ucb")
 
     @property
     def real_study(self) -> bool:
@@ -93,6 +95,14 @@ METHODS: tuple[MethodSpec, ...] = (
                "budget-aware BOTS: each round gives a shrinking share of its participants qEI exploration in the "
                "trust region and the rest the GP-mean maximiser; the last round exploits, no restart that cannot pay "
                "off (not the paper's method)", proposer="budget", trust_region=True, paper=False),
+    MethodSpec("turbo-pts", "bots", "TuRBO(pathTS)",
+               "batch Thompson sampling in the TuRBO trust region with pathwise posterior samples: each participant "
+               "gets the maximiser of its own GP sample path (not the paper's method)", proposer="pathwise_ts",
+               trust_region=True, paper=False),
+    MethodSpec("bots-ucb", "bots", "BOTS-UCB",
+               "budget-aware qUCB in the trust region: the exploration weight shrinks with the participants left, the "
+               "last round exploits the GP mean (not the paper's method)", proposer="budget_ucb", trust_region=True,
+               paper=False),
     MethodSpec("ts-fixed", "ts", "TS(Fixed)", "standard Thompson sampling (all biases 0) with the MRT prior for "
                "every later round", prior_mode="fixed"),
     MethodSpec("ts-update", "ts", "TS(Update)", "standard Thompson sampling (all biases 0), its prior refitted "
@@ -107,6 +117,19 @@ METHODS: tuple[MethodSpec, ...] = (
 
 _BY_NAME: dict[str, MethodSpec] = {m.name: m for m in METHODS}
 METHOD_NAMES: tuple[str, ...] = tuple(_BY_NAME)
+
+
+def register_method(spec: MethodSpec) -> MethodSpec:
+    """Add a method defined outside this file (a notebook, a plug-in, a test) under its name; returns it.
+
+    The config accepts it from then on (``optimiser.method``); a BO method's ``proposer`` names its
+    strategy (``optimisation.strategy.register_strategy`` or ``optimisation/strategies/<key>.py``).
+    The built-in :data:`METHODS` (and the CLI's choices) stay as they are.
+    """
+    if spec.name in _BY_NAME and _BY_NAME[spec.name] != spec:
+        raise ValueError(f"a method named {spec.name!r} exists already")
+    _BY_NAME[spec.name] = spec
+    return spec
 
 
 def get_method(name: str) -> MethodSpec:

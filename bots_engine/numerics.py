@@ -58,6 +58,15 @@ def _limited(threads: int) -> Iterator[None]:
             torch.set_num_threads(previous)
 
 
+def use_engine_threads_in_process(threads: int = ENGINE_THREADS) -> None:
+    """Set torch's thread count of the whole process to ``threads`` (a worker process, the ``bots`` command).
+
+    For a process that does nothing but engine work: its torch computations outside
+    :func:`engine_threads` blocks (and the setup of a worker pool) use the same one thread.
+    """
+    torch.set_num_threads(threads)
+
+
 def with_engine_threads(fn: F) -> F:
     """Decorator: ``fn`` runs under :func:`engine_threads` (re-entrant: nested calls keep the same limit)."""
 

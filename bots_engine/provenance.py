@@ -25,8 +25,8 @@ def package_version() -> str:
 
 
 # the parts of the engine that determine a simulated result (not the tables, reports, stores or the CLI around them)
-NUMERIC_SOURCES = ("config.py", "methods.py", "numerics.py", "environment", "policy", "optimisation", "study",
-                   "baselines", "simulation", "sweeps/tasks.py")
+NUMERIC_SOURCES = ("config.py", "methods.py", "numerics.py", "features.py", "common.py", "environment", "policy",
+                   "optimisation", "study", "baselines", "simulation", "sweeps/tasks.py")
 
 
 @functools.lru_cache(maxsize=1)

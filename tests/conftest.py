@@ -64,6 +64,31 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
+# ----------------------------------------------------------------------------- study stores (tests/test_storage_*.py)
+@pytest.fixture
+def db(tmp_path, tiny_config):
+    """A tiny study store with round 0 (MRT, slots 0..3, 10 days) proposed."""
+    from bots_engine import storage
+
+    path = tmp_path / "study.db"
+    storage.create_study(tiny_config, path)
+    storage.next_round(path, tmp_path / "round")
+    return path
+
+
+@pytest.fixture
+def study(tmp_path, tiny_config):
+    """A tiny study with rounds 0 (MRT) and 1 (Sobol) recorded by rehearsal."""
+    from bots_engine import storage
+
+    db = tmp_path / "s.db"
+    storage.create_study(tiny_config, db)
+    for _ in range(2):
+        storage.next_round(db, tmp_path / "round")
+        assert storage.simulate_round(db).status == "recorded"
+    return db
+
+
 @pytest.fixture
 def downloads(monkeypatch):
     """Every file handed to a download button: ``{file name: bytes}``."""

@@ -11,14 +11,14 @@ from bots_engine.baselines.rl_study import AGENTS
 from bots_engine.cli import build_parser
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.methods import METHOD_NAMES, METHODS, get_method, method_names
-from bots_engine.optimisation.acquisition import PROPOSERS
+from bots_engine.optimisation.strategy import BOStrategy, get_strategy
 
 ROOT = Path(__file__).resolve().parent.parent
 ENGINE = ROOT / "bots_engine"
 
 # lowest first; a module may import its own package and the packages of lower layers only
 LAYERS: list[set[str]] = [
-    {"methods", "numerics", "provenance"},
+    {"methods", "numerics", "provenance", "features", "common"},
     {"config"},
     {"environment", "policy"},
     {"optimisation"},
@@ -48,7 +48,7 @@ def test_registry_covers_every_method_the_config_accepts():
 def test_every_method_names_a_proposer_or_an_agent_that_exists():
     for spec in METHODS:
         if spec.family in ("sobol", "bots"):
-            assert spec.proposer in PROPOSERS and spec.agent is None, spec
+            assert isinstance(get_strategy(spec.proposer), BOStrategy) and spec.agent is None, spec
         elif spec.family == "rl":
             assert spec.agent in AGENTS and spec.proposer is None and not spec.real_study, spec
             assert hasattr(StudyConfig().baselines, spec.agent)  # its hyperparameters live in the config
@@ -57,7 +57,7 @@ def test_every_method_names_a_proposer_or_an_agent_that_exists():
     assert set(method_names("ts")) == {"ts-fixed", "ts-update"}
     assert all(get_method(m).trust_region for m in method_names() if m.startswith("turbo"))
     assert get_method("bots-budget").trust_region  # budget-aware BOTS works inside a TuRBO trust region too
-    assert not any(get_method(m).trust_region for m in method_names() if not m.startswith(("turbo", "bots-budget")))
+    assert not any(get_method(m).trust_region for m in method_names() if not m.startswith(("turbo", "bots-")))
 
 
 def test_cli_choices_read_the_registry():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -207,3 +208,63 @@ def test_output_into_a_pipe_that_closes_early_is_no_traceback(tmp_path):
     done = subprocess.run(f"{sys.executable} -m bots_engine.cli validate presets/default.toml | head -1", shell=True,
                           capture_output=True, text=True, timeout=120, cwd=str(Path(__file__).resolve().parent.parent))
     assert done.stdout.startswith("# valid:") and "Traceback" not in done.stderr, done.stderr
+
+
+# ----------------------------------------------------------------------------- files that are not configs,
+# configs that validate but used to crash, bounded workers
+@pytest.mark.parametrize("content, message", [
+    ("[a]\nb = " + "[" * 100_000 + "]" * 100_000 + "\n", "nested too deeply"),
+    (b"\xff\xfe\x00binary\x89PNG", "not UTF-8"),
+    ("", "the file is empty"),
+    (None, "is a folder"),
+])
+def test_files_that_are_not_configs(tmp_path, capsys, content, message):
+    path = tmp_path / "c.toml"
+    if content is None:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content, encoding="utf-8")
+    for args in (["validate", str(path)], ["run", str(path), "--reps", "1"],
+                 ["study", "new", str(path), "--db", str(tmp_path / "n.db")]):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (args, err)
+    assert not (tmp_path / "n.db").exists()
+
+
+VALIDATED_BUT_CRASHED = {
+    "baselines.dqn.hidden_sizes": {"baselines": {"dqn": {"hidden_sizes": [-1]}}},
+    "baselines.dqn.buffer_size": {"baselines": {"dqn": {"buffer_size": 10**12}}},
+    "baselines.ppo.actor_hidden_sizes": {"baselines": {"ppo": {"actor_hidden_sizes": [10**9]}}},
+    "policy.reward_noise_sd": {"policy": {"reward_noise_sd": 1e-300}},
+    "dynamics.generic_reward": {"dynamics": {"generic_reward": 1e308}},
+    "schedule.batch_sizes": {"schedule": {"batch_sizes": [1_000_000_000]}},
+    "dynamics.day_one_hot": {"dynamics": {"day_one_hot": True}, "schedule": {"episode_length": 365}},
+    "schedule.start_date": {"schedule": {"start_date": "9999-12-01"}},
+    "schedule.batch_sizes ": {"schedule": {"batch_sizes": []}},
+    # 998 BO rounds of 1000: valid sizes each, but a GP on a million points never finishes
+    "schedule": {"schedule": {"batch_sizes": "R1000B1000", "mrt_size": 4, "sobol_size": 3, "episode_length": 8}},
+}
+
+
+@pytest.mark.parametrize("field", list(VALIDATED_BUT_CRASHED))
+def test_values_that_used_to_crash_a_run_are_refused_by_validation(tmp_path, capsys, field):
+    import tomli_w
+
+    path = tmp_path / "c.toml"
+    path.write_text(tomli_w.dumps(VALIDATED_BUT_CRASHED[field]), encoding="utf-8")
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert field.strip() in err and "Traceback" not in err
+
+
+def test_workers_are_bounded(tiny_toml, capsys):
+    assert main(["run", str(tiny_toml), "--reps", "1", "--workers", "-3"]) == 2
+    assert "--workers: must be 1 or more" in capsys.readouterr().err
+    from bots_engine.simulation.parallel import default_workers, map_in_processes
+
+    spawned = []
+    assert map_in_processes(spawned.append, [1], workers=40) == [None]  # one item: no pool of 40
+    assert default_workers(40) <= (os.cpu_count() or 1)

@@ -153,18 +153,23 @@ def test_a_log_of_duplicate_rows_costs_a_small_multiple_of_its_size():
 
 
 def test_reading_is_linear_in_the_rows():
-    small, large = _duplicate_log(1_000_000), _duplicate_log(8_000_000)
+    """8x the rows costs about 8x the time; a reader quadratic in the rows would take 64x.
+
+    A complexity check, not a speed target (those are in ``benchmarks/ingest_bounds.py``): the bound
+    sits between the two (32x), and each size takes its best of three, so a loaded machine passes.
+    """
+    small, large = _duplicate_log(2_000_000), _duplicate_log(16_000_000)
 
     def seconds(data: bytes) -> float:
         best = float("inf")
-        for _ in range(2):
+        for _ in range(3):
             t0 = time.perf_counter()
             _ingest(data)
             best = min(best, time.perf_counter() - t0)
         return best
 
     ratio = seconds(large) / seconds(small)
-    assert ratio < 8 * 2.0, ratio  # 8x the data: about 8x the time, never the square
+    assert ratio < 32, ratio
 
 
 # ----------------------------------------------------------------------------- the same answers as before

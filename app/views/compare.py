@@ -14,7 +14,7 @@ import streamlit as st
 
 from app import jobs, panels, runs, state, workers
 from bots_engine.baselines.q_learning import QLearningConfig
-from bots_engine.config import ConfigError
+from bots_engine.config import ConfigError, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.export.report import Section, html_report
@@ -63,13 +63,19 @@ def _combos() -> tuple[list[dict], list[str]]:
             problems.append(f"{src}: " + "; ".join(exc.problems))
             continue
         for m in methods:
-            own = get_method(m).prior_mode  # TS(Fixed) / TS(Update) fix their own prior mode: run them once
-            for prior in ([own] if own else priors):
+            modes: set[str] = set()  # TS(Fixed) / TS(Update) fix their own prior mode: they run once
+            for prior in priors:
                 try:
                     cfg = base.with_overrides(optimiser={"method": m}, policy={"prior_mode": prior}, repetitions=reps)
                 except ConfigError as exc:
                     problems.append(f"{src} with {m}: " + "; ".join(exc.problems))
                     continue
+                mode = effective_prior_mode(cfg)
+                if mode in modes:
+                    continue
+                modes.add(mode)
+                if mode != prior:  # the method's own mode, also in its config (the one the cache is keyed on)
+                    cfg = cfg.with_overrides(policy={"prior_mode": mode})
                 combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"),
                                "method": m, "config": cfg, "reps": reps})
     return combos, problems

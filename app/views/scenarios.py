@@ -36,19 +36,10 @@ st.caption("Designs × dynamics scenarios × methods, each repeated: the operati
            "daily step count over the episode.")
 
 
-class DaskPool:
-    """A Dask client (held in an object: Streamlit's cache refuses awaitables like a bare Client)."""
-
-    def __init__(self, client):
-        self.client = client
-
-
 @st.cache_resource(show_spinner="Connecting to the Dask scheduler ...")
-def _remote_pool(name: str, address: str) -> DaskPool:
+def _remote_pool(name: str, address: str) -> workers.DaskPool:
     """One client per configured scheduler and server process (``connect`` checks the address and uses TLS)."""
-    from bots_engine.sweeps.schedulers import connect
-
-    return DaskPool(connect(address))
+    return workers.remote_pool(address)
 
 
 def _schedulers() -> tuple[dict[str, str], str | None]:

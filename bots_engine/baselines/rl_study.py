@@ -9,8 +9,9 @@ and comparisons treat every method alike. The final agent is scored, frozen, on 
 participants (the "recommended" return): DQN acts greedily, the policy-gradient agents sample
 from their policy.
 
-Seeds: the environment and action draws of round ``i`` use ``round_seed(seed, rep, i, 1)`` like a
-BOTS round; the network initialisation and minibatch sampling use stream 2 of round 0.
+Seeds: the environment and action draws of round ``i`` use ``round_seed(seed, rep, i, SIMULATION)`` like a
+BOTS round; the network initialisation and minibatch sampling use stream ``AGENT`` of round 0
+(:class:`bots_engine.common.SeedStream`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from ..common import SeedStream
 from ..config import NUM_ACTIONS, StudyConfig
 from ..methods import get_method, method_names
 from ..study.core import PHASE_RL, RoundProposal, round_seed
@@ -29,7 +31,7 @@ from .dqn import DQNAgent
 from .ppo import PPOAgent
 from .reinforce import ReinforceAgent
 
-AGENT_SEED_STREAM = 2
+AGENT_SEED_STREAM = SeedStream.AGENT  # 2
 AGENTS = {"reinforce": ReinforceAgent, "ppo": PPOAgent, "dqn": DQNAgent}
 """Agent classes by the key a method names (``bots_engine.methods.MethodSpec.agent``); each takes
 ``(obs_size, num_actions, its section of config.baselines, seed)``."""
@@ -57,7 +59,7 @@ def rl_rounds(config: StudyConfig, repetition: int = 0, agent=None) -> Iterator[
     for i, size in enumerate(config.schedule.round_sizes):
         t0 = time.perf_counter()
         policy = agent.begin_round(size)
-        rng = np.random.default_rng(round_seed(config.seed, repetition, i, 1))
+        rng = np.random.default_rng(round_seed(config.seed, repetition, i, SeedStream.SIMULATION))
         traj = run_policy(config.dynamics, config.schedule.episode_length, rng, policy, size)
         t1 = time.perf_counter()
         agent.end_round(traj)
@@ -74,6 +76,6 @@ def rl_rounds(config: StudyConfig, repetition: int = 0, agent=None) -> Iterator[
 def score_agent(config: StudyConfig, agent, repetition: int) -> float:
     """Mean return of the frozen final agent on fresh simulated participants."""
     n = config.optimiser.recommendation_participants
-    rng = np.random.default_rng(round_seed(config.seed, repetition, RECOMMENDATION_ROUND, 1))
+    rng = np.random.default_rng(round_seed(config.seed, repetition, RECOMMENDATION_ROUND, SeedStream.SIMULATION))
     traj = run_policy(config.dynamics, config.schedule.episode_length, rng, agent.evaluation_policy(), n)
     return float(traj.returns.mean())

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..config import NUM_ACTIONS, DynamicsConfig
+from ..features import get_feature
 
 INITIAL_HABITUATION = 0.1
 INITIAL_DISENGAGEMENT = 0.1
@@ -76,14 +77,16 @@ def observation_size(params: DynamicsConfig, episode_length: int) -> int:
 
 
 def observe(state: JitaiState, params: DynamicsConfig, episode_length: int) -> np.ndarray:
-    """The observed features of every participant, ``(N, observation_size)``, in the configured order."""
+    """The observed features of every participant, ``(N, observation_size)``, in the configured order.
+
+    Each column is its feature's :attr:`~bots_engine.features.Feature.value` of ``state``; the
+    one-hot day vector, when configured, follows.
+    """
     n = state.n
-    columns = {"C": state.context, "P": state.prob1, "L": state.inferred, "H": state.habituation,
-               "D": state.disengagement, "S": state.steps, "T": np.full(n, state.day % 2)}
     obs = np.empty((n, observation_size(params, episode_length)))
     k = len(params.observed_features)
     for j, name in enumerate(params.observed_features):
-        obs[:, j] = columns[name]
+        obs[:, j] = get_feature(name).value(state)
     if params.day_one_hot:
         obs[:, k:] = 0.0
         if state.day < episode_length:

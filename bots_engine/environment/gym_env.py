@@ -5,7 +5,8 @@
 * Action space: ``Discrete(4)`` - 0 no message, 1 generic, 2 tailored to context 0, 3 tailored to 1.
 * Observation: ``Box(float32)`` with the configured features in order (``C`` true context, ``P``
   probability of context 1, ``L`` inferred context, ``H`` habituation, ``D`` disengagement risk,
-  ``S`` step count, ``T`` day parity) and, if configured, a one-hot day vector.
+  ``S`` step count, ``T`` day parity; their bounds are the rows of ``bots_engine.features.FEATURES``)
+  and, if configured, a one-hot day vector.
 * Reward: the step count ``s'`` of the day (0 on the day the participant disengages).
 * Termination: disengagement, ``d' >= D_threshold``. Truncation: after ``episode_length`` days.
 * ``info``: true context, habituation, disengagement after the step.
@@ -21,10 +22,9 @@ import numpy as np
 from gymnasium import spaces
 
 from ..config import NUM_ACTIONS, DynamicsConfig
+from ..features import get_feature
 from .jitai import JitaiCohort
 from .toy_mdps import EPISODE_LENGTH, ToyMDPCohort, toy_mdp
-
-_UPPER = {"C": 1.0, "P": 1.0, "L": 1.0, "H": 1.0, "D": 1.0, "S": np.inf, "T": 1.0}
 
 
 class JitaiEnv(gym.Env):
@@ -34,8 +34,11 @@ class JitaiEnv(gym.Env):
         self.dynamics = dynamics or DynamicsConfig()
         self.episode_length = int(episode_length)
         feats = self.dynamics.observed_features
-        high = [_UPPER[f] for f in feats] + ([1.0] * self.episode_length if self.dynamics.day_one_hot else [])
-        self.observation_space = spaces.Box(low=0.0, high=np.array(high, dtype=np.float32), dtype=np.float32)
+        day = [1.0] * self.episode_length if self.dynamics.day_one_hot else []  # the one-hot day vector: 0 or 1
+        low = [get_feature(f).low for f in feats] + [0.0] * len(day)
+        high = [get_feature(f).high for f in feats] + day
+        self.observation_space = spaces.Box(low=np.array(low, dtype=np.float32), high=np.array(high, dtype=np.float32),
+                                            dtype=np.float32)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self._cohort: JitaiCohort | None = None
 

@@ -3,7 +3,7 @@
 A summary (:func:`bots_engine.study.summary.summarise` of ``run_repetitions(config, reps)``) is
 stored as JSON under ``cache_dir / "<key>.json"``. The key is a sha256 of
 
-* the config's *simulation* settings (:func:`simulation_settings`): everything that changes a
+* the config's *simulation* settings (:func:`bots_engine.config.simulation_settings`): everything that changes a
   simulated result, without the cosmetic fields - the study's name, its start date and the days
   between rounds (calendar only), the budget check and the repetitions field, and the budget-aware
   method's settings for every other method - so two presets that differ only in name share their
@@ -28,27 +28,26 @@ per-repetition values, ...). Anything else is a **miss**: the result is recomput
 that only looks, treated as not cached) and a :class:`CacheEntryWarning` (a :func:`warnings.warn`
 ``UserWarning``; the app can record and show it) names the file and what was wrong. Writing
 checks the same rules first - an entry that would be refused is not written - and goes through a
-fresh exclusive temporary file renamed into place. The folder is ``$BOTS_CACHE_DIR`` when set,
+fresh exclusive temporary file renamed into place
+(:func:`bots_engine.common.write_atomic`). The folder is ``$BOTS_CACHE_DIR`` when set,
 else ``~/.cache/bots-study-designer``; a folder that cannot be written only costs the caching.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import os
 import stat
-import tempfile
 import time
 import warnings
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
-from ..config import StudyConfig
-from ..methods import get_method
+from ..common import write_atomic
+from ..config import COSMETIC, StudyConfig, simulation_settings  # noqa: F401 - the cache's key reads them
 from ..optimisation.space import make_space
 from ..provenance import engine_fingerprint
 from ..simulation.parallel import run_repetitions
@@ -72,21 +71,6 @@ def default_cache_dir() -> Path:
     """``$BOTS_CACHE_DIR`` if set, else ``~/.cache/bots-study-designer``."""
     env = os.environ.get(ENV_VAR)
     return Path(env).expanduser() if env else Path.home() / ".cache" / "bots-study-designer"
-
-
-COSMETIC = {"": ("name", "repetitions"), "schedule": ("start_date", "days_between_rounds", "budget")}
-
-
-def simulation_settings(config: StudyConfig) -> dict:
-    """The config as a dict without the fields that do not change a simulated result (:data:`COSMETIC`)."""
-    data = config.to_dict()
-    for section, names in COSMETIC.items():
-        target = data if not section else data.get(section, {})
-        for name in names:
-            target.pop(name, None)
-    if not get_method(config.optimiser.method).budget_aware:  # only that method reads its section
-        data.get("optimiser", {}).pop("budget_aware", None)
-    return data
 
 
 def cache_key(config: StudyConfig, reps: int) -> str:
@@ -311,15 +295,7 @@ def _write_entry(path: Path, doc: dict) -> None:
     """Strict JSON into a fresh exclusive temporary file beside ``path``, renamed over it when complete."""
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(doc, indent=1, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda fh: fh.write(text), permissions=None)  # the cache is the user's own: kept 0600
 
 
 # ----------------------------------------------------------------------------- what a valid entry holds

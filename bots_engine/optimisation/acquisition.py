@@ -1,18 +1,16 @@
-"""Batch proposals on the unit cube: Sobol, qEI, qLogNEI and TuRBO's Thompson sampling.
+"""Batch acquisitions on the unit cube: Sobol, qEI, qLogNEI and TuRBO's Thompson sampling.
 
-Each proposer is a small typed function with one signature; :data:`PROPOSERS` names them by the
-key a method's spec gives (``bots_engine.methods``), and :func:`propose_batch` calls one inside a
-region (the TuRBO trust region, or the whole cube):
+Small typed functions, each proposing ``q`` points in a box ``[lower, upper]`` (the TuRBO trust
+region, or the whole cube) - the building blocks of the BO strategies (:mod:`.strategy`, one file
+per strategy in ``strategies/``):
 
-* ``sobol``    - scrambled Sobol points (the Sobol baseline, and every study's round 1)
-* ``qei``      - q-expected improvement (the paper's BO(qEI) on the cube, TuRBO(qEI) in the region)
-* ``thompson`` - Thompson sampling from the GP on perturbed Sobol candidates in the region (TuRBO(TS))
-* ``qlognei``  - q-log noisy expected improvement (modern, noise-aware; reported next to the
-  paper's methods, never in their place)
-* ``budget``   - the budget-aware batch: the GP-mean maximiser for the exploiting share, qEI for
-  the rest (:mod:`.budget`; the ``bots-budget`` method)
+* :func:`sobol_points`     - scrambled Sobol points (the Sobol baseline, and every study's round 1)
+* :func:`propose_qei`      - q-expected improvement (the paper's BO(qEI) on the cube, TuRBO(qEI) in the region)
+* :func:`propose_thompson` - Thompson sampling from the GP on perturbed Sobol candidates in the region (TuRBO(TS))
+* :func:`propose_qlognei`  - q-log noisy expected improvement (modern, noise-aware; reported next to
+  the paper's methods, never in their place)
 
-``best_f`` of qEI is the best observed return, as in the paper.
+``best_f`` of qEI is the best observed return (or GP mean), as in the paper.
 """
 
 from __future__ import annotations
@@ -29,7 +27,7 @@ from botorch.sampling import SobolQMCNormalSampler
 from torch.quasirandom import SobolEngine
 
 from ..config import OptimiserConfig
-from .budget import BatchSplit, exploit_point
+from .budget import BatchSplit
 from .fast_qei import CachedQExpectedImprovement
 from .gp import DTYPE
 
@@ -48,7 +46,8 @@ def no_signal(train_y: np.ndarray) -> bool:
     return y.size == 0 or float(np.ptp(y)) <= 1e-9 * max(1.0, float(np.abs(y).max()))
 
 
-def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig) -> np.ndarray:
+def optimise_in_box(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserConfig) -> np.ndarray:
+    """``q`` points ``(q, d)`` maximising the BoTorch acquisition ``acq`` in ``[lower, upper]`` (L-BFGS-B, restarts)."""
     bounds = torch.as_tensor(np.stack([lower, upper]), dtype=DTYPE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumericsWarning)
@@ -62,17 +61,11 @@ def _optimise(acq, lower: np.ndarray, upper: np.ndarray, q: int, cfg: OptimiserC
     return cand.detach().numpy()
 
 
-def propose_sobol(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                  center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
-    """``q`` scrambled Sobol points on the whole cube (``model`` and the region are not used)."""
-    return sobol_points(q, train_x.shape[1], seed)
-
-
 def propose_qei(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                 center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int) -> np.ndarray:
     """The paper's qEI (plain, not log-space: its successor is offered as ``turbo-qlognei``) in ``[lower, upper]``."""
     acq = CachedQExpectedImprovement(model, best_f=float(np.max(train_y)), q=q, mc_samples=cfg.mc_samples, seed=seed)
-    return _optimise(acq, lower, upper, q, cfg)
+    return optimise_in_box(acq, lower, upper, q, cfg)
 
 
 def propose_qlognei(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -81,7 +74,7 @@ def propose_qlognei(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.n
     sampler = SobolQMCNormalSampler(sample_shape=torch.Size([cfg.mc_samples]), seed=seed)
     acq = qLogNoisyExpectedImprovement(model, X_baseline=torch.as_tensor(train_x, dtype=DTYPE), sampler=sampler,
                                        prune_baseline=True, cache_root=False)
-    return _optimise(acq, lower, upper, q, cfg)
+    return optimise_in_box(acq, lower, upper, q, cfg)
 
 
 def propose_thompson(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -107,41 +100,18 @@ def propose_thompson(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.
     return chosen.numpy()
 
 
-def propose_budget(model, train_x: np.ndarray, train_y: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                   center: np.ndarray | None, q: int, cfg: OptimiserConfig, seed: int,
-                   split: BatchSplit | None = None) -> np.ndarray:
-    """The budget-aware batch (:mod:`.budget`): ``split.exploit`` copies of the GP-mean maximiser in the region,
-    then ``split.explore`` qEI points (incumbent ``train_y``, the GP means); ``split`` None explores the whole batch.
-    """
-    split = BatchSplit(0, q, 1.0) if split is None else split
-    if split.size != q:
-        raise ValueError(f"the split is for {split.size} participants, the batch has {q}")
-    parts = []
-    if split.exploit:
-        point = exploit_point(model, train_x, lower, upper, cfg.num_restarts, cfg.raw_samples, cfg.max_iterations)
-        parts.append(np.repeat(point[None], split.exploit, axis=0))
-    if split.explore:
-        parts.append(propose_qei(model, train_x, train_y, lower, upper, center, split.explore, cfg, seed))
-    return np.concatenate(parts)
-
-
-PROPOSERS = {"sobol": propose_sobol, "qei": propose_qei, "qlognei": propose_qlognei, "thompson": propose_thompson,
-             "budget": propose_budget}
-"""Batch proposers by the key a method names (``bots_engine.methods.MethodSpec.proposer``); all share one signature."""
-
-
 def propose_batch(proposer: str, model, train_x: np.ndarray, train_y: np.ndarray, q: int, cfg: OptimiserConfig,
                   seed: int, region: tuple[np.ndarray, np.ndarray] | None, center: np.ndarray | None,
                   split: BatchSplit | None = None) -> np.ndarray:
-    """``q`` new points on the unit cube from ``PROPOSERS[proposer]``; ``region`` is the trust region (None = the cube).
+    """``q`` new points on the unit cube from the strategy ``proposer`` (:mod:`.strategy`) in ``region`` (None: the cube).
 
-    ``train_y`` is the incumbent basis (observed returns, or GP means at the evaluated points);
-    ``split`` the exploit / explore split of the ``budget`` proposer (the others take none).
+    For callers outside a study (the toy MDPs, benchmarks): ``train_y`` is the incumbent basis
+    (observed returns, or GP means at the evaluated points); ``split`` the exploit / explore split
+    of the budget-aware strategy.
     """
-    if proposer not in PROPOSERS:
-        raise ValueError(f"unknown proposer {proposer!r}; known: {', '.join(PROPOSERS)}")
-    dim = train_x.shape[1]
-    lower, upper = region if region is not None else (np.zeros(dim), np.ones(dim))
-    torch.manual_seed(seed)
-    extra = {"split": split} if proposer == "budget" else {}
-    return PROPOSERS[proposer](model, train_x, train_y, lower, upper, center, q, cfg, seed, **extra)
+    from .strategy import ProposalContext, get_strategy
+
+    strategy = get_strategy(proposer)
+    ctx = ProposalContext(round_index=2, size=q, X=train_x, Y=np.asarray(train_y, dtype=float), model=model,
+                          lengthscales=np.ones(train_x.shape[1]), optimiser=cfg, bo_round_sizes=(q,), seed=seed)
+    return strategy.propose_in(ctx, region, center, ctx.Y, split)

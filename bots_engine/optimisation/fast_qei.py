@@ -72,12 +72,42 @@ class CachedQExpectedImprovement(AcquisitionFunction):
     def forward(self, X: torch.Tensor) -> torch.Tensor:
         mean, cov = self.posterior_cache.mean_cov(X.to(DTYPE))
         q = cov.shape[-1]
-        scale = cov.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)[..., None, None]
-        eye = torch.eye(q, dtype=DTYPE)
-        for jitter in (1e-8, 1e-6, 1e-4, 1e-2):  # coincident batch points make cov singular
-            chol, info = torch.linalg.cholesky_ex(cov + jitter * scale * eye)
-            if not bool(info.any()):
-                break
+        chol = _batch_cholesky(cov)
         z = self.base_samples[:, :q]
         samples = mean.unsqueeze(-2) + z @ chol.transpose(-1, -2)  # (b, S, q)
         return (samples - self.best_f).clamp_min(0.0).max(dim=-1).values.mean(dim=-1)
+
+
+class CachedQUpperConfidenceBound(AcquisitionFunction):
+    """Quasi-MC qUCB on a :class:`CachedGPPosterior` (BoTorch's ``qUpperConfidenceBound`` estimator), original units.
+
+    ``E[max_j (mu_j + sqrt(beta * pi / 2) * |Y_j - mu_j|)]`` over the joint posterior of the batch;
+    ``forward(X (b, q, d)) -> (b,)``.
+    """
+
+    def __init__(self, model: SingleTaskGP, beta: float, q: int, mc_samples: int = 128, seed: int = 0):
+        super().__init__(model=model)
+        self.posterior_cache = CachedGPPosterior(model)
+        self.beta_prime = math.sqrt(float(beta) * math.pi / 2.0)
+        normal = SobolEngine(q, scramble=True, seed=seed).draw(mc_samples).to(DTYPE)
+        normal = normal.clamp(1e-9, 1 - 1e-9)
+        self.register_buffer("base_samples", torch.distributions.Normal(0.0, 1.0).icdf(normal))  # (S, q)
+
+    def forward(self, X: torch.Tensor) -> torch.Tensor:
+        mean, cov = self.posterior_cache.mean_cov(X.to(DTYPE))
+        q = cov.shape[-1]
+        samples = mean.unsqueeze(-2) + self.base_samples[:, :q] @ _batch_cholesky(cov).transpose(-1, -2)  # (b, S, q)
+        ucb = mean.unsqueeze(-2) + self.beta_prime * (samples - mean.unsqueeze(-2)).abs()
+        return ucb.max(dim=-1).values.mean(dim=-1)
+
+
+def _batch_cholesky(cov: torch.Tensor) -> torch.Tensor:
+    """The Cholesky factor of a batch's posterior covariance, with the least jitter that makes it one."""
+    q = cov.shape[-1]
+    scale = cov.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)[..., None, None]
+    eye = torch.eye(q, dtype=DTYPE)
+    for jitter in (1e-8, 1e-6, 1e-4, 1e-2):  # coincident batch points make cov singular
+        chol, info = torch.linalg.cholesky_ex(cov + jitter * scale * eye)
+        if not bool(info.any()):
+            break
+    return chol

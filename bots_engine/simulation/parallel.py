@@ -13,14 +13,13 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from ..config import StudyConfig
+from ..numerics import use_engine_threads_in_process
 from ..study.results import StudyResult
 from .stepper import run_study
 
 
 def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    use_engine_threads_in_process()
 
 
 def _run_one(args: tuple[str, int]) -> StudyResult:

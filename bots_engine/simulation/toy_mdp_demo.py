@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from ..baselines.q_learning import QLearner, QLearningConfig
+from ..common import SeedStream
 from ..config import ConfigError, GPConfig, OptimiserConfig, TrustRegionConfig
 from ..environment.toy_mdps import ToyMDP, ToyMDPCohort, toy_mdp
 from ..methods import get_method
@@ -45,7 +46,8 @@ from ..study.summary import MeanSE
 from .parallel import map_in_processes
 
 METHOD_NAMES = ("ts", "bots", "q_learning")
-STREAM_TS, STREAM_BOTS, STREAM_Q, STREAM_BOTS_EVAL = 11, 12, 13, 14
+STREAM_TS, STREAM_BOTS, STREAM_Q, STREAM_BOTS_EVAL = (SeedStream.TOY_TS, SeedStream.TOY_BOTS, SeedStream.TOY_Q,
+                                                     SeedStream.TOY_BOTS_EVAL)  # 11, 12, 13, 14
 
 
 @dataclass(frozen=True)

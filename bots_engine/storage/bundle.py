@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..common import utc_now
 from ..config import feature_names
 from ..optimisation.space import make_space
 from ..provenance import versions
@@ -17,7 +18,7 @@ from . import audit as audit_module
 from .codec import dumps
 from .files import inside, write_csv, write_text
 from .lifecycle import assignment_table
-from .store import SCHEMA_VERSION, StudyRow, StudyStore, safe_file_name, utc_now
+from .store import SCHEMA_VERSION, StudyRow, StudyStore, safe_file_name
 
 
 class ExportedFiles(list):

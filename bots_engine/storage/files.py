@@ -1,7 +1,7 @@
 """Files the engine writes for people and other programs: atomic, never through a planted link, confined to a folder.
 
-Every file is written to a fresh temporary file created exclusively (``O_EXCL``, by
-:func:`tempfile.mkstemp`) in the target's own folder and renamed over the target when complete, so
+Every file is written (:func:`bots_engine.common.atomic_open`) to a fresh temporary file created exclusively
+(``O_EXCL``, by :func:`tempfile.mkstemp`) in the target's own folder and renamed over the target when complete, so
 a reader never sees half a file, a crash leaves at most a stray temporary file, and a symbolic link
 planted under the temporary or the target name cannot redirect the write elsewhere (a target that
 *is* a symbolic link is refused). A full disk is a :class:`StoreError` saying so (the target
@@ -13,44 +13,38 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import os
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from .. import common
 from .store import StoreError, disk_full, disk_message, is_within
 
 
 @contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO]:
-    """A new file's handle (``"w"`` text as UTF-8, ``"wb"`` bytes) that replaces ``path`` only when the block succeeds."""
+    """A new file's handle (``"w"`` text as UTF-8, ``"wb"`` bytes) that replaces ``path`` only when the block succeeds.
+
+    :func:`bots_engine.common.atomic_open` after refusing a symbolic link or a folder as the target;
+    a full disk is a :class:`StoreError` saying so (an older file there is kept as it was).
+    """
     path = Path(path)
     if path.is_symlink():
         raise StoreError(f"refusing to write {path}: it is a symbolic link (remove it, or write somewhere else)")
     if path.is_dir():
         raise StoreError(f"refusing to write {path}: it is a folder")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        if disk_full(exc):
-            raise StoreError(disk_message(path, exc, "the file was not written")) from None
-        raise
-    try:
-        with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": ""} if "b" not in mode else {})) as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and disk_full(exc):  # the old file, if any, is kept as it was
-            raise StoreError(disk_message(path, exc, "the file was not written (an older one there is kept)")) from None
-        raise
+    older = path.exists()
+
+    def full_disk(exc: Exception) -> StoreError | None:
+        if not (isinstance(exc, OSError) and disk_full(exc)):
+            return None
+        return StoreError(disk_message(path, exc, "the file was not written" +
+                                       (" (an older one there is kept)" if older else "")))
+
+    with common.atomic_open(path, mode, on_error=full_disk) as fh:
+        yield fh
 
 
 def _cell(value: Any) -> Any:

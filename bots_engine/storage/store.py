@@ -54,7 +54,6 @@ Rules:
 from __future__ import annotations
 
 import contextlib
-import datetime as dt
 import errno
 import json
 import os
@@ -64,6 +63,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..common import utc_now
 from ..config import ConfigError, StudyConfig
 from ..provenance import package_version
 from ..study.core import RoundProposal
@@ -117,11 +117,6 @@ CREATE TABLE events (
 
 class StoreError(Exception):
     """A study store cannot be opened or used; the message names the file and the problem."""
-
-
-def utc_now() -> str:
-    """The current UTC time, ISO 8601 with a ``Z`` suffix (second resolution)."""
-    return dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
 @dataclass(frozen=True)

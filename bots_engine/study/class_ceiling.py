@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..common import SeedStream
 from ..config import ScheduleConfig, StudyConfig
 from ..optimisation.acquisition import sobol_points
 from ..optimisation.space import make_space
@@ -46,7 +47,7 @@ from .core import RoundOutcome, Study, round_seed
 from .episode import run_cohort
 from .simulated import simulate_round
 
-CEILING_STREAM = 4  # seed stream of the class-ceiling search (0 ask, 1 simulation, 3 interval)
+CEILING_STREAM = SeedStream.CEILING  # 4: the seed stream of the class-ceiling search
 
 
 @dataclass(frozen=True)

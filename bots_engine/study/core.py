@@ -29,24 +29,26 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..config import NUM_ACTIONS, StudyConfig
+from ..common import SeedStream
+from ..config import NUM_ACTIONS, StudyConfig, effective_prior_mode
 from ..methods import MethodSpec, get_method
 from ..numerics import with_engine_threads
-from ..optimisation.acquisition import no_signal, propose_batch, sobol_points
-from ..optimisation.budget import BatchSplit, batch_split, restart_allowed
+from ..optimisation.acquisition import no_signal, sobol_points
+from ..optimisation.budget import BatchSplit
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.interval import ReturnInterval, recommendation_interval
 from ..optimisation.space import ParameterSpace, make_space
-from ..optimisation.turbo import TrustRegionState, init_trust_region, trust_region_bounds, update_trust_region
+from ..optimisation.strategy import BOStrategy, ProposalContext, get_strategy
+from ..optimisation.turbo import TrustRegionState, init_trust_region, update_trust_region
 from ..policy.thompson import GaussianPrior, fit_linear_prior
 
 PHASE_MRT, PHASE_SOBOL, PHASE_BO, PHASE_TS = "mrt", "sobol", "bo", "ts"
 PHASE_RL = "rl"  # a round of a deep-RL baseline (bots_engine.baselines.rl_study)
-INTERVAL_STREAM = 3  # seed stream of the recommendation's interval bootstrap
+INTERVAL_STREAM = SeedStream.INTERVAL  # seed stream of the recommendation's interval bootstrap
 
 
 def round_seed(seed: int, repetition: int, round_index: int, stream: int) -> int:
-    """A 32-bit seed for one (study seed, repetition, round, stream) - stream 0 ask, 1 simulation."""
+    """A 32-bit seed for one (study seed, repetition, round, stream); ``stream`` is a :class:`~bots_engine.common.SeedStream`."""
     return int(np.random.SeedSequence([seed, repetition, round_index, stream]).generate_state(1)[0])
 
 
@@ -182,15 +184,20 @@ class Study:
         return sum(r.size for r in self.rounds)
 
     @property
+    def strategy(self) -> BOStrategy | None:
+        """The BO strategy of a BO method (:mod:`bots_engine.optimisation.strategy`), else None."""
+        return get_strategy(self.spec.proposer) if self.spec.fits_gp else None
+
+    @property
     def gp_noise_prior(self) -> tuple[float, float] | None:
-        """The Gamma prior on the GP noise of this method (the budget-aware one's, if enabled), else None (the paper)."""
-        ba = self.config.optimiser.budget_aware
-        return tuple(ba.noise_prior_gamma) if self.spec.budget_aware and ba.noise_prior else None
+        """The Gamma prior on the GP noise of this method's strategy, else None (the paper)."""
+        strategy = self.strategy
+        return None if strategy is None else strategy.noise_prior(self.config.optimiser)
 
     @property
     def prior_mode(self) -> str:
         """``fixed`` or ``update``: the method's own (the TS baselines) or else the configured one."""
-        return self.spec.prior_mode or self.config.policy.prior_mode
+        return effective_prior_mode(self.config)
 
     def phase_of(self, round_index: int) -> str:
         return round_phase(self.spec, round_index)
@@ -238,35 +245,30 @@ class Study:
         if phase == PHASE_TS:
             return RoundProposal(**common, beta=np.zeros((size, NUM_ACTIONS)),
                                  noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd))
-        seed = round_seed(self.config.seed, self.repetition, i, 0)
+        seed = round_seed(self.config.seed, self.repetition, i, SeedStream.ASK)
         torch.manual_seed(seed)
         gp_snap, region_view, split = None, None, None
         if phase == PHASE_SOBOL or not self.spec.fits_gp or no_signal(self.Y):
             # the Sobol baseline continues round 1's scrambled sequence rather than restarting it; so does
             # a BO round while every return so far is the same (a flat GP cannot say where to look)
             start = self.X.shape[0]
-            unit = sobol_points(start + size, self.space.dim, round_seed(self.config.seed, self.repetition, 1, 0))[start:]
+            sobol_seed = round_seed(self.config.seed, self.repetition, 1, SeedStream.ASK)
+            unit = sobol_points(start + size, self.space.dim, sobol_seed)[start:]
         else:
-            model = fit_gp(self.X, self.Y, self.config.optimiser.gp, noise_prior=self.gp_noise_prior)
-            gp_snap = snapshot(model, self.X, self.Y)
-            region = None
             opt = self.config.optimiser
-            budget = self.spec.budget_aware  # noise-aware: centre and incumbent from the GP mean
-            gp_mean = None
-            if budget or opt.trust_region.center == "best_posterior_mean" or opt.best_f == "posterior_mean":
-                gp_mean, _ = posterior_mean_sd(model, self.X)
-            by_mean = budget or opt.trust_region.center == "best_posterior_mean"
-            center = self.X[int(np.argmax(gp_mean if by_mean else self.Y))]
-            incumbent = gp_mean if budget or opt.best_f == "posterior_mean" else self.Y
-            if budget:
-                split = batch_split(self.config.schedule.round_sizes[2:], i - 2, opt.budget_aware.explore_power)
-            if self.trust_region is not None and not (self.config.optimiser.first_bo_round_global and i == 2):
-                lo, hi = trust_region_bounds(center, gp_snap.lengthscales, self.trust_region.length)
-                region = (lo, hi)
-                region_view = TrustRegionView(self.trust_region, center, lo, hi, self.space.from_unit(center),
+            model = fit_gp(self.X, self.Y, opt.gp, noise_prior=self.gp_noise_prior)
+            gp_snap = snapshot(model, self.X, self.Y)
+            ctx = ProposalContext(round_index=i, size=size, X=self.X, Y=self.Y, model=model,
+                                  lengthscales=gp_snap.lengthscales, optimiser=opt,
+                                  bo_round_sizes=tuple(self.config.schedule.round_sizes[2:]), seed=seed,
+                                  trust_region=self.trust_region,
+                                  use_trust_region=not (opt.first_bo_round_global and i == 2))
+            plan = self.strategy.propose_round(ctx)
+            unit, split = plan.unit, plan.split
+            if plan.region is not None:
+                lo, hi = plan.region
+                region_view = TrustRegionView(self.trust_region, plan.center, lo, hi, self.space.from_unit(plan.center),
                                               self.space.from_unit(lo), self.space.from_unit(hi))
-            unit = propose_batch(self.spec.proposer, model, self.X, incumbent, size, self.config.optimiser, seed, region,
-                                 center, split)
         unit = np.clip(unit, 0.0, 1.0)
         values = self.space.from_unit(unit)
         beta, noise = self.space.xts_settings(values)
@@ -316,9 +318,8 @@ class Study:
             self.trust_region = init_trust_region(self.space.dim, next_batch, float(self.Y.max()),
                                                   self.config.optimiser.trust_region)
         elif self.trust_region is not None:
-            allow = True
-            if self.spec.budget_aware:  # rounds left from the next one on must be able to use a restart
-                allow = restart_allowed(len(sizes) - nxt, self.config.optimiser.budget_aware.min_restart_rounds)
+            strategy = self.strategy  # may the region restart, with the rounds left from the next one on?
+            allow = True if strategy is None else strategy.allow_restart(self.config.optimiser, len(sizes) - nxt)
             self.trust_region = update_trust_region(self.trust_region, returns, next_batch, allow_restart=allow)
 
     # ------------------------------------------------------------------ persistence
@@ -358,7 +359,7 @@ class Study:
             values = np.concatenate([np.zeros(3), np.full(self.space.dim - 3, self.config.policy.reward_noise_sd)])
             return Recommendation(values, None, None, None, prior, np.zeros(NUM_ACTIONS),
                                   np.full(NUM_ACTIONS, self.config.policy.reward_noise_sd))
-        torch.manual_seed(round_seed(self.config.seed, self.repetition, self.round_index, 0))
+        torch.manual_seed(round_seed(self.config.seed, self.repetition, self.round_index, SeedStream.ASK))
         model = fit_gp(self.X, self.Y, self.config.optimiser.gp, noise_prior=self.gp_noise_prior)
         mean, sd = posterior_mean_sd(model, self.X)
         k = int(np.argmax(mean))

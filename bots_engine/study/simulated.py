@@ -20,6 +20,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
+from ..common import SeedStream
 from ..config import StudyConfig
 from ..numerics import with_engine_threads
 from ..optimisation.gp import GPSnapshot, fit_gp, snapshot
@@ -30,7 +31,7 @@ from .results import RECOMMENDATION_ROUND, RoundResult
 
 def simulate_round(config: StudyConfig, proposal: RoundProposal, repetition: int) -> CohortTrajectory:
     """Simulated participants for one proposed round."""
-    rng = np.random.default_rng(round_seed(config.seed, repetition, proposal.round_index, 1))
+    rng = np.random.default_rng(round_seed(config.seed, repetition, proposal.round_index, SeedStream.SIMULATION))
     common = dict(probability_nodes=config.policy.probability_nodes)
     if proposal.phase == PHASE_MRT:
         return run_cohort(config.dynamics, config.schedule.episode_length, rng,
@@ -64,7 +65,7 @@ def simulated_rounds(study: Study) -> Iterator[RoundResult]:
 def score_recommendation(config: StudyConfig, rec: Recommendation, repetition: int) -> float:
     """Mean return of the recommended parameters on fresh simulated participants."""
     n = config.optimiser.recommendation_participants
-    rng = np.random.default_rng(round_seed(config.seed, repetition, RECOMMENDATION_ROUND, 1))
+    rng = np.random.default_rng(round_seed(config.seed, repetition, RECOMMENDATION_ROUND, SeedStream.SIMULATION))
     traj = run_cohort(config.dynamics, config.schedule.episode_length, rng, prior=rec.prior,
                       beta=np.repeat(rec.beta[None], n, axis=0), noise_sd=np.repeat(rec.noise_sd[None], n, axis=0),
                       probability_nodes=config.policy.probability_nodes)
@@ -80,6 +81,6 @@ def final_gp_snapshot(study: Study) -> GPSnapshot | None:
     """
     if study.spec.family == "ts" or study.X.shape[0] == 0 or np.ptp(study.Y) == 0:
         return None
-    torch.manual_seed(round_seed(study.config.seed, study.repetition, study.round_index, 0))
+    torch.manual_seed(round_seed(study.config.seed, study.repetition, study.round_index, SeedStream.ASK))
     model = fit_gp(study.X, study.Y, study.config.optimiser.gp, noise_prior=study.gp_noise_prior)
     return snapshot(model, study.X, study.Y)

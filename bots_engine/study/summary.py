@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from scipy import stats
 
-from ..config import StudyConfig
+from ..config import StudyConfig, effective_prior_mode
 from ..environment.oracle import optimal_return
 from ..methods import get_method
 from .results import StudyResult
@@ -155,10 +155,9 @@ class StudySummary:
 def summarise(config: StudyConfig, results: list[StudyResult], wall_seconds: float | None = None) -> StudySummary:
     """Means and standard errors over the repetitions ``results`` of one design."""
     per_round = np.array([r.metrics["per_round_mean_return"] for r in results])
-    spec = get_method(config.optimiser.method)
     return StudySummary(
         name=config.name, method=config.optimiser.method, space=config.policy.space,
-        prior_mode=spec.prior_mode or config.policy.prior_mode, schedule=config.schedule.label,
+        prior_mode=effective_prior_mode(config), schedule=config.schedule.label,
         participants=config.schedule.total_participants, reps=len(results), seed=config.seed,
         **{m: MeanSE.of([r.metrics[m] for r in results]) for m in _METRICS},
         action_mix=np.mean([r.metrics["action_mix"] for r in results], axis=0).tolist(),

@@ -18,21 +18,15 @@ value out of range - is refused with a message naming it.
 
 from __future__ import annotations
 
-import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..common import PRESETS_ENV, presets_dir
 from ..config import MAX_CONFIG_BYTES, ConfigError, DynamicsConfig, StudyConfig
 
-ENV_VAR = "BOTS_PRESETS_DIR"
+ENV_VAR = PRESETS_ENV  # "BOTS_PRESETS_DIR": presets_dir() (bots_engine.common) honours it
 ALLOWED_SCHEDULE = ("episode_length",)
-
-
-def presets_dir() -> Path:
-    """``$BOTS_PRESETS_DIR`` if set, else the ``presets/`` folder of this checkout."""
-    env = os.environ.get(ENV_VAR)
-    return Path(env).expanduser() if env else Path(__file__).resolve().parents[2] / "presets"
 
 
 @dataclass(frozen=True)

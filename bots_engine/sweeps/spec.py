@@ -57,8 +57,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from ..config import MAX_CONFIG_BYTES, SPACES, ConfigError, StudyConfig, format_validation_error
-from ..export.cache import simulation_settings
+from ..config import MAX_CONFIG_BYTES, SPACES, ConfigError, StudyConfig, format_validation_error, simulation_settings
 from ..methods import METHOD_NAMES, get_method
 from ..provenance import engine_fingerprint
 from .scenarios import Scenario, load_scenario, presets_dir

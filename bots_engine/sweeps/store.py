@@ -49,6 +49,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import common
 from ..config import MAX_CONFIG_BYTES, ConfigError
 from ..provenance import engine_fingerprint
 from ..storage.audit import schema_problems
@@ -104,10 +105,6 @@ class DiskFull(SweepError):
     """The disk (or quota) holding the folder is full."""
 
 
-def _now() -> str:
-    return dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
-
-
 def is_disk_full(exc: BaseException) -> bool:
     """Whether ``exc`` says that the disk or the quota is full (SQLite's SQLITE_FULL, ENOSPC, EDQUOT)."""
     if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -129,24 +126,12 @@ def _short(exc: BaseException | str) -> str:
 def write_atomic(path: str | Path, write: Callable, binary: bool = False) -> Path:
     """Write ``path`` through ``write(file)`` into a unique temporary file beside it, then move it into place.
 
-    Nothing is left behind if the write fails; a full disk is a :class:`DiskFull` naming the file.
+    :func:`bots_engine.common.write_atomic`: nothing is left behind if the write fails; a full disk is
+    a :class:`DiskFull` naming the file.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8", "newline": ""})) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if is_disk_full(exc):
-            raise disk_full(path.parent, path.name, exc) from None
-        raise
-    return path
+    return common.write_atomic(path, write, binary=binary,
+                               on_error=lambda exc: disk_full(path.parent, path.name, exc) if is_disk_full(exc) else None)
 
 
 # ----------------------------------------------------------------------------- reading a file safely
@@ -672,7 +657,7 @@ class SweepResults:
 
     def record(self, key: str, outcome: dict | None, error: str | None = None) -> None:
         """Store a finished task: ``outcome`` from :func:`.tasks.run_task`, or the ``error`` it raised."""
-        now = _now()
+        now = common.utc_now()
         with self._writing():
             if outcome is None:
                 self.conn.execute("INSERT OR REPLACE INTO results VALUES (?, 'failed', NULL, NULL, ?, ?)",

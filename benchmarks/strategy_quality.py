@@ -1,0 +1,96 @@
+"""The two strategies added with the strategy objects, against bots-budget and turbo-qei (a script, not a test).
+
+    python benchmarks/strategy_quality.py [--reps 10] [--workers 2] [--out benchmarks/results/strategy_quality.json]
+
+1. *Selection*, on seeds of its own (study seed 1000, 4 repetitions; R14 B10, β+σa, prior updated):
+   the setting each new strategy has - ``ucb_beta`` and ``explore_power`` of ``bots-ucb``, the trust
+   region's centre of ``turbo-pts`` - is picked by its study-average return.
+2. *Report*, on held-out seeds (study seed 0, ``--reps`` repetitions, never used in 1): every method
+   x space (β, β+σa) x prior mode (fixed, update) x schedule (R14 B10, R4 B60) in the default
+   scenario, all 140 participants; the study-average return's mean and standard error, the paired
+   difference to bots-budget (common random numbers: the same MRT cohort and Sobol round per
+   repetition), and the seconds per study - all in one run, so the times compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bots_engine.config import StudyConfig  # noqa: E402
+from bots_engine.simulation import run_repetitions  # noqa: E402
+
+SELECTION_SEED, REPORT_SEED = 1000, 0
+METHODS = ["bots-budget", "turbo-qei", "turbo-pts", "bots-ucb"]
+CANDIDATES = {
+    "bots-ucb": [{"budget_aware": {"ucb_beta": b, "explore_power": p}} for b in (0.5, 2.0, 8.0) for p in (1.0, 3.0)],
+    "turbo-pts": [{"trust_region": {"center": c}} for c in ("best_observed", "best_posterior_mean")],
+}
+
+
+def config(method: str, space: str, prior: str, schedule: str, seed: int, optimiser: dict | None = None) -> StudyConfig:
+    base = StudyConfig.from_toml(ROOT / "presets" / "default.toml")
+    opt = {"method": method, **(optimiser or {})}
+    return base.with_overrides(seed=seed, optimiser=opt, policy={"space": space, "prior_mode": prior},
+                               schedule={"batch_sizes": schedule})
+
+
+def returns(cfg: StudyConfig, reps: int, workers: int) -> tuple[list[float], float]:
+    results = run_repetitions(cfg, reps, workers=workers)
+    return [float(r.metrics["study_average_return"]) for r in results], float(np.mean([r.wall_seconds for r in results]))
+
+
+def mean_se(x) -> tuple[float, float]:
+    x = np.asarray(x, dtype=float)
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--reps", type=int, default=10)
+    ap.add_argument("--selection-reps", type=int, default=4)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "strategy_quality.json")
+    args = ap.parse_args(argv)
+    report: dict = {"selection": {}, "chosen": {}, "cells": []}
+    for method, options in CANDIDATES.items():
+        scores = []
+        for opt in options:
+            vals, _ = returns(config(method, "beta+sigma_a", "update", "R14B10", SELECTION_SEED, opt), args.selection_reps,
+                              args.workers)
+            scores.append((float(np.mean(vals)), opt))
+            print(f"select {method} {opt}: {np.mean(vals):,.1f}", flush=True)
+        report["selection"][method] = [{"mean": m, "settings": o} for m, o in scores]
+        report["chosen"][method] = max(scores, key=lambda s: s[0])[1]
+    for schedule, space, prior in itertools.product(["R14B10", "R4B60"], ["beta", "beta+sigma_a"], ["fixed", "update"]):
+        cell = {"schedule": schedule, "space": space, "prior": prior, "methods": {}}
+        reference = None
+        for method in METHODS:
+            vals, secs = returns(config(method, space, prior, schedule, REPORT_SEED, report["chosen"].get(method)),
+                                 args.reps, args.workers)
+            m, se = mean_se(vals)
+            row = {"mean": m, "se": se, "per_rep": vals, "seconds_per_study": secs}
+            if method == "bots-budget":
+                reference = vals
+            else:
+                diff = np.asarray(vals) - np.asarray(reference)
+                row["paired_diff_vs_budget"], row["paired_diff_se"] = mean_se(diff)
+            cell["methods"][method] = row
+            print(f"{schedule} {space:13s} {prior:6s} {method:12s} {m:8.1f} ± {se:5.1f}  {secs:5.1f} s/study", flush=True)
+        report["cells"].append(cell)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1) + "\n")
+    print(f"written {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

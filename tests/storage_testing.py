@@ -1,0 +1,55 @@
+"""Helpers for the study-store tests (``tests/test_storage_*.py``): decision-log rows, fingerprints, the ``bots`` command.
+
+The fixtures ``db`` (round 0 proposed) and ``study`` (rounds 0 and 1 recorded) are in ``conftest.py``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from bots_engine import storage
+from bots_engine.storage.store import StudyStore
+
+ROOT = Path(__file__).resolve().parent.parent
+HEADER = ["participant", "day", "C", "H", "D", "action", "probability", "reward"]
+
+
+def log_rows(slots, days=10, reward="12.5"):
+    """Valid decision-log rows: every slot logs ``days`` days (line k + 2 holds rows[k])."""
+    return [[str(s), str(d), "1", "0.25", "0.5", "1", "0.25", reward] for s in slots for d in range(days)]
+
+
+def log_csv(rows, header=HEADER) -> bytes:
+    return ("\n".join(",".join(r) for r in [header, *rows]) + "\n").encode("utf-8")
+
+
+def edit_row(rows, k, col, value):
+    """``rows`` with row ``k``'s column ``col`` set to ``value`` (changed in place, returned)."""
+    rows[k][HEADER.index(col)] = value
+    return rows
+
+
+def store_fingerprint(db) -> tuple[str, str]:
+    """Every table's content and the file's bytes."""
+    with StudyStore.open(db, readonly=True) as store:
+        dump = store.dump()
+    return dump, hashlib.sha256(db.read_bytes()).hexdigest()
+
+
+def file_fingerprint(db: Path) -> str:
+    """The store's bytes: a read must not change a single one."""
+    return hashlib.sha256(db.read_bytes()).hexdigest()
+
+
+def record_rows(db, rows, **kw):
+    return storage.record(db, log_csv(rows), source_name="log.csv", **kw)
+
+
+def bots(*args: str, env: dict | None = None, timeout: int = 120) -> subprocess.CompletedProcess:
+    """``python -m bots_engine.cli ARGS`` in the repository root."""
+    return subprocess.run([sys.executable, "-m", "bots_engine.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, **(env or {})})

@@ -1,0 +1,132 @@
+"""The audit chain and the schema checks (``storage/audit.py``): a damaged or altered store is one clear message
+on every subcommand and is never written to; verify names the first broken link; a schema-1 store waits for
+``bots study migrate``.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+
+import pytest
+from storage_testing import file_fingerprint as _fingerprint
+
+from bots_engine import storage
+from bots_engine.cli import main
+from bots_engine.storage.store import StoreError, StudyStore
+
+# ----------------------------------------------------------------------------- damaged and altered stores
+SUBCOMMANDS = [["status"], ["export", "--out", "{tmp}/export"], ["next", "--out", "{tmp}/next"], ["simulate-round"],
+               ["verify"]]
+
+
+DAMAGE = {
+    "undecodable config": "UPDATE study SET config_toml = CAST(x'ff00fe' AS TEXT)",
+    "a renamed column": "ALTER TABLE rounds RENAME COLUMN recorded TO recorded_at",
+    "an extra column": "ALTER TABLE observations ADD COLUMN note TEXT",
+    "broken proposal JSON": "UPDATE rounds SET proposal_json = '{not json' WHERE round_index = 1",
+    "proposal JSON of the wrong shape": "UPDATE rounds SET proposal_json = '[1, 2]' WHERE round_index = 1",
+    "a missing snapshot": "DELETE FROM snapshots WHERE round_index = 1",
+    "a trigger": "CREATE TRIGGER t AFTER INSERT ON observations BEGIN DELETE FROM observations; END",
+    "a view": "CREATE VIEW v AS SELECT * FROM returns",
+    "text in a numeric column": "UPDATE observations SET reward = 'lots' WHERE rowid = 1",
+    "a deleted assignment": "DELETE FROM assignments WHERE slot = 5",
+    "an edited schedule": "UPDATE study SET config_json = json_set(config_json, '$.schedule.batch_sizes[1]', 9)",
+    "an edited event": "UPDATE events SET message = 'nothing happened' WHERE kind = 'propose'",
+    "a deleted event": "DELETE FROM events WHERE kind = 'record' AND round_index = 0",
+    "an edited return": "UPDATE returns SET return_value = return_value + 100 WHERE slot = 0",
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_damaged_or_altered_stores_are_one_clear_message_on_every_subcommand(study, tmp_path, capsys, damage):
+    with sqlite3.connect(study) as c:
+        c.executescript(DAMAGE[damage] + ";")
+    before = _fingerprint(study)
+    for sub in SUBCOMMANDS:
+        args = ["study", sub[0], "--db", str(study)] + [a.format(tmp=tmp_path) for a in sub[1:]]
+        code = main(args)
+        out = capsys.readouterr()
+        assert "Traceback" not in out.err + out.out, (damage, sub)
+        if sub[0] == "verify" and code == 1:  # the check itself: the first broken link, on stdout
+            assert "NOT verified" in out.out, (damage, out)
+        elif code != 0:
+            assert str(study) in out.err or "study store" in out.err, (damage, sub, out.err)
+        else:  # a read that worked says the store does not verify, and nothing was written
+            assert sub[0] in ("status", "export") and "NOT verified" in out.out + out.err, (damage, sub, out)
+    assert _fingerprint(study) == before  # no subcommand wrote to a damaged store
+    assert main(["study", "verify", "--db", str(study)]) != 0
+    manifest = tmp_path / "export" / "bundle" / "manifest.json"
+    if manifest.exists():  # an export of a readable but altered store carries the failed check with it
+        assert "NOT verified" in manifest.read_text()
+
+
+@pytest.mark.parametrize("damage", ["a deleted assignment", "an edited return", "an edited event",
+                                    "proposal JSON of the wrong shape"])
+def test_a_pending_proposal_is_not_handed_out_from_an_altered_store(study, tmp_path, capsys, damage):
+    """``next`` with a round already proposed writes no file; it used to re-emit the stored assignments unchecked."""
+    storage.next_round(study, tmp_path / "first")
+    with sqlite3.connect(study) as c:
+        c.executescript(DAMAGE[damage] + ";")
+    before = _fingerprint(study)
+    assert main(["study", "next", "--db", str(study), "--out", str(tmp_path / "again")]) == 2
+    err = capsys.readouterr().err
+    assert str(study) in err and "does not verify" in err and "Traceback" not in err
+    assert not (tmp_path / "again").exists() and _fingerprint(study) == before
+
+
+def test_a_malformed_file_is_a_message(tmp_path, study, capsys):
+    data = bytearray(study.read_bytes())
+    data[4096:8192] = os.urandom(4096)  # a page of garbage in the middle
+    bad = tmp_path / "bad.db"
+    bad.write_bytes(bytes(data))
+    for sub in SUBCOMMANDS:
+        args = ["study", sub[0], "--db", str(bad)] + [a.format(tmp=tmp_path) for a in sub[1:]]
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and str(bad) in err
+
+
+def test_verify_names_the_first_broken_link(study, capsys):
+    assert main(["study", "verify", "--db", str(study)]) == 0
+    assert "verified" in capsys.readouterr().out
+    with sqlite3.connect(study) as c:
+        c.execute("UPDATE returns SET return_value = 0 WHERE slot = 2")
+    assert main(["study", "verify", "--db", str(study)]) == 1
+    out = capsys.readouterr().out
+    assert "NOT verified" in out and "record round 0" in out
+    st = storage.status(study)
+    assert not st["verified"] and "NOT verified" in st["audit"]
+    with pytest.raises(StoreError, match="audit trail does not verify"):  # and it is never written to
+        storage.next_round(study, study.parent / "x")
+
+
+def test_a_trigger_cannot_make_record_report_success(study, tmp_path):
+    with sqlite3.connect(study) as c:
+        c.execute("CREATE TRIGGER eat AFTER INSERT ON observations BEGIN DELETE FROM observations WHERE rowid = "
+                  "new.rowid; END")
+    with pytest.raises(StoreError, match="trigger 'eat'"):
+        storage.next_round(study, tmp_path / "r")
+
+
+def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path, capsys):
+    """A store written before the audit chain: readable, reported unverified, refused for writing until `migrate`."""
+    with sqlite3.connect(study) as c:
+        for col in ("source_id", "content_hash", "source_hash", "chain_hash"):
+            c.execute(f"ALTER TABLE events DROP COLUMN {col}")
+        c.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
+        c.execute("PRAGMA user_version = 1")  # what bots-engine wrote into a schema-1 file's header
+    st = storage.status(study)
+    assert not st["verified"] and "schema 1" in st["audit"] and "bots study migrate" in st["next_step"]
+    before = _fingerprint(study)
+    with pytest.raises(StoreError, match="bots study migrate --db"):
+        storage.next_round(study, tmp_path / "r")
+    assert _fingerprint(study) == before
+    assert main(["study", "migrate", "--db", str(study)]) == 0
+    assert "migrated from store schema version 1 to 2" in capsys.readouterr().out
+    storage.next_round(study, tmp_path / "r")
+    st = storage.status(study)
+    assert st["verified"], st["audit"]
+    with StudyStore.open(study, readonly=True) as store:
+        kinds = [k for (k,) in store.query("SELECT kind FROM events ORDER BY event_id")]
+    assert kinds[-2:] == ["migrate", "propose"]
