@@ -5,6 +5,9 @@
 1. *Selection*, on seeds of its own (study seed 1000, 4 repetitions; R14 B10, β+σa, prior updated):
    the setting each new strategy has - ``ucb_beta`` and ``explore_power`` of ``bots-ucb``, the trust
    region's centre of ``turbo-pts`` - is picked by its study-average return.
+3. *Speed* (``--speed-only`` runs just this): at R14 B10 with the prior updated, each method's
+   seconds per study in one process, the methods interleaved repetition by repetition (medians of
+   3), as ratios to bots-budget - so load on the machine falls on all of them alike.
 2. *Report*, on held-out seeds (study seed 0, ``--reps`` repetitions, never used in 1): every method
    x space (β, β+σa) x prior mode (fixed, update) x schedule (R14 B10, R4 B60) in the default
    scenario, all 140 participants; the study-average return's mean and standard error, the paired
@@ -26,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bots_engine.config import StudyConfig  # noqa: E402
-from bots_engine.simulation import run_repetitions  # noqa: E402
+from bots_engine.simulation import run_repetitions, run_study  # noqa: E402
 
 SELECTION_SEED, REPORT_SEED = 1000, 0
 METHODS = ["bots-budget", "turbo-qei", "turbo-pts", "bots-ucb"]
@@ -53,13 +56,41 @@ def mean_se(x) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
 
 
+def speed(reps: int = 3) -> dict:
+    """Median seconds per study and the ratio to bots-budget, methods interleaved in this process."""
+    import time
+
+    chosen = {"bots-ucb": CANDIDATES["bots-ucb"][3], "turbo-pts": CANDIDATES["turbo-pts"][1]}  # as selected
+    out = {}
+    for space in ("beta", "beta+sigma_a"):
+        times: dict[str, list[float]] = {m: [] for m in ("bots-budget", "bots-ucb", "turbo-pts")}
+        for rep in range(reps):
+            for method in times:
+                cfg = config(method, space, "update", "R14B10", REPORT_SEED, chosen.get(method))
+                t0 = time.perf_counter()
+                run_study(cfg, rep)
+                times[method].append(time.perf_counter() - t0)
+        med = {m: float(np.median(v)) for m, v in times.items()}
+        out[space] = {m: {"median_s": round(v, 2), "ratio_to_budget": round(v / med["bots-budget"], 2)}
+                      for m, v in med.items()}
+        print(f"speed {space}: " + ", ".join(f"{m} {v['median_s']} s ({v['ratio_to_budget']}x)"
+                                             for m, v in out[space].items()), flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--reps", type=int, default=10)
     ap.add_argument("--selection-reps", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "strategy_quality.json")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed comparison, merged into --out")
     args = ap.parse_args(argv)
+    if args.speed_only:
+        report = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        report["speed"] = speed()
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+        return 0
     report: dict = {"selection": {}, "chosen": {}, "cells": []}
     for method, options in CANDIDATES.items():
         scores = []
@@ -86,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             cell["methods"][method] = row
             print(f"{schedule} {space:13s} {prior:6s} {method:12s} {m:8.1f} ± {se:5.1f}  {secs:5.1f} s/study", flush=True)
         report["cells"].append(cell)
+    report["speed"] = speed()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"written {args.out}")

@@ -22,9 +22,13 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from .config import SPACES, ConfigError, StudyConfig, episodes_schedule, load_config
 from .methods import METHOD_NAMES, methods_help
+
+if TYPE_CHECKING:
+    from .study.class_ceiling import ClassCeiling
 
 
 class ArgumentError(ConfigError):
@@ -87,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from .export.cache import cached_class_ceiling
 
         print("estimating the class ceiling (cached after the first time) ...", flush=True)
-        c = cached_class_ceiling(cfg)
+        c = cast("ClassCeiling", cached_class_ceiling(cfg))  # computed when not cached: never None
         bound = c.study_bound(cfg.schedule)
         summary.extra["class_ceiling"] = {**c.to_dict(), "study_bound": bound,
                                           "share_of_bound": summary.study_average_return.mean / bound}
@@ -162,7 +166,7 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
     print(f"class ceiling of {cfg.name}: space {cfg.policy.space}, MRT {cfg.schedule.mrt_size}, Sobol "
           f"{cfg.schedule.sobol_size}, {cfg.schedule.episode_length}-day episodes, {settings.mrt_draws} MRT draw(s)",
           flush=True)
-    res = cached_class_ceiling(cfg, settings)
+    res = cast("ClassCeiling", cached_class_ceiling(cfg, settings))  # computed when not cached: never None
     values = ", ".join(f"{k} = {v:.4g}" for k, v in res.values.items())
     print(f"best parameters (first MRT draw): {values}")
     print("per MRT draw: " + ", ".join(f"{v:,.1f}" for v in res.per_draw) + f"  ({res.evaluations:,} simulated "

@@ -25,7 +25,7 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, cast
 
 PRESETS_ENV = "BOTS_PRESETS_DIR"
 
@@ -49,7 +49,7 @@ def atomic_open(path: str | Path, mode: str = "w", *, on_error: ErrorHook | None
     tmp: str | None = None
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": ""} if "b" not in mode else {})) as fh:
+        with os.fdopen(fd, mode, **cast("dict[str, Any]", {"encoding": "utf-8", "newline": ""} if "b" not in mode else {})) as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

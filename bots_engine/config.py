@@ -537,7 +537,7 @@ class StudyConfig(_Section):
     def save_toml(self, path: str | Path) -> None:
         Path(path).write_text(self.to_toml(), encoding="utf-8")
 
-    def with_overrides(self, **sections: dict[str, Any]) -> "StudyConfig":
+    def with_overrides(self, **sections: Any) -> "StudyConfig":
         """Deep-merge overrides, e.g. ``cfg.with_overrides(optimiser={"method": "bo-qei"})``; revalidated."""
         return StudyConfig.from_dict(_merge(self.to_dict(), sections))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import torch
@@ -28,7 +29,7 @@ def observations(features: np.ndarray) -> torch.Tensor:
 def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One draw per row of ``probs (N, A)`` by inverse CDF on the study's random stream."""
     cum = np.cumsum(probs, axis=1)
-    u = rng.random(probs.shape[0])[:, None] * cum[:, -1:]
+    u = cast(np.ndarray, rng.random(probs.shape[0]))[:, None] * cum[:, -1:]  # numpy types random(<Any>) as a float
     return np.minimum((u > cum).sum(axis=1), probs.shape[1] - 1)
 
 

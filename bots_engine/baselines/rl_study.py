@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from typing import cast
 
 import numpy as np
 
@@ -44,7 +45,8 @@ def make_agent(config: StudyConfig, repetition: int = 0) -> ReinforceAgent | PPO
         raise ValueError(f"{spec.name!r} is not a deep-RL baseline (expected one of {', '.join(method_names('rl'))})")
     obs_size = config.num_features - 1
     seed = round_seed(config.seed, repetition, 0, AGENT_SEED_STREAM)
-    return AGENTS[spec.agent](obs_size, NUM_ACTIONS, getattr(config.baselines, spec.agent), seed)
+    agent = cast(str, spec.agent)  # every rl method names its agent
+    return AGENTS[agent](obs_size, NUM_ACTIONS, getattr(config.baselines, agent), seed)
 
 
 def _proposal(round_index: int, size: int, first_slot: int, seconds: float) -> RoundProposal:

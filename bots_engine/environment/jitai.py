@@ -53,6 +53,16 @@ class JitaiCohort:
     :func:`.dynamics.transition` and stores what it returns.
     """
 
+    # set by _set_state (declared here for the type checker; no class attributes are created)
+    context: np.ndarray
+    prob1: np.ndarray
+    inferred: np.ndarray
+    habituation: np.ndarray
+    disengagement: np.ndarray
+    steps: np.ndarray
+    active: np.ndarray
+    day: int
+
     def __init__(self, dynamics: DynamicsConfig, num_participants: int, episode_length: int, rng: np.random.Generator):
         if num_participants < 1:
             raise ValueError(f"num_participants must be >= 1, got {num_participants}")

@@ -414,10 +414,11 @@ def robustness_heatmap(z: np.ndarray, designs: Sequence[str], scenarios: Sequenc
     z = np.asarray(z, dtype=float)
     labels = [f"{d}  ◆ robust" if k == robust else d for k, d in enumerate(designs)]
     if text is not None and best is not None:
-        text = [list(row) for row in text]
+        rows: list[list[str]] = [list(row) for row in text]
         for j, i in enumerate(best):
             if i is not None:
-                text[i][j] = f"★ {text[i][j]}"
+                rows[i][j] = f"★ {rows[i][j]}"
+        text = rows
     finite = z[np.isfinite(z)]
     fig = go.Figure(go.Heatmap(z=z, x=list(scenarios), y=labels, colorscale="Viridis",
                                zmin=float(finite.min()) if finite.size else 0.0,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -110,6 +111,6 @@ def exploit_point(model, train_x: np.ndarray, lower: np.ndarray, upper: np.ndarr
     if best_seen is not None:
         with torch.no_grad():
             seen = float(acq(torch.as_tensor(best_seen[None, None], dtype=DTYPE)))
-        if seen >= float(value):
+        if seen >= float(cast(torch.Tensor, value)):  # botorch types the value as optional; it is set for q=1
             point = best_seen
     return np.clip(point, lower, upper)

@@ -13,10 +13,12 @@ A test checks its values against BoTorch's ``qExpectedImprovement`` with the sam
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from botorch.acquisition import AcquisitionFunction
 from botorch.models import SingleTaskGP
+from botorch.models.transforms.outcome import Standardize
 from torch.quasirandom import SobolEngine
 
 from .gp import DTYPE
@@ -33,7 +35,7 @@ class CachedGPPosterior:
         self.outputscale = kernel.outputscale.detach().to(DTYPE)
         self.noise = model.likelihood.noise.detach().reshape(-1)[0].to(DTYPE)
         self.constant = model.mean_module.constant.detach().reshape(()).to(DTYPE)
-        tf = model.outcome_transform
+        tf = cast(Standardize, model.outcome_transform)  # fit_gp always standardises the outcomes
         self.y_mean = tf.means.detach().reshape(()).to(DTYPE)
         self.y_std = tf.stdvs.detach().reshape(()).to(DTYPE)
         self.train_x = model.train_inputs[0].detach().to(DTYPE)
@@ -58,16 +60,23 @@ class CachedGPPosterior:
         return self.y_mean + self.y_std * mean, self.y_std**2 * cov
 
 
+def sobol_normal(q: int, mc_samples: int, seed: int) -> torch.Tensor:
+    """Quasi-MC standard-normal base samples ``(mc_samples, q)``: scrambled Sobol points through the normal icdf."""
+    normal = SobolEngine(q, scramble=True, seed=seed).draw(mc_samples).to(DTYPE)
+    normal = normal.clamp(1e-9, 1 - 1e-9)
+    return torch.distributions.Normal(0.0, 1.0).icdf(normal)
+
+
 class CachedQExpectedImprovement(AcquisitionFunction):
     """Quasi-MC qEI on a :class:`CachedGPPosterior`; ``forward(X (b, q, d)) -> (b,)``."""
+
+    base_samples: torch.Tensor  # a registered buffer (S, q)
 
     def __init__(self, model: SingleTaskGP, best_f: float, q: int, mc_samples: int = 128, seed: int = 0):
         super().__init__(model=model)
         self.posterior_cache = CachedGPPosterior(model)
         self.best_f = float(best_f)
-        normal = SobolEngine(q, scramble=True, seed=seed).draw(mc_samples).to(DTYPE)
-        normal = normal.clamp(1e-9, 1 - 1e-9)
-        self.register_buffer("base_samples", torch.distributions.Normal(0.0, 1.0).icdf(normal))  # (S, q)
+        self.register_buffer("base_samples", sobol_normal(q, mc_samples, seed))  # (S, q)
 
     def forward(self, X: torch.Tensor) -> torch.Tensor:
         mean, cov = self.posterior_cache.mean_cov(X.to(DTYPE))
@@ -85,13 +94,13 @@ class CachedQUpperConfidenceBound(AcquisitionFunction):
     ``forward(X (b, q, d)) -> (b,)``.
     """
 
+    base_samples: torch.Tensor  # a registered buffer (S, q)
+
     def __init__(self, model: SingleTaskGP, beta: float, q: int, mc_samples: int = 128, seed: int = 0):
         super().__init__(model=model)
         self.posterior_cache = CachedGPPosterior(model)
         self.beta_prime = math.sqrt(float(beta) * math.pi / 2.0)
-        normal = SobolEngine(q, scramble=True, seed=seed).draw(mc_samples).to(DTYPE)
-        normal = normal.clamp(1e-9, 1 - 1e-9)
-        self.register_buffer("base_samples", torch.distributions.Normal(0.0, 1.0).icdf(normal))  # (S, q)
+        self.register_buffer("base_samples", sobol_normal(q, mc_samples, seed))  # (S, q)
 
     def forward(self, X: torch.Tensor) -> torch.Tensor:
         mean, cov = self.posterior_cache.mean_cov(X.to(DTYPE))

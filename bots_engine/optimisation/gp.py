@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -94,7 +95,7 @@ def fit_gp(train_x: np.ndarray, train_y: np.ndarray, gp: GPConfig, noise_floor: 
 
 def snapshot(model: SingleTaskGP, train_x: np.ndarray, train_y: np.ndarray) -> GPSnapshot:
     kernel = model.covar_module
-    tf = model.outcome_transform
+    tf = cast(Standardize, model.outcome_transform)  # fit_gp always standardises the outcomes
     return GPSnapshot(
         train_x=np.asarray(train_x, dtype=float), train_y=np.asarray(train_y, dtype=float),
         lengthscales=kernel.base_kernel.lengthscale.detach().numpy().reshape(-1).copy(),

@@ -31,9 +31,11 @@ right after the Sobol round and 98-100% at the end of R4 B10, R6 B10 and R14 B10
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import cast
 
 import numpy as np
 import torch
+from botorch.models.transforms.outcome import Standardize
 
 from ..config import GPConfig
 from .gp import DTYPE, fit_gp
@@ -96,8 +98,9 @@ def recommendation_interval(train_x: np.ndarray, train_y: np.ndarray, point: int
         noise = float(model.likelihood.noise.reshape(-1)[0])
         constant = float(model.mean_module.constant.reshape(-1)[0])
         ys = model.train_targets.numpy().reshape(-1)  # standardised returns
-        shift = float(model.outcome_transform.means.reshape(-1)[0])
-        scale = float(model.outcome_transform.stdvs.reshape(-1)[0])
+        tf = cast(Standardize, model.outcome_transform)  # fit_gp always standardises the outcomes
+        shift = float(tf.means.reshape(-1)[0])
+        scale = float(tf.stdvs.reshape(-1)[0])
     smoother = np.linalg.solve(K + noise * np.eye(n), K).T  # posterior mean at x = c + S (y - c)
     mean = constant + smoother @ (ys - constant)
     cov = K - smoother @ K

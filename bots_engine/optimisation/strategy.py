@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 import torch
+from botorch.models import SingleTaskGP
 
 from ..config import OptimiserConfig
 from .budget import BatchSplit
@@ -48,7 +49,7 @@ class ProposalContext:
     size: int
     X: np.ndarray
     Y: np.ndarray
-    model: object
+    model: SingleTaskGP
     lengthscales: np.ndarray
     optimiser: OptimiserConfig
     bo_round_sizes: tuple[int, ...]
@@ -109,8 +110,8 @@ class BOStrategy:
         opt = ctx.optimiser
         by_mean, inc_by_mean = self.centre_by_mean(opt), self.incumbent_by_mean(opt)
         gp_mean = posterior_mean_sd(ctx.model, ctx.X)[0] if by_mean or inc_by_mean else None
-        center = ctx.X[int(np.argmax(gp_mean if by_mean else ctx.Y))]
-        incumbent = gp_mean if inc_by_mean else ctx.Y
+        center = ctx.X[int(np.argmax(cast(np.ndarray, gp_mean) if by_mean else ctx.Y))]  # gp_mean is set when used
+        incumbent = cast(np.ndarray, gp_mean) if inc_by_mean else ctx.Y
         split = self.split(ctx)
         region = None
         if ctx.use_trust_region and ctx.trust_region is not None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from typing import cast
 
 from ..baselines.rl_study import make_agent, rl_rounds, score_agent
 from ..config import StudyConfig
@@ -89,7 +90,7 @@ class SteppedStudy:
         if self.agent is not None:
             rec, rec_return = None, score_agent(self.config, self.agent, self.repetition)
         else:
-            rec = self.study.recommend()
+            rec = cast(Study, self.study).recommend()  # a study without an agent runs a Study
             rec_return = score_recommendation(self.config, rec, self.repetition)
         self._result = finish_study(self.config, self.repetition, list(self.rounds), rec, rec_return, started)
         self.seconds = self._result.wall_seconds

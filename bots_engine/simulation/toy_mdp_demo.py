@@ -27,6 +27,7 @@ is the mean over the last 20% of episodes; mean and standard error over repetiti
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import torch
@@ -154,7 +155,8 @@ def run_bots(mdp: ToyMDP, settings: ToyDemoSettings, seed: int, rng: np.random.G
         else:
             center = X[int(np.argmax(Y))]
             bounds = trust_region_bounds(center, snapshot(model, X, Y).lengthscales, region.length)
-            unit = propose_batch(get_method("turbo-qei").proposer, model, X, Y, 1, settings.optimiser, seed + k, bounds, center)
+            unit = propose_batch(cast(str, get_method("turbo-qei").proposer), model, X, Y, 1, settings.optimiser, seed + k,
+                                 bounds, center)
         unit = np.clip(unit, 0.0, 1.0)
         ret, _ = run_xts_episodes(mdp, prior, to_beta(unit), settings.noise_sd, rng)
         X, Y = np.concatenate([X, unit]), np.concatenate([Y, ret])

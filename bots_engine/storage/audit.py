@@ -25,6 +25,7 @@ import json
 import sqlite3
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import cast
 
 GENESIS = "0" * 64
 
@@ -116,9 +117,10 @@ def event_content(c: sqlite3.Connection, kind: str, round_index: int | None, sou
     if kind == "create":
         return study_content(c), None
     if kind == "propose":
-        return proposal_content(c, int(round_index)), None
-    if kind in ("record", "replace"):
-        return record_content(c, int(round_index), int(source_id)), source_hash(c, int(source_id))
+        return proposal_content(c, int(cast(int, round_index))), None
+    if kind in ("record", "replace"):  # these kinds are logged with a round and a source
+        return (record_content(c, int(cast(int, round_index)), int(cast(int, source_id))),
+                source_hash(c, int(cast(int, source_id))))
     return _sha(kind, "" if round_index is None else str(round_index)), None  # e.g. "migrate": no data of its own
 
 

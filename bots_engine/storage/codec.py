@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -71,7 +71,7 @@ def proposal_to_dict(proposal: RoundProposal) -> dict:
     """
     return {
         "round_index": int(proposal.round_index), "phase": proposal.phase, "size": int(proposal.size),
-        "first_slot": int(proposal.first_slot), "prior": proposal.prior.to_dict(),
+        "first_slot": int(proposal.first_slot), "prior": cast(GaussianPrior, proposal.prior).to_dict(),
         "beta": _list(proposal.beta), "noise_sd": _list(proposal.noise_sd), "unit": _list(proposal.unit),
         "values": _list(proposal.values), "action_probabilities": _list(proposal.action_probabilities),
         "trust_region": None if proposal.trust_region is None else proposal.trust_region.to_dict(),

@@ -56,12 +56,11 @@ from __future__ import annotations
 import array
 import bisect
 import csv
-import io
 import re
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import IO, NamedTuple, cast
 
 import numpy as np
 
@@ -441,7 +440,7 @@ def read_table(data: bytes, spec: LogSpec) -> tuple[LogTable | None, list[LogErr
         return None, [LogError(None, None, f"not a readable CSV file (line {reader.line_num}: {exc})")], warnings
     if not lines.size and not problems.count:
         return None, [LogError(None, None, "no data rows after the header")], warnings
-    return LogTable(header, columns, lines), problems.sorted(), warnings
+    return LogTable(header, cast("dict[str, Sequence[str]]", columns), lines), problems.sorted(), warnings
 
 
 def _read_rows(reader, header: tuple[str, ...], spec: LogSpec, problems: _Problems) -> tuple[dict[str, Cells], np.ndarray]:
@@ -736,7 +735,7 @@ def format_float(x: float) -> str:
     return repr(float(x))
 
 
-def write_log_rows(out: io.TextIOBase, spec: LogSpec, slot: np.ndarray, day: np.ndarray, obs: np.ndarray,
+def write_log_rows(out: IO[str], spec: LogSpec, slot: np.ndarray, day: np.ndarray, obs: np.ndarray,
                    action: np.ndarray, probability: np.ndarray, reward: np.ndarray, disengaged: np.ndarray) -> None:
     """Write a decision log (header and one row per entry, floats exact) to a text stream."""
     w = csv.writer(out, lineterminator="\n")

@@ -33,12 +33,14 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from ..config import ACTION_NAMES, NUM_ACTIONS, ConfigError, StudyConfig, feature_names, load_config
 from ..methods import get_method
 from ..optimisation.space import make_space
+from ..policy.thompson import GaussianPrior
 from ..study.core import PHASE_MRT, RoundProposal, Study
 from .files import inside, write_csv, write_text
 from .ingest import (
@@ -177,6 +179,7 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
             if study.done:
                 raise StoreError(f"{store.path}: the study is complete ({i} rounds recorded); nothing to propose")
             pending = store.add_proposal(study.ask(), info.config)
+        pending = cast(RoundRow, pending)  # the stored pending round, or the one just added
         proposal = store.proposal(pending.round_index)
         out.mkdir(parents=True, exist_ok=True)
         a = write_csv(inside(out, "assignments.csv"), *assignment_table(store, info, pending.round_index))
@@ -210,10 +213,11 @@ def _prior_document(info: StudyRow, proposal: RoundProposal, row: RoundRow) -> d
     start, end = info.config.schedule.round_dates(proposal.round_index)
     mrt = proposal.phase == PHASE_MRT
     arms = []
+    prior = cast(GaussianPrior, proposal.prior)  # the rounds of a real study have their prior
     for a in range(NUM_ACTIONS):
         sigma = np.unique(proposal.noise_sd[:, a])
-        arms.append({"action": a, "name": ACTION_NAMES[a], "mean": proposal.prior.mean[a].tolist(),
-                     "cov": proposal.prior.cov[a].tolist(),
+        arms.append({"action": a, "name": ACTION_NAMES[a], "mean": prior.mean[a].tolist(),
+                     "cov": prior.cov[a].tolist(),
                      "sigma": float(sigma[0]) if sigma.size == 1 else None})
     return {
         "format": "bots-prior/1", "study": info.name, "seed": info.seed, "round": proposal.round_index,
@@ -224,7 +228,7 @@ def _prior_document(info: StudyRow, proposal: RoundProposal, row: RoundRow) -> d
         "arms": arms,
         "sigma_note": "sigma is per participant: see sigma_0..sigma_3 in assignments.csv"
         if any(arm["sigma"] is None for arm in arms) else "sigma is the same for every participant of the round",
-        "randomisation_probabilities": proposal.action_probabilities.tolist() if mrt else None,
+        "randomisation_probabilities": cast(np.ndarray, proposal.action_probabilities).tolist() if mrt else None,
         "rule": ("draw each day's action at random with randomisation_probabilities" if mrt else XTS_RULE),
         "decision_log_columns": ["participant", "day", *feature_names(info.config), "action", "probability",
                                  "reward", "disengaged"],
@@ -321,6 +325,7 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
             return _recorded_meanwhile(store, sha, name) or _rejected(
                 [LogError(None, None, refusal)], refusal, name, sha, None if target is None else target.round_index)
         try:
+            target = cast(RoundRow, target)  # _refusal refuses a log without a target round
             return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing)
         except StoreError:
             found = _recorded_meanwhile(store, sha, name)

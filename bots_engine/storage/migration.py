@@ -34,9 +34,10 @@ import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ..optimisation.space import make_space
+from ..policy.thompson import GaussianPrior
 from . import audit
 from .codec import prior_id
 from .ingest import LogSpec, read_table, validate
@@ -116,19 +117,20 @@ def rederived_problems(store: StudyStore) -> list[str]:
             if (proposal.round_index, proposal.phase, proposal.size, proposal.first_slot) != (i, r.phase, r.size,
                                                                                                r.first_slot):
                 return [f"{where}'s stored proposal is not for the round it is stored as"]
-            pid = prior_id(proposal.prior)
+            prior = cast(GaussianPrior, proposal.prior)  # the rounds of a real study have their prior
+            pid = prior_id(prior)
             with store.reading(f"{where}'s prior"):
                 row = c.execute("SELECT prior_json FROM priors WHERE prior_id = ?", (r.prior_id,)).fetchone()
                 stored_slots = c.execute("SELECT * FROM assignments WHERE round_index = ? ORDER BY slot",
                                          (i,)).fetchall()
-            if pid != r.prior_id or row is None or json.loads(row[0]) != proposal.prior.to_dict():
+            if pid != r.prior_id or row is None or json.loads(row[0]) != prior.to_dict():
                 return [f"{where}'s prior is not the one its proposal carries"]
             if [tuple(x) for x in stored_slots] != _assignment_rows(proposal, names, pid):
                 return [f"{where}'s assignments are not the ones its proposal gives"]
             before = _study_at(store, info, i)
             if before.phase_of(i) != r.phase:
                 return [f"{where} is stored as a {r.phase!r} round; the study's round {i} is {before.phase_of(i)!r}"]
-            if not _close(before.current_prior().to_dict(), proposal.prior.to_dict()):
+            if not _close(before.current_prior().to_dict(), prior.to_dict()):
                 return [f"{where}'s prior is not the one the study state before it gives"]
             if r.status != STATUS_RECORDED:
                 continue

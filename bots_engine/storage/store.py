@@ -61,10 +61,11 @@ import sqlite3
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ..common import utc_now
 from ..config import ConfigError, StudyConfig
+from ..policy.thompson import GaussianPrior
 from ..provenance import package_version
 from ..study.core import RoundProposal
 from . import audit
@@ -634,11 +635,12 @@ class StudyStore:
         from ..optimisation.space import make_space
 
         names = make_space(config.policy).names
-        pid = prior_id(proposal.prior)
+        prior = cast(GaussianPrior, proposal.prior)  # the rounds of a real study have their prior
+        pid = prior_id(prior)
         with self.transaction() as c:
             if c.execute("SELECT 1 FROM rounds WHERE round_index = ?", (proposal.round_index,)).fetchone():
                 return self.round(proposal.round_index)  # type: ignore[return-value]
-            c.execute("INSERT OR IGNORE INTO priors VALUES (?, ?)", (pid, dumps(proposal.prior.to_dict())))
+            c.execute("INSERT OR IGNORE INTO priors VALUES (?, ?)", (pid, dumps(prior.to_dict())))
             c.execute("INSERT INTO rounds VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL)",
                       (proposal.round_index, proposal.phase, proposal.size, proposal.first_slot, STATUS_PROPOSED, pid,
                        dumps(proposal_to_dict(proposal)), utc_now()))
@@ -671,7 +673,7 @@ class StudyStore:
                             "active) VALUES (?, ?, ?, ?, ?, ?, ?, 1)",
                             (rec.round_index, rec.file_name, rec.sha256, len(rec.content), len(rec.observations),
                              rec.content, now))
-            sid = cur.lastrowid
+            sid = cast(int, cur.lastrowid)  # set by the INSERT
             self._write_observations(c, rec, sid)
             c.executemany("INSERT INTO returns VALUES (?, ?, ?, ?, ?, ?)",
                           [(s, rec.round_index, r, n, d, sid) for s, r, n, d in rec.returns])

@@ -35,6 +35,7 @@ for every later one - what the schedule's first two rounds cost.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -138,7 +139,7 @@ def _first_rounds(config: StudyConfig, repetition: int) -> tuple[GaussianPrior, 
         traj = simulate_round(study.config, proposal, repetition)
         study.tell(RoundOutcome.from_trajectory(traj))
         means.append(float(traj.returns.mean()))
-    return study.mrt_prior, means[0], means[-1]
+    return cast(GaussianPrior, study.mrt_prior), means[0], means[-1]  # set by round 0, the MRT
 
 
 def class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None) -> ClassCeiling:

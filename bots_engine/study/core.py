@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -186,7 +187,7 @@ class Study:
     @property
     def strategy(self) -> BOStrategy | None:
         """The BO strategy of a BO method (:mod:`bots_engine.optimisation.strategy`), else None."""
-        return get_strategy(self.spec.proposer) if self.spec.fits_gp else None
+        return get_strategy(cast(str, self.spec.proposer)) if self.spec.fits_gp else None  # a GP method names one
 
     @property
     def gp_noise_prior(self) -> tuple[float, float] | None:
@@ -214,7 +215,7 @@ class Study:
         if self.prior_mode == "update":
             return fit_linear_prior(self.data_features, self.data_actions, self.data_rewards, self.broad_prior(),
                                     self.config.policy.reward_noise_sd)
-        return self.mrt_prior
+        return cast(GaussianPrior, self.mrt_prior)  # set by the MRT round (round 0)
 
     # ------------------------------------------------------------------ ask
     @with_engine_threads
@@ -235,9 +236,9 @@ class Study:
         size = self.config.schedule.round_sizes[i]
         phase = self.phase_of(i)
         prior = self.current_prior()
-        common = dict(round_index=i, phase=phase, size=size, first_slot=self.participants_used, prior=prior)
+        common: dict[str, Any] = dict(round_index=i, phase=phase, size=size, first_slot=self.participants_used, prior=prior)
         if phase == PHASE_MRT:
-            probs = self.config.policy.mrt_action_probabilities
+            probs: tuple[float, ...] | np.ndarray | None = self.config.policy.mrt_action_probabilities
             probs = np.full(NUM_ACTIONS, 1.0 / NUM_ACTIONS) if probs is None else np.asarray(probs, dtype=float)
             return RoundProposal(**common, beta=np.zeros((size, NUM_ACTIONS)),
                                  noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd),
@@ -263,11 +264,13 @@ class Study:
                                   bo_round_sizes=tuple(self.config.schedule.round_sizes[2:]), seed=seed,
                                   trust_region=self.trust_region,
                                   use_trust_region=not (opt.first_bo_round_global and i == 2))
-            plan = self.strategy.propose_round(ctx)
+            plan = cast(BOStrategy, self.strategy).propose_round(ctx)  # fits_gp: the method has a strategy
             unit, split = plan.unit, plan.split
             if plan.region is not None:
                 lo, hi = plan.region
-                region_view = TrustRegionView(self.trust_region, plan.center, lo, hi, self.space.from_unit(plan.center),
+                center = cast(np.ndarray, plan.center)  # a plan with a region has its centre
+                region_view = TrustRegionView(cast(TrustRegionState, self.trust_region), center, lo, hi,
+                                              self.space.from_unit(center),
                                               self.space.from_unit(lo), self.space.from_unit(hi))
         unit = np.clip(unit, 0.0, 1.0)
         values = self.space.from_unit(unit)

@@ -9,7 +9,7 @@ deep-RL baselines (``bots_engine.baselines``) all run through the same loop, :fu
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -169,6 +169,9 @@ def run_cohort(dynamics: DynamicsConfig, episode_length: int, rng: np.random.Gen
     and ``num_participants``.
     """
     if action_probabilities is not None:
-        return run_policy(dynamics, episode_length, rng, RandomisedPolicy(action_probabilities), num_participants)
-    sampler = ThompsonCohort(prior, beta, noise_sd, probability_nodes)
+        return run_policy(dynamics, episode_length, rng, RandomisedPolicy(action_probabilities),
+                          cast(int, num_participants))  # a random cohort gives its size
+    # an xTS cohort gives its prior, beta and noise_sd
+    beta = cast(np.ndarray, beta)
+    sampler = ThompsonCohort(cast(GaussianPrior, prior), beta, cast(np.ndarray, noise_sd), probability_nodes)
     return run_policy(dynamics, episode_length, rng, ThompsonPolicy(sampler), beta.shape[0])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -71,7 +72,7 @@ def study_metrics(rounds: list[RoundResult]) -> dict:
     """The metrics of one study from its rounds (docs/method.md §6); every value is a plain float or list."""
     returns = np.concatenate([r.returns for r in rounds])
     disengaged = np.concatenate([r.trajectory.disengaged for r in rounds])
-    counts = sum(r.trajectory.action_counts() for r in rounds)
+    counts = cast(np.ndarray, sum(r.trajectory.action_counts() for r in rounds))  # a study has rounds
     later = [r.returns for r in rounds if r.round_index > 0]
     late = returns[-max(1, returns.size // 5):]
     return {

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,7 +33,7 @@ from .results import RECOMMENDATION_ROUND, RoundResult
 def simulate_round(config: StudyConfig, proposal: RoundProposal, repetition: int) -> CohortTrajectory:
     """Simulated participants for one proposed round."""
     rng = np.random.default_rng(round_seed(config.seed, repetition, proposal.round_index, SeedStream.SIMULATION))
-    common = dict(probability_nodes=config.policy.probability_nodes)
+    common: dict[str, Any] = dict(probability_nodes=config.policy.probability_nodes)
     if proposal.phase == PHASE_MRT:
         return run_cohort(config.dynamics, config.schedule.episode_length, rng,
                           action_probabilities=proposal.action_probabilities, num_participants=proposal.size, **common)

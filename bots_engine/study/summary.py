@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from typing import Any, cast
 
 import numpy as np
 from scipy import stats
@@ -49,7 +50,7 @@ class MeanSE:
     values: tuple[float, ...] = ()
 
     @classmethod
-    def of(cls, values: Sequence[float]) -> MeanSE:
+    def of(cls, values: Sequence[float] | np.ndarray) -> MeanSE:
         arr = np.asarray(values, dtype=float)
         se = float(arr.std(ddof=1) / np.sqrt(arr.size)) if arr.size > 1 else 0.0
         return cls(float(arr.mean()), se, int(arr.size), tuple(float(v) for v in arr))
@@ -125,7 +126,7 @@ class StudySummary:
     @classmethod
     def from_dict(cls, data: dict) -> StudySummary:
         names = {f.name for f in fields(cls)} - {"extra"}
-        kw = {k: (MeanSE.from_dict(data[k]) if k in _METRICS else data.get(k)) for k in names}
+        kw: dict[str, Any] = {k: (MeanSE.from_dict(data[k]) if k in _METRICS else data.get(k)) for k in names}
         return cls(**kw, extra={k: v for k, v in data.items() if k not in names})
 
     def table_rows(self) -> list[tuple[str, str]]:
@@ -159,7 +160,7 @@ def summarise(config: StudyConfig, results: list[StudyResult], wall_seconds: flo
         name=config.name, method=config.optimiser.method, space=config.policy.space,
         prior_mode=effective_prior_mode(config), schedule=config.schedule.label,
         participants=config.schedule.total_participants, reps=len(results), seed=config.seed,
-        **{m: MeanSE.of([r.metrics[m] for r in results]) for m in _METRICS},
+        **cast("dict[str, Any]", {m: MeanSE.of([r.metrics[m] for r in results]) for m in _METRICS}),
         action_mix=np.mean([r.metrics["action_mix"] for r in results], axis=0).tolist(),
         per_round_mean_return=per_round.mean(axis=0).tolist(),
         optimal_return=optimal_return(config.dynamics, config.schedule.episode_length),

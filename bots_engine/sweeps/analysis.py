@@ -134,7 +134,7 @@ def summary_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
     tasks = tasks_table(sweep, rows)
     done = tasks[tasks["status"] == "done"]
     reference = sweep.spec.reference
-    task_of = {}
+    task_of: dict[tuple[str, str, str, str], Task] = {}
     for t in sweep.tasks:
         task_of.setdefault((t.design, t.scenario, t.method, t.space), t)
     out = []

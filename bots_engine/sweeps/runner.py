@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 from ..config import ConfigError
 from .analysis import row_checker, write_tables
@@ -103,7 +104,7 @@ def local_cluster(workers: int):
                             "- if it keeps failing, check that worker processes can start here (memory, process limits, "
                             "a worker preload in the Dask config)"]) from None
     finally:
-        sys.modules["__main__"] = main
+        sys.modules["__main__"] = cast(types.ModuleType, main)  # put back as it was
 
 
 def _client(workers: int | None, scheduler: str | None, todo: int):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 from ..common import PRESETS_ENV, presets_dir
 from ..config import MAX_CONFIG_BYTES, ConfigError, DynamicsConfig, StudyConfig
@@ -77,7 +78,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         problems.append(f"{source}: schedule: a scenario may set only {', '.join(ALLOWED_SCHEDULE)}, got {bad_sched}")
     if problems:
         raise ConfigError(problems)
-    scenario = Scenario(name.strip(), description.strip(), dict(dynamics), dict(schedule), source)
+    scenario = Scenario(cast(str, name).strip(), description.strip(), dict(dynamics), dict(schedule), source)
     scenario.apply(StudyConfig())  # every value within its allowed range
     return scenario
 

@@ -48,6 +48,7 @@ import urllib.parse
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 from .. import common
 from ..config import MAX_CONFIG_BYTES, ConfigError
@@ -277,7 +278,7 @@ def read_rows(c: sqlite3.Connection) -> tuple[dict[str, dict], list[str]]:
                 problems.append(f"more stored results than any sweep writes (over {MAX_TOTAL_CHARS:,} characters)")
         else:
             kept[0] += len(raw[2] or "") + len(raw[3] or "") + len(raw[4] or "")
-            rows[raw[0]] = row
+            rows[raw[0]] = cast(dict, row)  # parse_row gives a row wherever it gives no problem
 
     try:
         n = c.execute("SELECT COUNT(*) FROM results").fetchone()[0]
@@ -329,6 +330,7 @@ def _open_ro(path: Path) -> tuple[sqlite3.Connection, tempfile.TemporaryDirector
     truncated file is readable only up to where it ends: both are done on a copy in a temporary
     folder (returned, to clean up), so that the sweep folder is never written to.
     """
+    first: sqlite3.DatabaseError | None
     try:
         conn = sqlite3.connect(_ro_uri(path), uri=True, timeout=10.0, isolation_level=None)
         conn.execute("PRAGMA query_only = 1")
@@ -607,15 +609,15 @@ class SweepResults:
 
     def _copy_in(self, rows: dict, meta: dict, timings: dict) -> None:
         for key, value in meta.items():
-            self.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
+            self._open_conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
         for key, row in rows.items():
-            self.conn.execute("INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?, ?, ?)",
+            self._open_conn.execute("INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?, ?, ?)",
                               (key, row["status"], None if row["metrics"] is None else
                                json.dumps(row["metrics"], allow_nan=True),
                                None if row["per_round"] is None else json.dumps(row["per_round"], allow_nan=True),
                                row["error"], row["finished"]))
         for key, t in timings.items():
-            self.conn.execute("INSERT OR REPLACE INTO timings VALUES (?, ?, ?, ?, ?)", (key, *t))
+            self._open_conn.execute("INSERT OR REPLACE INTO timings VALUES (?, ?, ?, ?, ?)", (key, *t))
 
     def close(self) -> None:
         if self.conn is not None:
@@ -634,14 +636,19 @@ class SweepResults:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @property
+    def _open_conn(self) -> sqlite3.Connection:
+        """``conn``, typed as open: the reads and writes below run on a store that is open."""
+        return cast(sqlite3.Connection, self.conn)
+
     # ------------------------------------------------------------------ writes (one transaction each)
     @contextlib.contextmanager
     def _writing(self) -> Iterator[None]:
         if self.read_only:
             raise SweepError([f"{self.path}: opened read-only"])
         try:
-            with self.conn:
-                self.conn.execute("BEGIN IMMEDIATE")
+            with self._open_conn:
+                self._open_conn.execute("BEGIN IMMEDIATE")
                 yield
         except sqlite3.Error as exc:
             if is_disk_full(exc):
@@ -653,20 +660,20 @@ class SweepResults:
         with self._writing():
             for key, value in (("sweep_name", name), ("sweep_toml", text), ("engine", engine_fingerprint()),
                                ("sweep_source", source), ("sweep_base", base)):
-                self.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
+                self._open_conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
 
     def record(self, key: str, outcome: dict | None, error: str | None = None) -> None:
         """Store a finished task: ``outcome`` from :func:`.tasks.run_task`, or the ``error`` it raised."""
         now = common.utc_now()
         with self._writing():
             if outcome is None:
-                self.conn.execute("INSERT OR REPLACE INTO results VALUES (?, 'failed', NULL, NULL, ?, ?)",
+                self._open_conn.execute("INSERT OR REPLACE INTO results VALUES (?, 'failed', NULL, NULL, ?, ?)",
                                   (key, str(error or "failed")[:MAX_ERROR_CHARS], now))
                 return
-            self.conn.execute("INSERT OR REPLACE INTO results VALUES (?, 'done', ?, ?, NULL, ?)",
+            self._open_conn.execute("INSERT OR REPLACE INTO results VALUES (?, 'done', ?, ?, NULL, ?)",
                               (key, json.dumps(outcome["metrics"], allow_nan=True),
                                json.dumps(outcome["per_round"], allow_nan=True), now))
-            self.conn.execute("INSERT OR REPLACE INTO timings VALUES (?, ?, ?, ?, ?)",
+            self._open_conn.execute("INSERT OR REPLACE INTO timings VALUES (?, ?, ?, ?, ?)",
                               (key, outcome.get("seconds"), outcome.get("worker"), outcome.get("peak_memory_mb"), now))
 
     # ------------------------------------------------------------------ reads
@@ -674,7 +681,7 @@ class SweepResults:
         """``(rows, problems)``: every stored row that reads back valid, and what is wrong with the others."""
         if self._snapshot is not None:
             return dict(self._snapshot[0]), []
-        rows, problems = read_rows(self.conn)
+        rows, problems = read_rows(self._open_conn)
         return rows, problems + self._checked(rows)
 
     def done_keys(self) -> set[str]:
@@ -686,10 +693,10 @@ class SweepResults:
 
     def timings(self) -> dict[str, dict]:
         return {k: {"seconds": s, "worker": w, "peak_memory_mb": m, "finished": f}
-                for k, (s, w, m, f) in _read_timings(self.conn, None).items()}
+                for k, (s, w, m, f) in _read_timings(self._open_conn, None).items()}
 
     def meta(self) -> dict[str, str]:
-        return dict(self._snapshot[1]) if self._snapshot is not None else read_meta(self.conn)[0]
+        return dict(self._snapshot[1]) if self._snapshot is not None else read_meta(self._open_conn)[0]
 
 
 def _read_timings(c: sqlite3.Connection, keys: dict | None) -> dict[str, tuple]:

@@ -10,6 +10,8 @@ noise; the trust region restarts only when enough rounds remain to use it. Its s
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from ...config import OptimiserConfig
@@ -24,7 +26,7 @@ class BudgetAware(BOStrategy):
 
     def noise_prior(self, optimiser: OptimiserConfig) -> tuple[float, float] | None:
         ba = optimiser.budget_aware
-        return tuple(ba.noise_prior_gamma) if ba.noise_prior else None
+        return cast("tuple[float, float]", tuple(ba.noise_prior_gamma)) if ba.noise_prior else None
 
     def centre_by_mean(self, optimiser: OptimiserConfig) -> bool:
         return True
@@ -32,7 +34,7 @@ class BudgetAware(BOStrategy):
     def incumbent_by_mean(self, optimiser: OptimiserConfig) -> bool:
         return True
 
-    def split(self, ctx: ProposalContext) -> BatchSplit:
+    def split(self, ctx: ProposalContext) -> BatchSplit | None:  # BudgetUCB: no split
         return batch_split(ctx.bo_round_sizes, ctx.bo_index, ctx.optimiser.budget_aware.explore_power)
 
     def allow_restart(self, optimiser: OptimiserConfig, rounds_left: int) -> bool:
