@@ -265,8 +265,8 @@ CEILING_HELP = ("The best mean return per participant that the design's paramete
 
 def class_ceiling_line(config: StudyConfig, key: str, study_average: float | None = None) -> None:
     """The class ceiling of ``config`` from the cache, or a button that estimates it (a minute or two, once)."""
-    from bots_engine.export.cache import cached_class_ceiling
     from bots_engine.methods import get_method as _method
+    from bots_engine.simulation.cache import cached_class_ceiling
 
     if _method(config.optimiser.method).family == "rl":
         return

@@ -18,8 +18,8 @@ import numpy as np
 from app.jobs import Job
 from bots_engine.config import DynamicsConfig, StudyConfig
 from bots_engine.environment.oracle import optimal_return
-from bots_engine.export.cache import CacheEntryWarning, cached_summary, load_cached_summary
 from bots_engine.simulation import SteppedStudy, run_study
+from bots_engine.simulation.cache import CacheEntryWarning, cached_summary, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.results import finish_study
 from bots_engine.study.summary import StudySummary, summarise

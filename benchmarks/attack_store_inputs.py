@@ -404,7 +404,7 @@ def attack_logs(tmp: Path) -> list[dict]:
 
 # ----------------------------------------------------------------------------- 4. cache entries
 def attack_cache(tmp: Path) -> list[dict]:
-    from bots_engine.export import cache
+    from bots_engine.simulation import cache
     from bots_engine.study.class_ceiling import CeilingSettings
 
     quick = CeilingSettings(mrt_draws=1, search_points=8, search_participants=4, refine_points=2, children=2,

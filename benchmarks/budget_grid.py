@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bots_engine.export.cache import cached_class_ceiling
+from bots_engine.simulation.cache import cached_class_ceiling
 from bots_engine.study.summary import MeanSE
 from bots_engine.sweeps.analysis import summary_table
 from bots_engine.sweeps.runner import run_sweep

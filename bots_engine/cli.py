@@ -88,7 +88,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     results = run_repetitions(cfg, reps, workers=args.workers, on_done=progress)
     summary = summarise(cfg, results, time.perf_counter() - t0)
     if args.ceiling and args.episodes is None:
-        from .export.cache import cached_class_ceiling
+        from .simulation.cache import cached_class_ceiling
 
         print("estimating the class ceiling (cached after the first time) ...", flush=True)
         c = cast("ClassCeiling", cached_class_ceiling(cfg))  # computed when not cached: never None
@@ -152,7 +152,7 @@ def cmd_oracle(args: argparse.Namespace) -> int:
 
 
 def cmd_ceiling(args: argparse.Namespace) -> int:
-    from .export.cache import cached_class_ceiling
+    from .simulation.cache import cached_class_ceiling
     from .study.class_ceiling import QUICK, CeilingSettings
 
     cfg = _config_with_overrides(args)

@@ -578,7 +578,7 @@ field, the calendar (start date, days between rounds) and the budget check."""
 def simulation_settings(config: StudyConfig) -> dict:
     """The config as a dict without the fields that do not change a simulated result (:data:`COSMETIC`).
 
-    What changes a result, and so what keys it: the result cache (``export.cache``), the sweeps'
+    What changes a result, and so what keys it: the result cache (``simulation.cache``), the sweeps'
     task keys (``sweeps.spec``). The budget-aware method's section is dropped for every other method
     (only that method reads it).
     """

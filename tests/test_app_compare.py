@@ -11,8 +11,8 @@ import pytest
 from app_testing import TINY_PRESET, chart_titled, finish_jobs, new_app, table_with, texts, tiny_config, trace_names
 
 from bots_engine.baselines.q_learning import QLearningConfig
-from bots_engine.export.cache import cache_key, cache_path
 from bots_engine.simulation import run_repetitions
+from bots_engine.simulation.cache import cache_key, cache_path
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.summary import summarise
 
@@ -70,7 +70,7 @@ def test_designs_that_differ_only_in_name_share_the_cache(tmp_path):
 
 
 def test_the_engine_version_is_part_of_the_key(monkeypatch):
-    from bots_engine.export import cache
+    from bots_engine.simulation import cache
 
     cfg = tiny_config()
     before = cache.cache_key(cfg, 2)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from bots_engine.config import GPConfig
-from bots_engine.export import cache as C
 from bots_engine.export import views as V
 from bots_engine.optimisation.gp import fit_gp, gp_from_snapshot, posterior_mean_sd, snapshot
 from bots_engine.simulation import SteppedStudy, iterate_study, run_repetitions, run_study
+from bots_engine.simulation import cache as C
 from bots_engine.storage import create_study, next_round, simulate_round
 from bots_engine.storage.codec import proposal_from_dict, proposal_to_dict
 from bots_engine.study.summary import summarise
@@ -159,7 +159,7 @@ def test_cached_summary(tiny_config, tmp_path, monkeypatch):
     for k in ("study_average_return", "recommended_return", "per_round_mean_return", "optimal_return"):
         assert getattr(got, k) == getattr(want, k)
     # the second call reads the file and runs nothing
-    monkeypatch.setattr("bots_engine.export.cache.run_repetitions",
+    monkeypatch.setattr("bots_engine.simulation.cache.run_repetitions",
                         lambda *a, **k: pytest.fail("recomputed a cached summary"))
     assert C.cached_summary(cfg, 2) == got
     # another number of repetitions or another config is another entry

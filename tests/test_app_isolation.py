@@ -17,8 +17,8 @@ import numpy as np
 from app_testing import TINY_PRESET, finish_jobs, load_tiny, new_app, tiny_config
 
 from bots_engine.cli import main as bots
-from bots_engine.export.cache import load_cached_summary
 from bots_engine.simulation import run_study
+from bots_engine.simulation.cache import load_cached_summary
 from bots_engine.storage import create_study
 
 SEEDS = [11, 12, 13, 14]

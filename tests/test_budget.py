@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from bots_engine.config import StudyConfig, TrustRegionConfig
-from bots_engine.export.cache import cached_class_ceiling, simulation_settings
 from bots_engine.optimisation.budget import batch_split, explore_share, restart_allowed
 from bots_engine.optimisation.space import make_space
 from bots_engine.optimisation.turbo import init_trust_region, update_trust_region
+from bots_engine.simulation.cache import cached_class_ceiling, simulation_settings
 from bots_engine.storage.codec import proposal_from_dict, proposal_to_dict
 from bots_engine.study.class_ceiling import CeilingSettings, _evaluate, _first_rounds, class_ceiling
 from bots_engine.study.core import Study

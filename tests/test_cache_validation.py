@@ -2,7 +2,7 @@
 
 Forged numbers (a class ceiling of 99999, NaN, ±inf, -5e300), wrong types, an entry of something
 else, and files that are not regular files (a link to /dev/zero, a FIFO) are refused by the one
-reader, :func:`bots_engine.export.cache.read_entry`; the summary or ceiling is then recomputed (or,
+reader, :func:`bots_engine.simulation.cache.read_entry`; the summary or ceiling is then recomputed (or,
 for a page that only looks, reported as not cached). Real entries, real files; nothing mocked.
 """
 
@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from bots_engine.config import StudyConfig
-from bots_engine.export import cache
-from bots_engine.export.cache import CacheEntryWarning
+from bots_engine.simulation import cache
+from bots_engine.simulation.cache import CacheEntryWarning
 from bots_engine.study.class_ceiling import CeilingSettings
 from bots_engine.study.summary import MeanSE
 

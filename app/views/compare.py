@@ -16,9 +16,9 @@ from app import jobs, panels, runs, state, workers
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError, effective_prior_mode
 from bots_engine.export import charts
-from bots_engine.export.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.export.report import Section, html_report
 from bots_engine.methods import METHOD_NAMES, get_method
+from bots_engine.simulation.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings
 from bots_engine.study.summary import StudySummary, format_number
@@ -101,7 +101,7 @@ def _cached(config, reps: int) -> bool:
 
 def _ceiling_columns(config, s: StudySummary) -> dict:
     """The class ceiling of a combination's config (from the cache only) and its all-participant bound."""
-    from bots_engine.export.cache import cached_class_ceiling
+    from bots_engine.simulation.cache import cached_class_ceiling
 
     c = cached_class_ceiling(config, compute=False)
     if c is None:
@@ -230,7 +230,7 @@ with tab_cmp:
             st.plotly_chart(fig, key="chart.cmp.schedules")
             st.caption("As in the paper's Figure 1: schedules ordered by their number of rounds; bands are ± 1 standard "
                        "error over repetitions; the dashed black line is the optimal ceiling of the dynamics.")
-            from bots_engine.export.cache import cached_class_ceiling
+            from bots_engine.simulation.cache import cached_class_ceiling
 
             missing = [c for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"
                        and cached_class_ceiling(c["config"], compute=False) is None]

@@ -1,5 +1,6 @@
 """Simulated studies of any method: round by round (:mod:`.stepper`), repetitions in parallel
-(:mod:`.parallel`), and the toy-MDP demonstration (:mod:`.toy_mdp_demo`).
+(:mod:`.parallel`), the on-disk result cache of their summaries and class ceilings (:mod:`.cache`),
+and the toy-MDP demonstration (:mod:`.toy_mdp_demo`).
 
 This layer sits above both the BOTS/TS study (``bots_engine.study``) and the deep-RL baselines
 (``bots_engine.baselines``), and picks between them by the method's family.

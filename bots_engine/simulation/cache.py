@@ -50,9 +50,9 @@ from ..common import write_atomic
 from ..config import COSMETIC, StudyConfig, simulation_settings  # noqa: F401 - the cache's key reads them
 from ..optimisation.space import make_space
 from ..provenance import engine_fingerprint
-from ..simulation.parallel import run_repetitions
 from ..study.class_ceiling import CeilingSettings, ClassCeiling, class_ceiling
 from ..study.summary import MeanSE, StudySummary, summarise
+from .parallel import run_repetitions
 
 ENV_VAR = "BOTS_CACHE_DIR"
 CACHE_FORMAT = 4  # 3: keyed on the simulation settings and the engine fingerprint; 4: entries validated on reading
