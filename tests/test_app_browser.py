@@ -103,6 +103,16 @@ def _fill(page, label: str, value: str) -> None:
     _idle(page)
 
 
+def _wait_value(page, key: str, expected: str, timeout_ms: int = 60_000) -> None:
+    """Wait until the input of the widget ``key`` shows ``expected`` (a rerun may still be drawing it)."""
+    selector = ".st-key-" + key.replace(".", "-") + " input"
+    try:
+        page.wait_for_function("([sel, want]) => { const el = document.querySelector(sel); return el && el.value === want; }",
+                               arg=[selector, expected], timeout=timeout_ms)
+    except sync_api.TimeoutError:
+        raise AssertionError(f"{key} shows {_value(page, key)!r}, not {expected!r}") from None
+
+
 def _value(page, key: str) -> str:
     return _widget(page, key).locator("input").first.input_value()
 
@@ -183,7 +193,7 @@ def test_dashboard_in_browser(server):
             _idle(page)
             _no_errors(page)
             _tab(page, "Schedule")
-            assert _value(page, "cfg.schedule.shorthand") == "R12B3"  # the design came back with the reload
+            _wait_value(page, "cfg.schedule.shorthand", "R12B3")  # the design came back with the reload
 
             _go(page, "Study plan", "Study plan")
             _no_errors(page)
