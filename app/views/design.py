@@ -66,6 +66,9 @@ if msg:
 form.render_form()
 config, problems = form.build_config()
 state.set_design(config, problems)
+# the address bar follows the form at once, not at the end of this run: a reload (or a click that
+# interrupts this run) must reopen the design the form shows
+form.keep_design_in_url(state.design_config())
 
 with c3:
     shown = config or state.design_config()
@@ -92,6 +95,7 @@ def _start() -> None:
     cfg, _ = form.build_config()
     if cfg is not None:
         state.start_run(cfg)
+        form.keep_design_in_url(cfg)  # with the run's id: a reload finds the run and the design it ran
 
 
 run = state.current_run()
