@@ -277,7 +277,11 @@ def class_ceiling_line(config: StudyConfig, key: str, study_average: float | Non
                        "minutes, then cached).")
             return
         with st.spinner("Searching the parameter space on simulated participants ..."):
-            ceiling = workers.run_sync(cached_class_ceiling, config)
+            try:
+                ceiling = workers.run_sync(cached_class_ceiling, config)
+            except (workers.WorkerError, ValueError, OSError) as exc:
+                st.error(f"The class ceiling could not be estimated: {state.md(state.one_line(exc))}")
+                return
     bound = ceiling.study_bound(config.schedule)
     text = (f"**Class ceiling** {format_number(ceiling.value)} ± {format_number(ceiling.se)} per participant from "
             f"the MRT prior; with this schedule's MRT and Sobol rounds the study average is bounded near "

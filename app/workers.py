@@ -109,8 +109,19 @@ def _call(fn: Callable, args: tuple, kwargs: dict):
 
 
 def run_sync(fn: Callable, *args, **kwargs):
-    """``fn(*args, **kwargs)`` in a worker process, waiting for it; its exception is raised here as itself."""
-    status, value = client().submit(_call, fn, args, kwargs, pure=False).result()
+    """``fn(*args, **kwargs)`` in a worker process, waiting for it; its exception is raised here as itself.
+
+    A failure of the cluster itself (a worker killed, the cluster unable to start) is a
+    :class:`WorkerError` in words.
+    """
+    try:
+        status, value = client().submit(_call, fn, args, kwargs, pure=False).result()
+    except WorkerError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the cluster, not the work, failed
+        from app.jobs import one_line
+
+        raise WorkerError(f"the server's worker processes could not run it ({one_line(exc)}); try again") from None
     if status == "ok":
         return value
     if isinstance(value, BaseException):

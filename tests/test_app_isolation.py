@@ -14,7 +14,7 @@ import shutil
 from contextlib import redirect_stdout
 
 import numpy as np
-from app_testing import TINY_PRESET, finish_jobs, load_tiny, new_app, tiny_config
+from app_testing import TINY_PRESET, finish_jobs, load_tiny, new_app, texts, tiny_config
 
 from bots_engine.cli import main as bots
 from bots_engine.simulation import run_study
@@ -91,3 +91,28 @@ def test_concurrent_jobs_give_the_numbers_they_give_alone(monkeypatch, tmp_path)
     with redirect_stdout(io.StringIO()):
         assert bots(["study", "next", "--db", str(study), "--out", str(tmp_path / "app-next")]) == 0
     assert {p.name: p.read_bytes() for p in (tmp_path / "app-next").iterdir()} == solo_files
+
+
+def test_a_misconfigured_worker_pool_is_a_message_on_the_page(monkeypatch, tmp_path):
+    """``BOTS_APP_WORKERS`` out of range: a run fails with words, a real study's proposal is an error line - no traceback."""
+    from app import jobs, workers
+
+    workers.shutdown()  # the next computation starts a pool under the bad setting
+    monkeypatch.setenv("BOTS_APP_WORKERS", "many")
+    try:
+        at = new_app(monkeypatch, tmp_path)
+        load_tiny(at)
+        at.button(key="btn.run").click().run()
+        finish_jobs(at)
+        run = jobs.get(at.session_state["run"], "design")
+        assert run.status == "failed" and "BOTS_APP_WORKERS" in run.message, run.message
+        assert any("BOTS_APP_WORKERS" in e for e in texts(at.error)), texts(at.error)
+        (tmp_path / "studies").mkdir(exist_ok=True)
+        create_study(tiny_config(), tmp_path / "studies" / "pilot.db")
+        real = new_app(monkeypatch, tmp_path, page="views/real_study.py")
+        real.button(key="btn.study_propose").click().run()
+        assert not real.exception, real.exception
+        assert any("BOTS_APP_WORKERS" in e for e in texts(real.error)), texts(real.error)
+    finally:
+        monkeypatch.delenv("BOTS_APP_WORKERS")
+        workers.shutdown()

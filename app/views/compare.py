@@ -235,10 +235,14 @@ with tab_cmp:
             missing = [c for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"
                        and cached_class_ceiling(c["config"], compute=False) is None]
             if missing and st.button("Estimate the class ceilings", key="btn.cmp_ceiling", help=panels.CEILING_HELP):
-                with st.spinner("Searching each parameter space on simulated participants ..."):
-                    for c in missing:  # in a worker process, as every computation of the app
-                        workers.run_sync(cached_class_ceiling, c["config"])
-                st.rerun()
+                try:
+                    with st.spinner("Searching each parameter space on simulated participants ..."):
+                        for c in missing:  # in a worker process, as every computation of the app
+                            workers.run_sync(cached_class_ceiling, c["config"])
+                except (workers.WorkerError, ValueError, OSError) as exc:
+                    st.error(f"The class ceilings could not be estimated: {state.md(state.one_line(exc))}")
+                else:
+                    st.rerun()
             st.caption("Class ceiling: the best mean return per participant the design's parameter space reaches from "
                        "the MRT prior; class bound: the study average if every participant after the Sobol round got "
                        "it; share of bound: how much of that the design's study average reached.")

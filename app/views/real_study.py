@@ -130,7 +130,7 @@ def _propose(db: Path) -> None:
             files = workers.run_sync(next_round, db, tmp)
         _say("ok", f"Round {files.round_index} ({charts.PHASE_LABELS.get(files.phase, files.phase)}) proposed for "
                    f"participants {files.slots.start}-{files.slots.stop - 1}: download its files below.")
-    except (StoreError, ConfigError, OSError) as exc:
+    except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
 
 
@@ -140,7 +140,7 @@ def _simulate(db: Path, pending: int | None) -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 workers.run_sync(next_round, db, tmp)
         st.session_state[REPORT_KEY] = (str(db), workers.run_sync(simulate_round, db))
-    except (StoreError, ConfigError, OSError) as exc:
+    except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
 
 
@@ -156,7 +156,7 @@ def _record(db: Path) -> None:
         report = workers.run_sync(record, db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
                         allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name)
         st.session_state[REPORT_KEY] = (str(db), report)
-    except (StoreError, OSError) as exc:
+    except (StoreError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
 
 
@@ -169,7 +169,7 @@ def _export(db: Path) -> None:
                 for p in paths:
                     zf.write(p, Path(p).relative_to(tmp).as_posix())
         st.session_state[EXPORT_KEY] = (_stamp(db), buf.getvalue())  # stale as soon as the store changes
-    except (StoreError, OSError) as exc:
+    except (StoreError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
 
 
@@ -321,7 +321,7 @@ if db is not None and db.is_file():
                     d2.download_button("prior.json", prior, file_name=f"round_{r_i}_prior.json",
                                        mime="application/json", key="dl.study.prior",
                                        help="the round's per-action prior, feature names and the xTS rule")
-                except (StoreError, OSError) as exc:
+                except (StoreError, OSError, workers.WorkerError) as exc:
                     st.error(state.md(state.one_line(exc)))
         with a2:
             label = f"Simulate round {nxt} (rehearsal)"
