@@ -90,9 +90,24 @@ def _widget(page, key: str):
 
 
 def _pick(page, key: str, option: str) -> None:
-    """Choose ``option`` in the select box or multiselect with this key."""
-    _widget(page, key).get_by_role("combobox").first.click()
-    page.get_by_role("option", name=option).first.click()
+    """Choose ``option`` in the select box or multiselect with this key, and wait until the widget shows it.
+
+    A rerun of the page that arrives while the list is open closes it under the click, so the list is
+    opened again until the choice shows (at most four times).
+    """
+    selector = ".st-key-" + key.replace(".", "-")
+    shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
+             " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
+    for attempt in range(4):
+        _widget(page, key).get_by_role("combobox").first.click()
+        page.get_by_role("option", name=option).first.click()
+        try:
+            page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
+            break
+        except sync_api.TimeoutError:
+            page.keyboard.press("Escape")
+            if attempt == 3:
+                raise
     _idle(page)
 
 
