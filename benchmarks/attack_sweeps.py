@@ -34,22 +34,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tests"))
 from store_attack import call  # noqa: E402 - bots ARGS in this process, as every category runs it
+from sweeps_testing import FIRST, listener, raw, set_metric, sql, sweep_file  # noqa: E402 - shared with the tests
 
-SWEEP = """
-name = "attack"
-seed = 1
-repetitions = {reps}
-reference = "ts-update"
-methods = [{methods}]
-spaces = ["beta"]
-scenarios = ["default"]
-
-[[designs]]
-name = "tiny"
-preset = "tiny-demo.toml"
-overrides = {{ schedule = {{ batch_sizes = "R4B3" }} }}
-"""
 HUGE = """
 name = "huge"
 repetitions = 10000
@@ -91,38 +79,7 @@ def one_message(code, out: str, err: str, must: str = "") -> str:
     return f"refused, one message (exit {code})"
 
 
-def sweep_file(folder: Path, reps: int = 2, methods: str = '"ts-update"', name: str = "sweep.toml") -> Path:
-    path = folder / name
-    path.write_text(SWEEP.format(reps=reps, methods=methods), encoding="utf-8")
-    return path
-
-
 # ----------------------------------------------------------------------------- schedulers
-def _listener(reply: bytes | None, after_request: bool = False) -> tuple[int, socket.socket]:
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(8)
-
-    def serve() -> None:
-        while True:
-            try:
-                conn, _ = srv.accept()
-            except OSError:
-                return
-            try:
-                if after_request:
-                    conn.settimeout(5)
-                    conn.recv(1024)
-                if reply:
-                    conn.sendall(reply)
-            except OSError:
-                pass
-            threading.Timer(8, conn.close).start()
-
-    threading.Thread(target=serve, daemon=True).start()
-    return srv.getsockname()[1], srv
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -153,7 +110,7 @@ def attack_schedulers(tmp: Path) -> list[dict]:
     from bots_engine.sweeps.schedulers import SchedulerError, connect
 
     for name, (reply, after) in listeners.items():
-        port, srv = _listener(reply, after)
+        port, srv = listener(reply, after)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         t0 = time.perf_counter()
         try:
@@ -172,7 +129,7 @@ def attack_schedulers(tmp: Path) -> list[dict]:
         if time.perf_counter() - t0 > 10:
             outcome = "DEFECT took more than 10 s"
         cases.append({"case": f"connect: {name}", "outcome": outcome})
-    port, srv = _listener(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+    port, srv = listener(b"HTTP/1.1 400 Bad Request\r\n\r\n")
     try:
         out_dir = tmp / "sched-http"
         code, out, err = call(["sweep", str(sweep), "--out", str(out_dir), "--scheduler", f"127.0.0.1:{port}"])
@@ -275,65 +232,44 @@ def attack_files(tmp: Path) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- damaged folders
-def _sql(statement: str):
-    def apply(path: Path) -> None:
-        with sqlite3.connect(path) as c:
-            c.executescript(statement)
-    return apply
-
-
-def _raw(fn):
-    def apply(path: Path) -> None:
-        path.write_bytes(fn(path.read_bytes()))
-    return apply
-
-
-FIRST = "WHERE rowid = (SELECT min(rowid) FROM results)"
-
-
-def _metric(value_sql: str):
-    return _sql(f"UPDATE results SET metrics_json = json_set(metrics_json, '$.study_average_return', {value_sql}) "
-                f"{FIRST}")
-
-
 DAMAGE = {
-    "truncated to half": _raw(lambda b: b[: len(b) // 2]), "truncated by one page": _raw(lambda b: b[:-4096]),
-    "truncated to 100 bytes": _raw(lambda b: b[:100]), "empty": _raw(lambda b: b""),
-    "garbage": _raw(lambda b: os.urandom(len(b))), "a text file": _raw(lambda b: b"hello\n" * 100),
-    "garbage in the header": _raw(lambda b: os.urandom(100) + b[100:]),
-    "a page of garbage": _raw(lambda b: b[:8192] + os.urandom(4096) + b[12288:]),
-    "bad JSON": _sql(f"UPDATE results SET metrics_json = '{{not json' {FIRST}"),
-    "deeply nested JSON": _sql(f"UPDATE results SET metrics_json = replace(hex(zeroblob(30000)), '00', '[') {FIRST}"),
-    "JSON of the wrong shape": _sql(f"UPDATE results SET per_round_json = '{{\"a\": 1}}' {FIRST}"),
-    "an extra column": _sql("ALTER TABLE results ADD COLUMN extra TEXT"),
-    "a dropped table": _sql("DROP TABLE timings"),
-    "a retyped column": _sql("DROP TABLE timings; CREATE TABLE timings (key TEXT PRIMARY KEY, seconds TEXT, worker "
+    "truncated to half": raw(lambda b: b[: len(b) // 2]), "truncated by one page": raw(lambda b: b[:-4096]),
+    "truncated to 100 bytes": raw(lambda b: b[:100]), "empty": raw(lambda b: b""),
+    "garbage": raw(lambda b: os.urandom(len(b))), "a text file": raw(lambda b: b"hello\n" * 100),
+    "garbage in the header": raw(lambda b: os.urandom(100) + b[100:]),
+    "a page of garbage": raw(lambda b: b[:8192] + os.urandom(4096) + b[12288:]),
+    "bad JSON": sql(f"UPDATE results SET metrics_json = '{{not json' {FIRST}"),
+    "deeply nested JSON": sql(f"UPDATE results SET metrics_json = replace(hex(zeroblob(30000)), '00', '[') {FIRST}"),
+    "JSON of the wrong shape": sql(f"UPDATE results SET per_round_json = '{{\"a\": 1}}' {FIRST}"),
+    "an extra column": sql("ALTER TABLE results ADD COLUMN extra TEXT"),
+    "a dropped table": sql("DROP TABLE timings"),
+    "a retyped column": sql("DROP TABLE timings; CREATE TABLE timings (key TEXT PRIMARY KEY, seconds TEXT, worker "
                              "TEXT, peak_memory_mb REAL, finished TEXT NOT NULL)"),
-    "an unknown table": _sql("CREATE TABLE extra (x)"),
-    "invalid TOML stored": _sql("UPDATE meta SET value = 'name = = 3' WHERE key = 'sweep_toml'"),
-    "deeply nested TOML stored": _sql("UPDATE meta SET value = 'a = ' || replace(hex(zeroblob(50000)), '00', '[') "
+    "an unknown table": sql("CREATE TABLE extra (x)"),
+    "invalid TOML stored": sql("UPDATE meta SET value = 'name = = 3' WHERE key = 'sweep_toml'"),
+    "deeply nested TOML stored": sql("UPDATE meta SET value = 'a = ' || replace(hex(zeroblob(50000)), '00', '[') "
                                       "WHERE key = 'sweep_toml'"),
-    "no sweep file stored": _sql("DELETE FROM meta WHERE key = 'sweep_toml'"),
-    "a planted trigger": _sql("CREATE TRIGGER t AFTER INSERT ON results BEGIN UPDATE results SET status = 'done'; END"),
-    "a planted view": _sql("CREATE VIEW v AS SELECT * FROM results"),
-    "a planted index": _sql("CREATE INDEX i ON results (status)"),
-    "a forged NaN": _sql(f"UPDATE results SET metrics_json = json_replace(metrics_json, '$.study_average_return', 0) "
+    "no sweep file stored": sql("DELETE FROM meta WHERE key = 'sweep_toml'"),
+    "a planted trigger": sql("CREATE TRIGGER t AFTER INSERT ON results BEGIN UPDATE results SET status = 'done'; END"),
+    "a planted view": sql("CREATE VIEW v AS SELECT * FROM results"),
+    "a planted index": sql("CREATE INDEX i ON results (status)"),
+    "a forged NaN": sql(f"UPDATE results SET metrics_json = json_replace(metrics_json, '$.study_average_return', 0) "
                          f"{FIRST}; UPDATE results SET metrics_json = replace(metrics_json, '\"study_average_return\":0'"
                          f", '\"study_average_return\":NaN') {FIRST}"),
-    "a forged +inf": _metric("json('9e999')"), "a forged -5e300": _metric("-5e300"),
-    "a forged 99999 (above the ceiling)": _metric("99999.0"), "a forged negative return": _metric("-3.0"),
-    "a forged text metric": _metric("'lots'"), "a forged boolean metric": _metric("json('true')"),
-    "a forged participant count": _sql(f"UPDATE results SET metrics_json = json_set(metrics_json, '$.participants', "
+    "a forged +inf": set_metric("json('9e999')"), "a forged -5e300": set_metric("-5e300"),
+    "a forged 99999 (above the ceiling)": set_metric("99999.0"), "a forged negative return": set_metric("-3.0"),
+    "a forged text metric": set_metric("'lots'"), "a forged boolean metric": set_metric("json('true')"),
+    "a forged participant count": sql(f"UPDATE results SET metrics_json = json_set(metrics_json, '$.participants', "
                                        f"999) {FIRST}"),
-    "a forged disengagement rate 3": _sql(f"UPDATE results SET metrics_json = json_set(metrics_json, "
+    "a forged disengagement rate 3": sql(f"UPDATE results SET metrics_json = json_set(metrics_json, "
                                           f"'$.disengagement_rate', 3) {FIRST}"),
-    "a forged key": _sql(f"UPDATE results SET key = 5 {FIRST}"),
-    "a forged status": _sql(f"PRAGMA ignore_check_constraints = 1; UPDATE results SET status = 'great' {FIRST}"),
-    "a stored preset folder too long to be a path": _sql("UPDATE meta SET value = '/' || replace(hex(zeroblob(3000)), "
+    "a forged key": sql(f"UPDATE results SET key = 5 {FIRST}"),
+    "a forged status": sql(f"PRAGMA ignore_check_constraints = 1; UPDATE results SET status = 'great' {FIRST}"),
+    "a stored preset folder too long to be a path": sql("UPDATE meta SET value = '/' || replace(hex(zeroblob(3000)), "
                                                         "'00', 'x') WHERE key = 'sweep_base'"),
-    "a 140 kB metrics cell": _sql(f"UPDATE results SET metrics_json = '[' || replace(hex(zeroblob(70000)), '00', '1,')"
+    "a 140 kB metrics cell": sql(f"UPDATE results SET metrics_json = '[' || replace(hex(zeroblob(70000)), '00', '1,')"
                                   f" || '1]' {FIRST}"),
-    "a metrics blob": _sql(f"UPDATE results SET metrics_json = CAST(metrics_json AS BLOB) {FIRST}"),
+    "a metrics blob": sql(f"UPDATE results SET metrics_json = CAST(metrics_json AS BLOB) {FIRST}"),
 }
 
 

@@ -11,7 +11,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from sweeps_testing import listener, raw, set_metric, sql, sweep_file
 
 from bots_engine.cli import main
 from bots_engine.config import ConfigError, StudyConfig
@@ -34,28 +34,6 @@ from bots_engine.sweeps.spec import MAX_TASKS, count_tasks, read_sweep, sweep_fr
 from bots_engine.sweeps.store import DB_NAME, LOCK_NAME, DamagedResults, ForeignResults, SweepResults, folder_lock, open_results
 
 ROOT = Path(__file__).resolve().parent.parent
-SWEEP = """
-name = "hostile"
-seed = 1
-repetitions = {reps}
-reference = "ts-update"
-methods = [{methods}]
-spaces = ["beta"]
-scenarios = ["default"]
-
-[[designs]]
-name = "tiny"
-preset = "tiny-demo.toml"
-overrides = {{ schedule = {{ batch_sizes = "R4B3" }} }}
-"""
-
-
-def _sweep_file(folder: Path, reps: int = 2, methods: str = '"ts-update"', name: str = "sweep.toml") -> Path:
-    path = folder / name
-    path.write_text(SWEEP.format(reps=reps, methods=methods), encoding="utf-8")
-    return path
-
-
 def _client():
     from dask.distributed import Client
 
@@ -73,7 +51,7 @@ def _run(args: list[str], capsys) -> tuple[int, str, str]:
 def good(tmp_path_factory):
     """A finished two-task sweep folder (TS(Update), two repetitions) and its sweep file."""
     tmp = tmp_path_factory.mktemp("hostile")
-    path = _sweep_file(tmp)
+    path = sweep_file(tmp)
     with _client() as client:
         out = run_sweep(read_sweep(path), tmp / "good", client=client)
     assert out.ran == 2 and out.failed == 0
@@ -153,36 +131,10 @@ def test_configured_schedulers_from_the_environment_and_a_file(tmp_path, monkeyp
 def test_odd_scheduler_values_on_the_command_line(tmp_path, capsys, monkeypatch, value, message):
     monkeypatch.delenv("BOTS_DASK_SCHEDULERS", raising=False)
     monkeypatch.delenv("BOTS_DASK_SCHEDULERS_FILE", raising=False)
-    code, _, err = _run(["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--scheduler", value],
+    code, _, err = _run(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--scheduler", value],
                         capsys)
     assert code == 2 and message in err and err.count("error:") == 1
     assert not (tmp_path / "out").exists()
-
-
-def _listener(reply: bytes | None, after_request: bool = False) -> tuple[int, socket.socket]:
-    """A TCP listener on 127.0.0.1 that is not a Dask scheduler: it sends ``reply`` (on connect, or once spoken to)."""
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(8)
-
-    def serve() -> None:
-        while True:
-            try:
-                conn, _ = srv.accept()
-            except OSError:
-                return
-            try:
-                if after_request:
-                    conn.settimeout(5)
-                    conn.recv(1024)
-                if reply:
-                    conn.sendall(reply)
-            except OSError:
-                pass
-            threading.Timer(8, conn.close).start()
-
-    threading.Thread(target=serve, daemon=True).start()
-    return srv.getsockname()[1], srv
 
 
 @pytest.mark.parametrize("reply, after, why", [
@@ -194,7 +146,7 @@ def _listener(reply: bytes | None, after_request: bool = False) -> tuple[int, so
 def test_a_listener_that_is_not_a_dask_scheduler_is_one_message(reply, after, why):
     import resource
 
-    port, srv = _listener(reply, after)
+    port, srv = listener(reply, after)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
     try:
@@ -209,9 +161,9 @@ def test_a_listener_that_is_not_a_dask_scheduler_is_one_message(reply, after, wh
 
 
 def test_a_refused_connection_and_a_non_dask_listener_on_the_command_line(tmp_path, capsys):
-    port, srv = _listener(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+    port, srv = listener(b"HTTP/1.1 400 Bad Request\r\n\r\n")
     try:
-        code, _, err = _run(["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--scheduler",
+        code, _, err = _run(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--scheduler",
                              f"127.0.0.1:{port}"], capsys)
     finally:
         srv.close()
@@ -262,12 +214,12 @@ def test_a_configured_scheduler_by_name_runs_the_sweep_and_one_without_workers_i
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1",
                       dashboard_address=None) as cluster:
         monkeypatch.setenv("BOTS_DASK_SCHEDULERS", f"here={cluster.scheduler_address}")
-        code, out, _ = _run(["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "named"), "--scheduler",
+        code, out, _ = _run(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "named"), "--scheduler",
                              "here"], capsys)
         assert code == 0 and f"running 2 on here ({cluster.scheduler_address})" in out
     with LocalCluster(n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1",
                       dashboard_address=None) as empty:
-        code, _, err = _run(["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "none"), "--scheduler",
+        code, _, err = _run(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "none"), "--scheduler",
                              empty.scheduler_address], capsys)
     assert code == 2 and "has no workers" in err and f"dask worker {empty.scheduler_address}" in err
 
@@ -299,7 +251,7 @@ def test_a_sweep_of_ten_billion_tasks_is_refused_before_it_is_expanded(tmp_path,
 
 
 def test_the_task_limit_is_set_on_the_command_line(tmp_path, capsys):
-    path = _sweep_file(tmp_path, reps=3)
+    path = sweep_file(tmp_path, reps=3)
     data = tomllib.loads(path.read_text())
     assert count_tasks(data) == 3 == len(read_sweep(path).tasks)
     code, _, err = _run(["sweep", str(path), "--out", str(tmp_path / "out"), "--max-tasks", "2"], capsys)
@@ -382,68 +334,50 @@ def test_vary_values_equal_after_normalisation_are_one_point(tmp_path):
 
 
 # ----------------------------------------------------------------------------- damaged folders
-def _sql(statement: str):
-    def apply(path: Path) -> None:
-        with sqlite3.connect(path) as c:
-            c.executescript(statement)
-    return apply
-
-
-def _raw(fn):
-    def apply(path: Path) -> None:
-        path.write_bytes(fn(path.read_bytes()))
-    return apply
-
-
-def _set_metric(value_sql: str):
-    return _sql("UPDATE results SET metrics_json = json_set(metrics_json, '$.study_average_return', "
-                f"{value_sql}) WHERE rowid = (SELECT min(rowid) FROM results)")
-
-
 DAMAGE = {
-    "truncated to half": (_raw(lambda b: b[: len(b) // 2]), "damaged"),
-    "truncated by one page": (_raw(lambda b: b[:-4096]), "damaged"),
-    "truncated to 100 bytes": (_raw(lambda b: b[:100]), "damaged"),
-    "garbage": (_raw(lambda b: os.urandom(len(b))), "not an SQLite file"),
-    "a page of garbage": (_raw(lambda b: b[:8192] + os.urandom(4096) + b[12288:]), "integrity check fails"),
-    "bad JSON": (_sql("UPDATE results SET metrics_json = '{not json' WHERE rowid = (SELECT min(rowid) FROM results)"),
+    "truncated to half": (raw(lambda b: b[: len(b) // 2]), "damaged"),
+    "truncated by one page": (raw(lambda b: b[:-4096]), "damaged"),
+    "truncated to 100 bytes": (raw(lambda b: b[:100]), "damaged"),
+    "garbage": (raw(lambda b: os.urandom(len(b))), "not an SQLite file"),
+    "a page of garbage": (raw(lambda b: b[:8192] + os.urandom(4096) + b[12288:]), "integrity check fails"),
+    "bad JSON": (sql("UPDATE results SET metrics_json = '{not json' WHERE rowid = (SELECT min(rowid) FROM results)"),
                  "its stored JSON cannot be read"),
-    "deeply nested JSON": (_sql("UPDATE results SET metrics_json = replace(hex(zeroblob(30000)), '00', '[') WHERE "
+    "deeply nested JSON": (sql("UPDATE results SET metrics_json = replace(hex(zeroblob(30000)), '00', '[') WHERE "
                                 "rowid = (SELECT min(rowid) FROM results)"), "its stored JSON cannot be read"),
-    "an extra column": (_sql("ALTER TABLE results ADD COLUMN extra TEXT"), "extra column(s) ['extra']"),
-    "a retyped column": (_sql("DROP TABLE timings; CREATE TABLE timings (key TEXT PRIMARY KEY, seconds TEXT, worker "
+    "an extra column": (sql("ALTER TABLE results ADD COLUMN extra TEXT"), "extra column(s) ['extra']"),
+    "a retyped column": (sql("DROP TABLE timings; CREATE TABLE timings (key TEXT PRIMARY KEY, seconds TEXT, worker "
                               "TEXT, peak_memory_mb REAL, finished TEXT NOT NULL)"), "column(s) of another type"),
-    "a planted trigger": (_sql("CREATE TRIGGER t AFTER INSERT ON results BEGIN UPDATE results SET status = 'done'; "
+    "a planted trigger": (sql("CREATE TRIGGER t AFTER INSERT ON results BEGIN UPDATE results SET status = 'done'; "
                                "END"), "a trigger 't' that bots-engine did not create"),
-    "a planted view": (_sql("CREATE VIEW v AS SELECT * FROM results"), "a view 'v'"),
-    "an unknown table": (_sql("CREATE TABLE extra (x)"), "an unknown table 'extra'"),
-    "invalid TOML stored": (_sql("UPDATE meta SET value = 'name = = 3' WHERE key = 'sweep_toml'"), "not valid TOML"),
-    "deeply nested TOML stored": (_sql("UPDATE meta SET value = 'a = ' || replace(hex(zeroblob(50000)), '00', '[') "
+    "a planted view": (sql("CREATE VIEW v AS SELECT * FROM results"), "a view 'v'"),
+    "an unknown table": (sql("CREATE TABLE extra (x)"), "an unknown table 'extra'"),
+    "invalid TOML stored": (sql("UPDATE meta SET value = 'name = = 3' WHERE key = 'sweep_toml'"), "not valid TOML"),
+    "deeply nested TOML stored": (sql("UPDATE meta SET value = 'a = ' || replace(hex(zeroblob(50000)), '00', '[') "
                                        "WHERE key = 'sweep_toml'"), "not valid TOML"),
-    "a forged NaN": (_sql("UPDATE results SET metrics_json = replace(metrics_json, '\"study_average_return\": ', "
+    "a forged NaN": (sql("UPDATE results SET metrics_json = replace(metrics_json, '\"study_average_return\": ', "
                           "'\"study_average_return\": NaN, \"x\": ') WHERE rowid = (SELECT min(rowid) FROM results)"),
                      "not the metrics a task stores"),
-    "a forged NaN value": (_sql("UPDATE results SET metrics_json = json_replace(metrics_json, '$.study_average_return',"
+    "a forged NaN value": (sql("UPDATE results SET metrics_json = json_replace(metrics_json, '$.study_average_return',"
                                 " 0) WHERE rowid = (SELECT min(rowid) FROM results); UPDATE results SET metrics_json = "
                                 "replace(metrics_json, '\"study_average_return\":0', '\"study_average_return\":NaN') "
                                 "WHERE rowid = (SELECT min(rowid) FROM results)"), "study_average_return is NaN"),
-    "a forged infinity": (_set_metric("json('9e999')"), "infinite"),
-    "a forged Infinity literal": (_sql("UPDATE results SET metrics_json = replace(metrics_json, "
+    "a forged infinity": (set_metric("json('9e999')"), "infinite"),
+    "a forged Infinity literal": (sql("UPDATE results SET metrics_json = replace(metrics_json, "
                                        "'\"disengagement_rate\": ', '\"disengagement_rate\": -Infinity, \"y\": ')"),
                                   "not a finite number"),
-    "a forged -5e300": (_set_metric("-5e300"), "outside"),
-    "a forged 99999": (_set_metric("99999.0"), "impossible under its dynamics"),
-    "a forged text metric": (_set_metric("'lots'"), "str, not a number"),
-    "a forged boolean metric": (_set_metric("json('true')"), "bool, not a number"),
-    "a forged participant count": (_sql("UPDATE results SET metrics_json = json_set(metrics_json, '$.participants', "
+    "a forged -5e300": (set_metric("-5e300"), "outside"),
+    "a forged 99999": (set_metric("99999.0"), "impossible under its dynamics"),
+    "a forged text metric": (set_metric("'lots'"), "str, not a number"),
+    "a forged boolean metric": (set_metric("json('true')"), "bool, not a number"),
+    "a forged participant count": (sql("UPDATE results SET metrics_json = json_set(metrics_json, '$.participants', "
                                         "999) WHERE rowid = (SELECT min(rowid) FROM results)"), "its schedule has"),
-    "a forged key": (_sql("UPDATE results SET key = 5 WHERE rowid = (SELECT min(rowid) FROM results)"),
+    "a forged key": (sql("UPDATE results SET key = 5 WHERE rowid = (SELECT min(rowid) FROM results)"),
                      "is not a task key"),
-    "a forged status": (_sql("PRAGMA ignore_check_constraints = 1; UPDATE results SET status = 'great' WHERE rowid = "
+    "a forged status": (sql("PRAGMA ignore_check_constraints = 1; UPDATE results SET status = 'great' WHERE rowid = "
                              "(SELECT min(rowid) FROM results)"), "neither done nor failed"),
-    "a stored preset folder too long to be a path": (_sql("UPDATE meta SET value = '/' || replace(hex(zeroblob(3000)), "
+    "a stored preset folder too long to be a path": (sql("UPDATE meta SET value = '/' || replace(hex(zeroblob(3000)), "
                                                          "'00', 'x') WHERE key = 'sweep_base'"), "cannot be read"),
-    "a huge stored metric text": (_sql("UPDATE results SET metrics_json = '[' || replace(hex(zeroblob(70000)), '00', "
+    "a huge stored metric text": (sql("UPDATE results SET metrics_json = '[' || replace(hex(zeroblob(70000)), '00', "
                                        "'1,') || '1]' WHERE rowid = (SELECT min(rowid) FROM results)"),
                                   "missing, too large or not text"),
 }
@@ -494,7 +428,7 @@ def test_a_study_file_named_results_sqlite_is_refused_and_never_written(tmp_path
     code, _, err = _run(["report", str(folder), "--out", str(tmp_path / "r.html")], capsys)
     assert code == 2 and "is not a sweep's results file: it is a bots study store" in err
     assert _listing(folder) == {DB_NAME: before}
-    code, _, err = _run(["sweep", str(_sweep_file(tmp_path)), "--out", str(folder), "--workers", "1"], capsys)
+    code, _, err = _run(["sweep", str(sweep_file(tmp_path)), "--out", str(folder), "--workers", "1"], capsys)
     assert code == 2 and "bots sweep and bots report leave it untouched" in err
     assert (folder / DB_NAME).read_bytes() == before
     with sqlite3.connect(folder / DB_NAME) as c:
@@ -583,7 +517,7 @@ def test_table_writes_use_unique_temporary_names(good, tmp_path):
 def test_a_worker_killed_mid_task_is_retried_by_the_cluster(tmp_path):
     from dask.distributed import Client
 
-    sweep = read_sweep(_sweep_file(tmp_path, reps=3, methods='"turbo-qei"'))
+    sweep = read_sweep(sweep_file(tmp_path, reps=3, methods='"turbo-qei"'))
     cluster = runner.local_cluster(2)
     killed: list[str] = []
     try:
@@ -607,7 +541,7 @@ def test_a_worker_that_fails_to_start_is_one_message(tmp_path):
     boom = tmp_path / "boom.py"
     boom.write_text("raise RuntimeError('this worker must not start')\n", encoding="utf-8")
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__PRELOAD": json.dumps([str(boom)])}
-    done = subprocess.run([sys.executable, "-m", "bots_engine.cli", "sweep", str(_sweep_file(tmp_path)), "--out",
+    done = subprocess.run([sys.executable, "-m", "bots_engine.cli", "sweep", str(sweep_file(tmp_path)), "--out",
                            str(tmp_path / "out"), "--workers", "2"], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=180)
     assert done.returncode == 2 and "Traceback" not in done.stderr
@@ -633,7 +567,7 @@ cp {good[0] / DB_NAME} {disk}/{DB_NAME}
 mkdir {disk}/good && mv {disk}/{DB_NAME} {disk}/good/
 dd if=/dev/zero of={disk}/filler bs=4k 2>/dev/null
 {sys.executable} -m bots_engine.cli sweep {good[1]} --out {disk}/new --workers 1; echo "rc new=$?"
-{sys.executable} -m bots_engine.cli sweep {_sweep_file(tmp_path, reps=3)} --out {disk}/good --workers 1; echo "rc grow=$?"
+{sys.executable} -m bots_engine.cli sweep {sweep_file(tmp_path, reps=3)} --out {disk}/good --workers 1; echo "rc grow=$?"
 {sys.executable} -m bots_engine.cli report {disk}/good --out {disk}/rep/report.html; echo "rc report=$?"
 ls -A {disk}/rep {disk}/good
 """
@@ -664,7 +598,7 @@ def test_damaged_results_seen_by_the_store_directly(good, tmp_path):
         results.record("f" * 64, None, "ValueError: a failed task of another sweep")
     with open_results(folder) as results:
         assert results.rows()["f" * 64]["error"] == "ValueError: a failed task of another sweep"
-    _set_metric("-5e300")(folder / DB_NAME)
+    set_metric("-5e300")(folder / DB_NAME)
     with pytest.raises(DamagedResults) as err:
         open_results(folder)
     assert "-5e+300 is outside" in err.value.problems[0] and "keeps the 2 finished task(s)" in err.value.problems[0]
