@@ -22,7 +22,6 @@ from bots_engine.config import (
     FEATURE_NAMES,
     SPACES,
     BaselinesConfig,
-    BudgetAwareConfig,
     ConfigError,
     DynamicsConfig,
     GPConfig,
@@ -33,7 +32,7 @@ from bots_engine.config import (
     TrustRegionConfig,
 )
 from bots_engine.features import get_feature
-from bots_engine.methods import METHOD_NAMES, get_method, methods_help
+from bots_engine.methods import METHOD_NAMES, METHODS, SETTINGS_SECTIONS, get_method, methods_help
 
 DESIGN_PARAM = "design"  # the URL query parameter that holds the current design
 SCHED_BASE = "sched_base"  # DataFrame of BO rounds the table editor starts from
@@ -266,8 +265,9 @@ def keep_design_in_url(config: StudyConfig | None) -> None:
 TABS = {"dynamics": "Dynamics", "schedule": "Schedule", "baselines": "Deep-RL baselines", "optimiser": "Optimiser"}
 METHOD_TAB_FIELDS = {"name", "seed", "repetitions", "policy.space", "policy.prior_mode", "policy.beta_bounds",
                      "policy.sigma_bounds", "optimiser.method"}
-SECTION_LABELS = {"trust_region": "TuRBO trust region", "gp": "GP hyper-priors", "budget_aware": "Budget-aware BOTS",
-                  "reinforce": "REINFORCE", "dqn": "DQN", "ppo": "PPO"}
+SECTION_LABELS = {"trust_region": "TuRBO trust region", "gp": "GP hyper-priors",
+                  "reinforce": "REINFORCE", "dqn": "DQN", "ppo": "PPO"} | {
+                      key: settings.title or key for key, settings in SETTINGS_SECTIONS.items()}
 SPECIAL_LABELS = {"schedule.batch_sizes": "BO rounds", "schedule.budget": "Participant budget",
                   "optimiser.method": "Method", "policy.space": "Parameter space", "repetitions": "Repetitions",
                   "dynamics.observed_features": "Observed features",
@@ -481,8 +481,10 @@ def render_form() -> None:
         _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
         st.markdown("**GP hyper-priors**")
         _fields(GPConfig, "cfg.optimiser.gp")
-        st.markdown("**Budget-aware BOTS** (methods bots-budget and bots-ucb only)")
-        _fields(BudgetAwareConfig, "cfg.optimiser.budget_aware")
+        for key, settings in SETTINGS_SECTIONS.items():  # each method's own settings, under its title
+            users = ", ".join(m.name for m in METHODS if m.settings_key == key)
+            st.markdown(f"**{settings.title or key}** (methods {users} only)")
+            _fields(settings, f"cfg.optimiser.{key}")
     with tabs[5]:
         st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")
         for name, info in BaselinesConfig.model_fields.items():

@@ -16,6 +16,7 @@ from bots_engine.config import StudyConfig, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import get_method
+from bots_engine.optimisation.strategy import get_strategy
 from bots_engine.study.summary import format_number
 
 NOISE_COLLAPSED = 1e-3  # a fitted noise variance (standardised) below this: the GP interpolates the returns
@@ -164,6 +165,8 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
             st.info("The trust region is set up after the Sobol round; it appears once a TuRBO round has been proposed.")
         return
     space = V.space_of(config)
+    spec = get_method(config.optimiser.method)
+    strategy = get_strategy(spec.proposer) if spec.fits_gp and spec.proposer else None  # what it adds to each row
     states = [v.trust_region.state for v in with_tr]
     fig = charts.trust_region_lengths([v.round_index for v in with_tr], [s.length for s in states],
                                       [s.last_outcome for s in states], states[0].length_min, states[0].length_max)
@@ -174,8 +177,9 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
         row = {"round": v.round_index, "side length": s.length, "last update": s.last_outcome,
                "successes": s.success_counter, "failures": s.failure_counter,
                "failure tolerance": s.failure_tolerance, "restarts": s.restarts, "best value": s.best_value}
-        if v.split is not None:
-            row = {"round": v.round_index, "exploit": v.split.exploit, "explore": v.split.explore} | row
+        added = strategy.explain(v.details) if strategy is not None else {}
+        if added:
+            row = {"round": v.round_index} | added | row
         for n, lo, hi in zip(space.labels, v.trust_region.lower, v.trust_region.upper):
             row[n] = f"{lo:.3g} to {hi:.3g}"
         rows.append(row)
@@ -185,11 +189,8 @@ def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str
     st.caption("The box each TuRBO round was proposed in (parameter units) and the state that set it: a success "
                "beats the best so far by more than the threshold; enough successes double the side, enough failures "
                "halve it, and below the minimum the region restarts. The GP tab draws the box on the posterior.")
-    if any(v.split is not None for v in with_tr):
-        st.caption("Budget-aware BOTS: *exploit* participants were given the GP posterior-mean maximiser in the box, "
-                   "*explore* participants qEI points; the exploring share shrinks with the participants left, the "
-                   "last round exploits only, and a restart is held off ('hold') when too few rounds remain to use "
-                   "it.")
+    if strategy is not None and strategy.explanation and any(strategy.explain(v.details) for v in with_tr):
+        st.caption(strategy.explanation)
 
 
 def best_parameters_table(space_kind: str, best: dict) -> None:

@@ -27,13 +27,15 @@ import re
 import tomllib
 import zlib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from .features import FEATURE_NAMES
-from .methods import get_method
+from .methods import SETTINGS_SECTIONS, BudgetAwareConfig, MethodSettings, get_method
+
+# BudgetAwareConfig (re-exported here): the budget-aware methods' settings, beside their MethodSpec in bots_engine.methods
 
 # FEATURE_NAMES (re-exported here): the observable features, one row each in bots_engine.features.FEATURES
 
@@ -293,29 +295,7 @@ class GPConfig(_Section):
         return v
 
 
-class BudgetAwareConfig(_Section):
-    """The budget-aware BOTS methods ``bots-budget`` and ``bots-ucb`` (docs/method.md §4b); the paper's methods ignore it."""
-
-    explore_power: float = Field(3.0, ge=0.0, le=10.0, description="a round explores (BO participants left after it / "
-                                 "all BO participants) ** explore_power of its batch; the rest get the GP-mean maximiser")
-    min_restart_rounds: int = Field(3, ge=0, le=100_000, description="the trust region restarts only when at least this "
-                                    "many rounds remain to use it")
-    noise_prior: bool = Field(True, description="put a Gamma prior on the GP noise variance (false: the paper's "
-                              "unregularised noise, floored at 1e-6)")
-    noise_prior_gamma: tuple[float, float] = Field((1.1, 0.05), description="Gamma(concentration, rate) of that "
-                                                   "prior, on the noise variance in standardised units")
-    ucb_beta: float = Field(2.0, ge=0.0, le=100.0, description="bots-ucb: the qUCB exploration weight, scaled by "
-                            "(BO participants left after the round / all of them) ** explore_power")
-
-    @field_validator("noise_prior_gamma")
-    @classmethod
-    def _gamma(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if any(not (math.isfinite(x) and 0 < x <= 1e6) for x in v):
-            raise ValueError(f"Gamma parameters must be in (0, 1e6], got {list(v)}")
-        return v
-
-
-class OptimiserConfig(_Section):
+class _OptimiserFields(_Section):
     """How later rounds' parameters are chosen."""
 
     method: str = Field("turbo-qei", description="the study method: a name of bots_engine.methods.METHODS")
@@ -331,13 +311,27 @@ class OptimiserConfig(_Section):
                                              description="fresh participants to score the final recommendation")
     trust_region: TrustRegionConfig = TrustRegionConfig()
     gp: GPConfig = GPConfig()
-    budget_aware: BudgetAwareConfig = BudgetAwareConfig()
 
     @field_validator("method")
     @classmethod
     def _known_method(cls, v: str) -> str:
         get_method(v)  # ValueError naming the allowed methods
         return v
+
+    def method_settings(self, key: str) -> MethodSettings:
+        """The settings section ``key`` (a method's ``settings_key``, e.g. ``budget_aware``)."""
+        section = getattr(self, key, None)
+        if not isinstance(section, MethodSettings):
+            raise KeyError(f"no method settings section {key!r}; the config has: {', '.join(SETTINGS_SECTIONS)}")
+        return section
+
+
+if TYPE_CHECKING:
+    OptimiserConfig = _OptimiserFields
+else:  # the fields above plus one section per method with settings of its own (bots_engine.methods.SETTINGS_SECTIONS)
+    OptimiserConfig = create_model(
+        "OptimiserConfig", __base__=_OptimiserFields, __module__=__name__, __doc__=_OptimiserFields.__doc__,
+        **{key: (model, model()) for key, model in SETTINGS_SECTIONS.items()})
 
 
 # ----- deep-RL baselines (docs/method.md §5): every hyperparameter of every baseline lives here ---------------
@@ -579,16 +573,18 @@ def simulation_settings(config: StudyConfig) -> dict:
     """The config as a dict without the fields that do not change a simulated result (:data:`COSMETIC`).
 
     What changes a result, and so what keys it: the result cache (``simulation.cache``), the sweeps'
-    task keys (``sweeps.spec``). The budget-aware method's section is dropped for every other method
-    (only that method reads it).
+    task keys (``sweeps.spec``). A method's own settings section is dropped for every other method
+    (only those methods read it).
     """
     data = config.to_dict()
     for section, names in COSMETIC.items():
         target = data if not section else data.get(section, {})
         for name in names:
             target.pop(name, None)
-    if not get_method(config.optimiser.method).budget_aware:  # only the budget-aware methods read that section
-        data.get("optimiser", {}).pop("budget_aware", None)
+    own = get_method(config.optimiser.method).settings_key
+    for key in SETTINGS_SECTIONS:  # a method's settings section changes only its own results
+        if key != own:
+            data.get("optimiser", {}).pop(key, None)
     return data
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from bots_engine.config import StudyConfig, TrustRegionConfig
-from bots_engine.optimisation.budget import batch_split, explore_share, restart_allowed
+from bots_engine.optimisation.strategies.budget import batch_split, explore_share, restart_allowed
+from bots_engine.optimisation.strategy import BatchSplit
 from bots_engine.optimisation.space import make_space
 from bots_engine.optimisation.turbo import init_trust_region, update_trust_region
 from bots_engine.simulation.cache import cached_class_ceiling, simulation_settings
@@ -66,13 +67,13 @@ def test_bots_budget_is_deterministic_and_its_last_round_exploits(tiny_config):
         if a.proposal.unit is not None:
             np.testing.assert_array_equal(a.proposal.unit, b.proposal.unit)
     bo = [r.proposal for r in runs[0] if r.proposal.phase == "bo"]
-    assert len(bo) == 4 and all(p.split is not None for p in bo)
-    last = bo[-1]
-    assert last.split.explore == 0 and last.split.exploit == last.size
+    splits = [BatchSplit(**p.details["split"]) for p in bo]
+    assert len(bo) == 4 and all(sp.size == p.size for sp, p in zip(splits, bo))
+    last, first = bo[-1], bo[0]
+    assert splits[-1].explore == 0 and splits[-1].exploit == last.size
     assert np.all(last.unit == last.unit[0])  # every last-round participant gets the GP-mean maximiser
-    first = bo[0]
-    assert first.split.explore >= 1  # with budget left the first BO round explores
-    assert proposal_from_dict(proposal_to_dict(first)).split == first.split  # the store keeps the split
+    assert splits[0].explore >= 1  # with budget left the first BO round explores
+    assert proposal_from_dict(proposal_to_dict(first)).details == first.details  # the store keeps the split
 
 
 def test_bots_budget_never_restarts_with_too_few_rounds_left(tiny_config):

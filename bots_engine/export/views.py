@@ -14,13 +14,12 @@ Posterior values are the *latent* expected return (no observation noise), in ret
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config import StudyConfig
-from ..optimisation.budget import BatchSplit
 from ..optimisation.gp import GPSnapshot, gp_from_snapshot, posterior_mean_sd
 from ..optimisation.space import ParameterSpace, make_space
 from ..study.core import TrustRegionView
@@ -39,7 +38,7 @@ class RoundView:
     disengaged: np.ndarray | None  # (B,) bool
     gp: GPSnapshot | None  # the GP that proposed this round
     trust_region: TrustRegionView | None  # the trust region this round was proposed in
-    split: BatchSplit | None = None  # the budget-aware method's exploit / explore split of this round
+    details: dict = field(default_factory=dict)  # what the method's strategy recorded of this round
 
     @property
     def has_data(self) -> bool:
@@ -56,7 +55,7 @@ def round_views(rounds: list) -> list[RoundView]:
     for r in rounds:
         p = r.proposal
         out.append(RoundView(p.round_index, p.phase, p.size, p.first_slot, p.values, r.trajectory.returns,
-                             r.trajectory.disengaged, p.gp, p.trust_region, p.split))
+                             r.trajectory.disengaged, p.gp, p.trust_region, p.details))
     return out
 
 
@@ -77,7 +76,7 @@ def store_round_views(db_path: str | Path) -> tuple[StudyConfig, list[RoundView]
             returns = None if got is None else np.array([v for v, _ in got])
             gone = None if got is None else np.array([g for _, g in got])
             views.append(RoundView(row.round_index, row.phase, row.size, row.first_slot, p.values, returns, gone,
-                                   p.gp, p.trust_region, p.split))
+                                   p.gp, p.trust_region, p.details))
     return config, views
 
 

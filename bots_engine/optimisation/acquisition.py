@@ -27,7 +27,7 @@ from botorch.sampling import SobolQMCNormalSampler
 from torch.quasirandom import SobolEngine
 
 from ..config import OptimiserConfig
-from .budget import BatchSplit
+from .strategy import BatchSplit
 from .fast_qei import CachedQExpectedImprovement
 from .gp import DTYPE
 

@@ -3,8 +3,10 @@
 A :class:`BOStrategy` (in the style of BoTorch's acquisition classes and Ax's generation steps as
 data) holds what a method changes about the paper's BO round: the GP noise prior, the trust
 region's centre and the acquisition's incumbent, the split of the batch, whether the trust region
-may restart, the proposal itself, and which section of ``OptimiserConfig`` holds its settings (so
-the result cache knows which settings change its results). The study core
+may restart, the proposal itself, which section of ``OptimiserConfig`` holds its settings (the
+section's class and defaults sit beside the method's ``MethodSpec``; the result cache keys a run on
+it for the methods that read it), and what it adds to the round's record (``RoundPlan.details``,
+stored with the round) and to the dashboard's explanation of the round (:meth:`BOStrategy.explain`). The study core
 (:meth:`bots_engine.study.core.Study._propose`) keeps only the phase switch: MRT, Sobol, then
 ``strategy.propose_round(ctx)`` on a :class:`ProposalContext`.
 
@@ -20,17 +22,33 @@ the unit cube ``[0, 1]^d``.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
-from typing import ClassVar, cast
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch
 from botorch.models import SingleTaskGP
 
 from ..config import OptimiserConfig
-from .budget import BatchSplit
+from ..methods import MethodSettings
 from .gp import posterior_mean_sd
 from .turbo import TrustRegionState, trust_region_bounds
+
+
+@dataclass(frozen=True)
+class BatchSplit:
+    """How one round's batch is split: ``exploit`` participants at the posterior-mean maximiser, ``explore`` by the acquisition."""
+
+    exploit: int
+    explore: int
+    remaining_share: float  # BO participants left after this round / all BO participants
+
+    @property
+    def size(self) -> int:
+        return self.exploit + self.explore
+
+    def to_dict(self) -> dict:
+        return {"exploit": self.exploit, "explore": self.explore, "remaining_share": self.remaining_share}
 
 
 @dataclass(frozen=True)
@@ -63,14 +81,24 @@ class ProposalContext:
         return self.round_index - 2
 
 
+CORE_RECORD_KEYS = frozenset({"round_index", "phase", "size", "first_slot", "prior", "beta", "noise_sd", "unit",
+                              "values", "action_probabilities", "trust_region", "gp", "ask_seconds"})
+"""Keys of a stored round proposal that belong to every method; a strategy's details use other names."""
+
+
 @dataclass
 class RoundPlan:
-    """What a strategy proposed for a round: the points ``(q, d)`` and how it got there."""
+    """What a strategy proposed for a round: the points ``(q, d)`` and how it got there.
+
+    ``details``: what the strategy adds to the round's record - JSON-ready values under names of
+    its own (not :data:`CORE_RECORD_KEYS`), stored with the proposal and shown by :meth:`BOStrategy.explain`.
+    """
 
     unit: np.ndarray
     center: np.ndarray | None = None  # (d,) the trust region's centre
     region: tuple[np.ndarray, np.ndarray] | None = None  # lower, upper (d,) of the box searched; None: the cube
     split: BatchSplit | None = None
+    details: dict[str, Any] = field(default_factory=dict)
 
 
 class BOStrategy:
@@ -78,6 +106,13 @@ class BOStrategy:
 
     key: ClassVar[str] = ""
     settings_key: ClassVar[str | None] = None  # the section of OptimiserConfig this strategy reads, if any
+    explanation: ClassVar[str] = ""  # a caption under its rounds' details in the dashboard (Markdown)
+
+    def settings(self, optimiser: OptimiserConfig) -> MethodSettings:
+        """This strategy's own settings section of ``optimiser`` (its ``settings_key``)."""
+        if self.settings_key is None:
+            raise KeyError(f"strategy {self.key!r} has no settings section")
+        return optimiser.method_settings(self.settings_key)
 
     # ------------------------------------------------------------------ the GP
     def noise_prior(self, optimiser: OptimiserConfig) -> tuple[float, float] | None:
@@ -99,6 +134,16 @@ class BOStrategy:
         """Whether the trust region may restart when ``rounds_left`` rounds remain after this one."""
         return True
 
+    # ------------------------------------------------------------------ the round's record
+    def details(self, ctx: ProposalContext, split: BatchSplit | None) -> dict[str, Any]:
+        """What this strategy adds to the round's stored record (JSON-ready; empty: nothing)."""
+        return {} if split is None else {"split": split.to_dict()}
+
+    def explain(self, details: dict[str, Any]) -> dict[str, Any]:
+        """Columns this strategy adds to a round's row in the dashboard's trust-region table, from its ``details``."""
+        split = details.get("split")
+        return {} if not isinstance(split, dict) else {"exploit": split.get("exploit"), "explore": split.get("explore")}
+
     # ------------------------------------------------------------------ the proposal
     def propose(self, ctx: ProposalContext, lower: np.ndarray, upper: np.ndarray, center: np.ndarray | None,
                 incumbent: np.ndarray, split: BatchSplit | None) -> np.ndarray:
@@ -117,7 +162,11 @@ class BOStrategy:
         if ctx.use_trust_region and ctx.trust_region is not None:
             region = trust_region_bounds(center, ctx.lengthscales, ctx.trust_region.length)
         unit = self.propose_in(ctx, region, center, incumbent, split)
-        return RoundPlan(unit, center, region, split)
+        details = self.details(ctx, split)
+        if CORE_RECORD_KEYS & set(details):
+            raise ValueError(f"strategy {self.key!r} names its details {sorted(CORE_RECORD_KEYS & set(details))}, "
+                             "which every round's record uses already")
+        return RoundPlan(unit, center, region, split, details)
 
     def propose_in(self, ctx: ProposalContext, region: tuple[np.ndarray, np.ndarray] | None,
                    center: np.ndarray | None, incumbent: np.ndarray, split: BatchSplit | None = None) -> np.ndarray:

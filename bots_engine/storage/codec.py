@@ -13,7 +13,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from ..optimisation.budget import BatchSplit
+from ..optimisation.strategy import CORE_RECORD_KEYS
 from ..optimisation.gp import GPSnapshot
 from ..optimisation.turbo import TrustRegionState
 from ..policy.thompson import GaussianPrior
@@ -77,7 +77,7 @@ def proposal_to_dict(proposal: RoundProposal) -> dict:
         "trust_region": None if proposal.trust_region is None else proposal.trust_region.to_dict(),
         "gp": None if proposal.gp is None else proposal.gp.to_dict(),
         "ask_seconds": float(proposal.ask_seconds),
-        **({} if proposal.split is None else {"split": proposal.split.to_dict()}),
+        **proposal.details,  # the strategy's own entries (e.g. bots-budget's "split"), after the common ones
     }
 
 
@@ -91,5 +91,5 @@ def proposal_from_dict(data: dict) -> RoundProposal:
         action_probabilities=_array(data["action_probabilities"]),
         trust_region=_trust_region_from_dict(data["trust_region"]), gp=_gp_from_dict(data["gp"]),
         ask_seconds=float(data.get("ask_seconds", 0.0)),
-        split=None if data.get("split") is None else BatchSplit(**data["split"]),
+        details={k: v for k, v in data.items() if k not in CORE_RECORD_KEYS},
     )

@@ -24,7 +24,7 @@ the evaluated point with the highest GP posterior mean.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
@@ -35,7 +35,6 @@ from ..config import NUM_ACTIONS, StudyConfig, effective_prior_mode
 from ..methods import MethodSpec, get_method
 from ..numerics import with_engine_threads
 from ..optimisation.acquisition import no_signal, sobol_points
-from ..optimisation.budget import BatchSplit
 from ..optimisation.gp import GPSnapshot, fit_gp, posterior_mean_sd, snapshot
 from ..optimisation.interval import ReturnInterval, recommendation_interval
 from ..optimisation.space import ParameterSpace, make_space
@@ -98,7 +97,7 @@ class RoundProposal:
     trust_region: TrustRegionView | None = None
     gp: GPSnapshot | None = None
     ask_seconds: float = 0.0
-    split: BatchSplit | None = None  # the budget-aware method's exploit / explore split (exploiters first)
+    details: dict[str, Any] = field(default_factory=dict)  # what the method's strategy adds to the record
 
     @property
     def slots(self) -> np.ndarray:
@@ -248,7 +247,7 @@ class Study:
                                  noise_sd=np.full((size, NUM_ACTIONS), self.config.policy.reward_noise_sd))
         seed = round_seed(self.config.seed, self.repetition, i, SeedStream.ASK)
         torch.manual_seed(seed)
-        gp_snap, region_view, split = None, None, None
+        gp_snap, region_view, details = None, None, {}
         if phase == PHASE_SOBOL or not self.spec.fits_gp or no_signal(self.Y):
             # the Sobol baseline continues round 1's scrambled sequence rather than restarting it; so does
             # a BO round while every return so far is the same (a flat GP cannot say where to look)
@@ -265,7 +264,7 @@ class Study:
                                   trust_region=self.trust_region,
                                   use_trust_region=not (opt.first_bo_round_global and i == 2))
             plan = cast(BOStrategy, self.strategy).propose_round(ctx)  # fits_gp: the method has a strategy
-            unit, split = plan.unit, plan.split
+            unit, details = plan.unit, plan.details
             if plan.region is not None:
                 lo, hi = plan.region
                 center = cast(np.ndarray, plan.center)  # a plan with a region has its centre
@@ -276,7 +275,7 @@ class Study:
         values = self.space.from_unit(unit)
         beta, noise = self.space.xts_settings(values)
         return RoundProposal(**common, beta=beta, noise_sd=noise, unit=unit, values=values, trust_region=region_view,
-                             gp=gp_snap, split=split)
+                             gp=gp_snap, details=details)
 
     # ------------------------------------------------------------------ tell
     def tell(self, outcome: RoundOutcome, proposal: RoundProposal | None = None) -> None:

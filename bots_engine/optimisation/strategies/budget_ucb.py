@@ -15,10 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..acquisition import optimise_in_box
-from ..budget import exploit_point
 from ..fast_qei import CachedQUpperConfidenceBound
-from ..strategy import ProposalContext
-from .budget import BudgetAware
+from ..strategy import BatchSplit, ProposalContext
+from .budget import BudgetAware, exploit_point
 
 
 def ucb_weight(bo_round_sizes: tuple[int, ...], bo_index: int, beta: float, power: float) -> float:
@@ -30,14 +29,27 @@ def ucb_weight(bo_round_sizes: tuple[int, ...], bo_index: int, beta: float, powe
 
 class BudgetUCB(BudgetAware):
     key = "budget_ucb"
+    explanation = ("Budget-aware qUCB: each round's exploration weight (*UCB weight*) is `ucb_beta` times the share of "
+                   "the BO participants left after it to the power `explore_power`; at weight 0 (the last round) "
+                   "every participant gets the GP posterior-mean maximiser in the box.")
 
     def split(self, ctx: ProposalContext) -> None:
         return None  # the weight, not a split, spends the budget
 
+    def weight(self, ctx: ProposalContext) -> float:
+        ba = self.settings(ctx.optimiser)
+        return ucb_weight(ctx.bo_round_sizes, ctx.bo_index, ba.ucb_beta, ba.explore_power)
+
+    def details(self, ctx: ProposalContext, split: BatchSplit | None) -> dict:
+        return {"ucb_weight": self.weight(ctx)}
+
+    def explain(self, details: dict) -> dict:
+        weight = details.get("ucb_weight")
+        return {} if not isinstance(weight, (int, float)) else {"UCB weight": float(weight)}
+
     def propose(self, ctx: ProposalContext, lower, upper, center, incumbent, split) -> np.ndarray:
         cfg = ctx.optimiser
-        ba = cfg.budget_aware
-        weight = ucb_weight(ctx.bo_round_sizes, ctx.bo_index, ba.ucb_beta, ba.explore_power)
+        weight = self.weight(ctx)
         if weight <= 0.0:
             point = exploit_point(ctx.model, ctx.X, lower, upper, cfg.num_restarts, cfg.raw_samples, cfg.max_iterations)
             return np.repeat(point[None], ctx.size, axis=0)
