@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from browser_testing import streamlit_server
+from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -44,12 +44,8 @@ def server(tmp_path_factory):
 
 
 def _idle(page, timeout_ms: int = 120_000) -> None:
-    """Wait until the app has finished its run (the 'running' status widget is gone)."""
-    page.wait_for_timeout(300)
-    page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"] "
-                           "[data-testid=\"stStatusWidgetRunningIcon\"]') && "
-                           "!document.querySelector('[data-testid=\"stAppRunning\"]')", timeout=timeout_ms)
-    page.wait_for_timeout(300)
+    """Wait until the run the last click or edit asked for has finished and is drawn (see ``wait_settled``)."""
+    wait_settled(page, timeout_ms)
 
 
 def _no_errors(page) -> None:
@@ -67,8 +63,11 @@ def _visible(locator, timeout_ms: int = 60_000) -> None:
 def _screenshot(page, name: str) -> None:
     height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
                            " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
-    page.set_viewport_size({"width": 1400, "height": int(min(max(height + 40, 900), 16000))})
-    page.wait_for_timeout(600)  # charts re-layout to the new size
+    tall = int(min(max(height + 40, 900), 16000))
+    page.set_viewport_size({"width": 1400, "height": tall})
+    page.wait_for_function("h => window.innerHeight === h", arg=tall, timeout=30_000)
+    wait_charts_drawn(page)  # the charts are laid out again at their containers' new size
+    wait_settled(page)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
     page.screenshot(path=str(path), full_page=True)
@@ -133,8 +132,13 @@ def _value(page, key: str) -> str:
 
 
 def _tab(page, name: str) -> None:
-    page.get_by_role("tab", name=name).first.click()
-    page.wait_for_timeout(400)
+    """Open the tab ``name`` and wait until it is selected, its panel shows and the panel's charts fill it."""
+    tab = page.get_by_role("tab", name=name).first
+    tab.click()
+    sync_api.expect(tab).to_have_attribute("aria-selected", "true", timeout=30_000)
+    panel = page.locator(f'[role="tabpanel"][id="{tab.get_attribute("aria-controls")}"]')
+    panel.wait_for(state="visible", timeout=30_000)
+    wait_charts_drawn(page, panel.element_handle())
 
 
 def test_dashboard_in_browser(server):
@@ -144,6 +148,7 @@ def test_dashboard_in_browser(server):
         browser = p.chromium.launch(executable_path=str(CHROMIUM),
                                     args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
         page = browser.new_page(viewport={"width": 1400, "height": 900})
+        watch_runs(page)
         try:
             t0 = time.perf_counter()
             page.goto(server["url"])
