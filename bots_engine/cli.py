@@ -302,11 +302,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--schedule", help="e.g. R14B10 (overrides the config's schedule)")
     pl.add_argument("--out", help="CSV file to write (default, or '-': print the CSV)")
     pl.set_defaults(func=cmd_plan)
+    from .fit_cli import add_fit_commands
     from .storage.cli import add_study_commands
     from .sweeps.cli import add_sweep_commands
 
-    add_study_commands(sub)
+    study = add_study_commands(sub)
     add_sweep_commands(sub, _guard)
+    add_fit_commands(sub, study, _guard)
     return p
 
 
@@ -329,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        heading = "invalid argument" if isinstance(exc, ArgumentError) else "invalid configuration"
+        heading = "invalid argument" if isinstance(exc, ArgumentError) else getattr(exc, "heading",
+                                                                                     "invalid configuration")
         print(f"error: {heading}", file=sys.stderr)
         for problem in exc.problems:
             print(f"  - {problem}", file=sys.stderr)

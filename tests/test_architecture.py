@@ -24,9 +24,10 @@ LAYERS: list[set[str]] = [
     {"optimisation"},
     {"study"},
     {"baselines", "storage"},
-    {"simulation"},
+    {"simulation", "calibration"},
     {"export"},
     {"sweeps"},
+    {"fit_cli"},
     {"cli"},
 ]
 LAYER_OF = {pkg: k for k, layer in enumerate(LAYERS) for pkg in layer}

@@ -468,3 +468,21 @@ def axis_curves(rows: Sequence[Mapping], field: str, title: str) -> go.Figure:
     fig.update_xaxes(title=field, type="category")
     fig.update_yaxes(title="study-average return (mean ± 1 SE)")
     return _layout(fig, title, legend="right", height=420)
+
+
+def fit_check(label: str, x: Sequence, observed: Sequence[float], expected: Sequence[float], lo: Sequence[float],
+              hi: Sequence[float], x_title: str, y_title: str, p_value: float, misfit: bool) -> go.Figure:
+    """One posterior predictive check: the log's summary against the fitted world's replays (mean and 95% band)."""
+    fig = go.Figure()
+    xs = list(x)
+    fig.add_trace(go.Scatter(x=xs + xs[::-1], y=list(hi) + list(lo)[::-1], fill="toself", line=dict(width=0),
+                             fillcolor=_rgba(PALETTE[0], 0.2), name="fitted world: 95% of replays", hoverinfo="skip"))
+    fig.add_trace(go.Scatter(x=xs, y=list(expected), mode="lines", line=dict(color=PALETTE[0]),
+                             name="fitted world: mean of replays"))
+    fig.add_trace(go.Scatter(x=xs, y=list(observed), mode="lines+markers", line=dict(color="#222"),
+                             marker=dict(size=5), name="the log"))
+    verdict = "misfit" if misfit else "consistent"
+    _layout(fig, f"{label} (p = {p_value:.3f}: {verdict})")
+    fig.update_xaxes(title=x_title)
+    fig.update_yaxes(title=y_title)
+    return fig

@@ -48,7 +48,7 @@ def _guarded(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
         except StoreError as exc:
             _err(f"error: {exc}")
         except ConfigError as exc:
-            _err("error: invalid configuration")
+            _err(f"error: {getattr(exc, 'heading', 'invalid configuration')}")
             for problem in exc.problems:
                 _err(f"  - {problem}")
         except OSError as exc:
@@ -158,7 +158,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
+def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
     """Register ``bots study {new,next,record,status,simulate-round,export,verify,migrate}`` on the ``bots`` subparsers."""
     st = subparsers.add_parser("study", help="run a real study round by round from a study store (SQLite file)",
                                description="Run a real study round by round; all state lives in the --db file.")
@@ -189,3 +189,4 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> None:
     command("migrate", cmd_migrate, "upgrade a study file written by an older bots-engine to the current store schema "
                                     "(checked first, refused if its data do not hold together; recorded as an audit "
                                     "event); no other command upgrades a file")
+    return sub

@@ -1,0 +1,307 @@
+"""The JITAI model as the fit sees it: its parameters, the latent states rebuilt from a log, and replays.
+
+Habituation ``h`` and disengagement ``d`` are never read from a log: given the logged actions (and,
+for ``d``, whether each message was correct, from the true context) they follow from the
+parameters through the same functions the simulator uses (``environment/dynamics.py``:
+``next_habituation``, ``next_disengagement``, ``is_correct``), here evaluated for ``G`` parameter
+values at once - the parameters are arrays of shape ``(G, 1)`` and the states ``(G, N)``. A day
+without a row is a day without a message.
+
+Given ``h'``, a logged step count is linear in the five reward parameters
+(:func:`reward_columns`); the day a participant leaves is the first day its ``d'`` reaches the
+threshold (:func:`leave_hazard`). :func:`replay` simulates the logged design - the logged actions
+and contexts, the participants' own days - in given worlds, for the posterior predictive checks.
+Shapes: ``G`` parameter values, ``N`` participants, ``T`` days.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from scipy.special import betainc
+
+from ..config import MAX_STEPS, DynamicsConfig
+from ..environment import dynamics as dyn
+from .data import PanelLog
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted quantity: its name in ``fit.json`` and ``--fix``, its config field (and index), range and part."""
+
+    name: str
+    field: str
+    index: int | None
+    low: float
+    high: float
+    part: str  # "habituation" (nonlinear in the step counts), "reward" (linear), "noise", "dropout"
+    label: str
+
+    def value(self, dynamics: DynamicsConfig) -> float:
+        v = getattr(dynamics, self.field)
+        return float(v if self.index is None else v[self.index])
+
+    @property
+    def unit_range(self) -> bool:
+        return self.high <= 1.0
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("habituation_decay", "habituation_decay", None, 0.0, 1.0, "habituation", "habituation decay"),
+    Parameter("habituation_increment", "habituation_increment", None, 0.0, 1.0, "habituation",
+              "habituation increment"),
+    Parameter("baseline_steps[0]", "baseline_steps", 0, 0.0, MAX_STEPS, "reward", "baseline steps, context 0"),
+    Parameter("baseline_steps[1]", "baseline_steps", 1, 0.0, MAX_STEPS, "reward", "baseline steps, context 1"),
+    Parameter("generic_reward", "generic_reward", None, 0.0, MAX_STEPS, "reward", "gain of a generic message"),
+    Parameter("tailored_reward", "tailored_reward", None, 0.0, MAX_STEPS, "reward",
+              "gain of a correctly tailored message"),
+    Parameter("wrong_tailored_reward", "wrong_tailored_reward", None, 0.0, MAX_STEPS, "reward",
+              "gain of a wrongly tailored message"),
+    Parameter("step_noise_sd", "step_noise_sd", None, 0.0, MAX_STEPS, "noise", "sd of the step-count noise"),
+    Parameter("disengagement_decay", "disengagement_decay", None, 0.0, 1.0, "dropout", "disengagement decay"),
+    Parameter("disengagement_increment", "disengagement_increment", None, 0.0, 1.0, "dropout",
+              "disengagement increment"),
+    Parameter("disengagement_threshold", "disengagement_threshold", None, 1e-3, 1.0, "dropout",
+              "disengagement threshold"),
+)
+BY_NAME = {p.name: p for p in PARAMETERS}
+LINEAR = tuple(p.name for p in PARAMETERS if p.part == "reward")
+HABITUATION = ("habituation_decay", "habituation_increment")
+DROPOUT = ("disengagement_decay", "disengagement_increment", "disengagement_threshold")
+DETERMINISTIC_SLIP = 1e-4  # a deterministic world's leaving rule, softened: each day it gets wrong costs a factor 1e-4
+
+
+def with_values(dynamics: DynamicsConfig, values: dict[str, float]) -> DynamicsConfig:
+    """``dynamics`` with the named parameters set (``baseline_steps[0]`` sets one entry of the pair)."""
+    update: dict = {}
+    steps = list(dynamics.baseline_steps)
+    for name, v in values.items():
+        p = BY_NAME[name]
+        v = float(min(max(v, p.low), p.high))
+        if p.index is None:
+            update[p.field] = v
+        else:
+            steps[p.index] = v
+    update["baseline_steps"] = tuple(steps)
+    return DynamicsConfig.model_validate({**dynamics.model_dump(), **update})
+
+
+# ----------------------------------------------------------------------------- the latent states
+def habituation_after(action: np.ndarray, decay: np.ndarray, increment: np.ndarray) -> np.ndarray:
+    """``h'`` of every day ``(G, N, T)`` for parameter arrays ``(G,)`` and actions ``(N, T)`` (-1: no row)."""
+    p: Any = SimpleNamespace(habituation_decay=np.asarray(decay, dtype=float)[:, None],
+                             habituation_increment=np.asarray(increment, dtype=float)[:, None])
+    g, (n, t) = p.habituation_decay.shape[0], action.shape
+    h = np.full((g, n), dyn.INITIAL_HABITUATION)
+    out = np.empty((g, n, t))
+    for day in range(t):
+        h = dyn.next_habituation(h, action[None, :, day] > 0, p)
+        out[:, :, day] = h
+    return out
+
+
+def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,
+                        increment: np.ndarray) -> np.ndarray:
+    """``d'`` of every day ``(G, N, T)`` (the day's message judged correct against the logged true context)."""
+    p: Any = SimpleNamespace(disengagement_decay=np.asarray(decay, dtype=float)[:, None],
+                             disengagement_increment=np.asarray(increment, dtype=float)[:, None])
+    g, (n, t) = p.disengagement_decay.shape[0], action.shape
+    d = np.full((g, n), dyn.INITIAL_DISENGAGEMENT)
+    out = np.empty((g, n, t))
+    message = action > 0
+    correct = dyn.is_correct(action, context)
+    for day in range(t):
+        d = dyn.next_disengagement(d, message[None, :, day], correct[None, :, day], p)
+        out[:, :, day] = d
+    return out
+
+
+def reward_columns(h_new: np.ndarray, action: np.ndarray, context: np.ndarray) -> np.ndarray:
+    """The step count's design ``(..., 5)``: ``[c = 0, c = 1, (1-h') generic, (1-h') right tailored, (1-h') wrong]``.
+
+    ``s' = mu_s[c] + (1 - h') rho_a`` is the columns times ``(mu0, mu1, rho1, rho2, rho3)``;
+    ``h_new`` may carry leading parameter dimensions before those of ``action`` and ``context``.
+    """
+    correct = dyn.is_correct(action, context)
+    free = 1.0 - h_new
+    tailored = action >= 2
+    cols = [np.broadcast_to(context == 0, h_new.shape), np.broadcast_to(context == 1, h_new.shape),
+            free * (action == 1), free * (tailored & correct), free * (tailored & ~correct)]
+    return np.stack([np.asarray(c, dtype=float) for c in cols], axis=-1)
+
+
+def leave_hazard(d_new: np.ndarray, threshold: np.ndarray, dynamics: DynamicsConfig) -> np.ndarray:
+    """The chance a participant leaves on a day whose model ``d'`` is ``d_new``, given the threshold.
+
+    Stochastic variant: the chance that the day's perturbation of ``d'`` reaches the threshold
+    (uniform ``d' U``, ``U ~ U(1-a, 1+a)``, or ``Beta(k d', k (1-d'))``), kept inside
+    ``[1e-6, 1 - 1e-6]``. Deterministic variant (or a zero width): ``d' >= threshold`` with a slip of
+    :data:`DETERMINISTIC_SLIP` either way. So a log the model nearly explains is unlikely, never
+    impossible, and the likelihood of a deterministic log is flat over the parameters that explain it.
+    """
+    d = np.clip(d_new, 1e-9, 1.0)
+    if dynamics.variant == "stochastic" and dynamics.stochastic_kind == "beta":
+        k = dynamics.stochastic_concentration
+        m = np.clip(d, 1e-6, 1 - 1e-6)
+        q = 1.0 - betainc(k * m, k * (1 - m), np.clip(threshold, 0.0, 1.0))
+    elif dynamics.variant == "stochastic" and dynamics.stochastic_width > 0:
+        a = dynamics.stochastic_width
+        q = np.clip(((1.0 + a) - threshold / d) / (2.0 * a), 0.0, 1.0)
+        q = np.where(threshold <= 1.0, q, 0.0)
+    else:
+        return np.where(d >= threshold, 1.0 - DETERMINISTIC_SLIP, DETERMINISTIC_SLIP)
+    return np.clip(q, 1e-6, 1.0 - 1e-6)
+
+
+# ----------------------------------------------------------------------------- replaying the logged design
+@dataclass
+class Replay:
+    """Simulated logs of the logged design: ``reward (R, N, T)`` (NaN: no step count), ``left (R, N)``,
+    ``action``/``context`` ``(R, N, T)`` as run."""
+
+    reward: np.ndarray
+    left: np.ndarray
+    action: np.ndarray
+    context: np.ndarray
+
+
+def replay(panel: PanelLog, worlds: list[DynamicsConfig], rng: np.random.Generator) -> Replay:
+    """Each world of ``worlds`` runs the log's participants over the log's days (``R = len(worlds)``).
+
+    A participant takes its logged action and context on each logged day; on a day the log has no
+    row for (after it left in the log, or a gap) the action is drawn from the log's action
+    frequencies and the context is a fair coin. A participant is followed to its last logged day,
+    or - if it left in the log - possibly longer, up to the episode's end, when it stays in a replay.
+    """
+    r, (n, t) = len(worlds), panel.action.shape
+    col = {name: np.array([getattr(w, name) for w in worlds], dtype=float)[:, None] for name in (
+        "habituation_decay", "habituation_increment", "disengagement_decay", "disengagement_increment",
+        "disengagement_threshold", "generic_reward", "tailored_reward", "wrong_tailored_reward", "step_noise_sd")}
+    mu = np.array([w.baseline_steps for w in worlds], dtype=float)
+    p: Any = SimpleNamespace(**col)  # the dynamics functions read these as arrays of worlds
+    base = worlds[0]
+    stochastic = base.variant == "stochastic"
+    freq = np.bincount(panel.action[panel.logged], minlength=dyn.NUM_ACTIONS).astype(float)
+    freq = freq / freq.sum() if freq.sum() else np.full(dyn.NUM_ACTIONS, 1.0 / dyn.NUM_ACTIONS)
+    end = np.where(panel.left >= 0, t - 1, panel.last)  # a participant that left may go on in a replay
+    h = np.full((r, n), dyn.INITIAL_HABITUATION)
+    d = np.full((r, n), dyn.INITIAL_DISENGAGEMENT)
+    active = np.ones((r, n), dtype=bool)
+    reward = np.full((r, n, t), np.nan)
+    left = np.full((r, n), -1, dtype=np.int64)
+    acts = np.full((r, n, t), -1, dtype=np.int64)
+    ctxs = np.full((r, n, t), -1, dtype=np.int64)
+    for day in range(t):
+        logged = panel.logged[:, day]
+        a = np.where(logged[None, :], panel.action[None, :, day], rng.choice(dyn.NUM_ACTIONS, size=(r, n), p=freq))
+        if day == 0:
+            c = np.where(logged[None, :], panel.context[None, :, day], 0)
+        else:
+            c = np.where(logged[None, :], panel.context[None, :, day], (rng.random((r, n)) < 0.5).astype(np.int64))
+        running = active & (day <= end)[None, :]
+        message = a != 0
+        correct = dyn.is_correct(a, c)
+        h_new = dyn.next_habituation(h, message, p)
+        d_new = dyn.next_disengagement(d, message, correct, p)
+        if stochastic:
+            h_new = dyn.perturb_unit(h_new, base, rng)
+            d_new = dyn.perturb_unit(d_new, base, rng)
+        gain = np.select([a == 1, correct & (a >= 2), a >= 2],
+                         [np.broadcast_to(p.generic_reward, a.shape), np.broadcast_to(p.tailored_reward, a.shape),
+                          np.broadcast_to(p.wrong_tailored_reward, a.shape)], 0.0)
+        s = np.where(c == 1, mu[:, 1:2], mu[:, 0:1]) + dyn.message_value(h_new, gain)
+        if stochastic:
+            noisy = p.step_noise_sd[:, 0] > 0
+            if noisy.any():
+                s = np.where(noisy[:, None], dyn.gamma_around(s, np.maximum(p.step_noise_sd, 1e-12), rng), s)
+        leaving = running & (d_new >= p.disengagement_threshold)
+        stays = running & ~leaving
+        reward[:, :, day] = np.where(stays, s, np.nan)
+        left = np.where(leaving, day, left)
+        acts[:, :, day] = np.where(running, a, -1)
+        ctxs[:, :, day] = np.where(running, c, -1)
+        h = np.where(running, h_new, h)
+        d = np.where(running, d_new, d)
+        active = active & ~leaving
+    return Replay(reward, left, acts, ctxs)
+
+
+# ----------------------------------------------------------------------------- leaving in the stochastic variant
+HMM_BINS = 51  # bins of d on [0, 1] for the forward filter
+
+
+def perturbation_cdf(v: np.ndarray, x: np.ndarray, dynamics: DynamicsConfig) -> np.ndarray:
+    """``P(d' <= x)`` when the day's model value is ``v``: the stochastic variant's noise on ``d'``, clipped to [0, 1]."""
+    v = np.asarray(v, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if dynamics.stochastic_kind == "beta":
+        k = dynamics.stochastic_concentration
+        m = np.clip(v, 1e-6, 1 - 1e-6)
+        out = betainc(k * m, k * (1 - m), np.clip(x, 0.0, 1.0))
+    else:
+        a = max(dynamics.stochastic_width, 1e-9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.clip((x / np.maximum(v, 1e-12) - (1.0 - a)) / (2.0 * a), 0.0, 1.0)
+        out = np.where(v <= 0, (x >= 0).astype(float), out)
+    return np.where(x >= 1.0, 1.0, out)
+
+
+def leave_kernels(decay: float, increment: float, threshold: float, dynamics: DynamicsConfig,
+                  bins: int = HMM_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(centres (K,), stay (3, K, K), leave (3, K))`` for the day's classes no message / correct / wrong.
+
+    ``stay[c, k, j]``: from ``d`` in bin ``k``, the chance that ``d'`` lands in bin ``j`` below the
+    threshold; ``leave[c, k]``: that it reaches the threshold.
+    """
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    p: Any = SimpleNamespace(disengagement_decay=decay, disengagement_increment=increment)
+    stay = np.empty((3, bins, bins))
+    leave = np.empty((3, bins))
+    for c, (message, correct) in enumerate(((False, False), (True, True), (True, False))):
+        v = dyn.next_disengagement(centres, np.full(bins, message), np.full(bins, correct), p)
+        cut = np.minimum(edges, threshold)
+        cdf = perturbation_cdf(v[:, None], cut[None, :], dynamics)
+        below = perturbation_cdf(v, np.full(bins, threshold), dynamics) if threshold < 1.0 else np.ones(bins)
+        # d' = threshold exactly (the clip at 1 puts mass there) leaves: P(d' >= D) = 1 - P(d' < D)
+        stay[c] = np.diff(cdf, axis=1)
+        if threshold >= 1.0:
+            at_one = 1.0 - perturbation_cdf(v, np.full(bins, 1.0 - 1e-12), dynamics)
+            stay[c, :, -1] -= at_one
+            below = 1.0 - at_one
+        leave[c] = np.clip(1.0 - below, 0.0, 1.0)
+    return centres, np.clip(stay, 0.0, 1.0), leave
+
+
+def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_mask: np.ndarray, decay: float,
+                          increment: float, threshold: float, dynamics: DynamicsConfig, bins: int = HMM_BINS) -> float:
+    """The log-likelihood of the leaving days with ``d`` latent: a forward filter over ``bins`` bins of ``d``.
+
+    ``day_class (N, T)``: 0 no message, 1 a correct one, 2 a wrong one; ``stay_mask`` the days a
+    participant was in and stayed, ``leave_mask`` the day it left.
+    """
+    centres, stay, leave = leave_kernels(decay, increment, threshold, dynamics, bins)
+    n, t = day_class.shape
+    alpha = np.zeros((n, bins))
+    alpha[:, int(np.searchsorted(np.linspace(0, 1, bins + 1), dyn.INITIAL_DISENGAGEMENT, side="right")) - 1] = 1.0
+    total = 0.0
+    for day in range(t):
+        s, lv = stay_mask[:, day], leave_mask[:, day]
+        if not (s.any() or lv.any()):
+            continue
+        cls = day_class[:, day]
+        nxt = np.empty_like(alpha)
+        for c in range(3):
+            rows = cls == c
+            if rows.any():
+                nxt[rows] = alpha[rows] @ stay[c]
+        if lv.any():
+            total += float(np.log(np.maximum(np.einsum("nk,nk->n", alpha[lv], leave[cls[lv]]), 1e-300)).sum())
+        if s.any():
+            mass = nxt[s].sum(axis=1)
+            total += float(np.log(np.maximum(mass, 1e-300)).sum())
+            alpha[s] = nxt[s] / np.maximum(mass, 1e-300)[:, None]
+    return total

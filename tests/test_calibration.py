@@ -1,0 +1,236 @@
+"""Fitting the JITAI dynamics to a decision log: recovery, latent states never read, bad input, outputs.
+
+The statistical properties over many logs (bias, error, coverage, false alarms, detection) are
+measured by ``benchmarks/fit_recovery.py``; these tests hold the behaviour on small fixed cases.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bots_engine.calibration.checks import posterior_predictive, verdict
+from bots_engine.calibration.data import LogInputError, panel_from_store, read_log
+from bots_engine.calibration.fit import fit_log
+from bots_engine.calibration.model import BY_NAME, PARAMETERS, habituation_after
+from bots_engine.calibration.synthetic import simulate_mrt
+from bots_engine.cli import main
+from bots_engine.config import DynamicsConfig, StudyConfig
+from bots_engine.environment import dynamics as dyn
+from bots_engine.sweeps.scenarios import load_scenario
+
+STOCHASTIC = load_scenario("stochastic-uniform").apply(StudyConfig())
+DETERMINISTIC = StudyConfig()
+
+
+@pytest.fixture(scope="module")
+def stochastic_log():
+    return simulate_mrt(STOCHASTIC.dynamics, 40, 50, seed=11)
+
+
+@pytest.fixture(scope="module")
+def stochastic_fit(stochastic_log):
+    return fit_log(stochastic_log.panel, STOCHASTIC.dynamics, seed=0)
+
+
+def _estimates(fit) -> dict[str, tuple]:
+    return {n: (e.estimate, e.lo95, e.hi95, e.identified) for n, e in fit.estimates.items()}
+
+
+def test_the_latent_habituation_is_the_simulators(stochastic_log):
+    """In a deterministic world the reconstructed h' equals the simulator's, day by day."""
+    sim = simulate_mrt(DETERMINISTIC.dynamics, 10, 30, seed=2)
+    h = habituation_after(sim.panel.action, np.array([0.1]), np.array([0.05]))[0]
+    h_before = sim.latent["H"]
+    logged = sim.panel.logged
+    # the simulator's H of day t+1 is h' of day t
+    both = logged[:, 1:] & ~np.isnan(h_before[:, 1:])
+    np.testing.assert_allclose(h[:, :-1][both], h_before[:, 1:][both], rtol=0, atol=1e-12)
+
+
+def test_a_deterministic_world_is_recovered_exactly():
+    sim = simulate_mrt(DETERMINISTIC.dynamics, 30, 50, seed=4)
+    fit = fit_log(sim.panel, DETERMINISTIC.dynamics, seed=0)
+    for p in PARAMETERS:
+        e = fit.estimates[p.name]
+        if p.part in ("habituation", "reward"):
+            assert e.estimate == pytest.approx(p.value(DETERMINISTIC.dynamics), abs=1e-6), p.name
+            assert e.identified
+        if p.part == "dropout" and e.identified:
+            assert e.lo95 - 1e-3 <= p.value(DETERMINISTIC.dynamics) <= e.hi95 + 1e-3, (p.name, e)
+    assert fit.residual_sd < 1e-6 and fit.dynamics.variant == "deterministic"
+
+
+def test_a_stochastic_world_is_recovered_within_its_stated_error(stochastic_fit):
+    truth = STOCHASTIC.dynamics
+    rel = {"generic_reward": 0.1, "tailored_reward": 0.1, "habituation_increment": 0.2, "habituation_decay": 0.3,
+           "disengagement_increment": 0.2, "disengagement_threshold": 0.1}
+    for name, tol in rel.items():
+        e = stochastic_fit.estimates[name]
+        true = BY_NAME[name].value(truth)
+        assert e.identified, name
+        assert abs(e.estimate - true) <= tol * true, (name, e.estimate, true)
+        assert e.lo95 <= e.estimate <= e.hi95
+    assert 0.0 <= stochastic_fit.estimates["step_noise_sd"].estimate <= 12.0
+
+
+def test_habituation_and_disengagement_columns_are_never_read(stochastic_log):
+    with_latent = stochastic_log.to_csv(with_latent=True)
+    without = stochastic_log.to_csv(with_latent=False)
+    a, warn = read_log(with_latent, STOCHASTIC, "log.csv")
+    b, _ = read_log(without, STOCHASTIC, "log.csv")
+    assert any("H, D ignored" in w for w in warn)
+    # scrambling the H and D columns changes nothing either
+    rows = list(csv.DictReader(io.StringIO(with_latent.decode())))
+    rng = np.random.default_rng(0)
+    for r in rows:
+        r["H"], r["D"] = f"{rng.random():.3f}", f"{rng.random():.3f}"
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    c, _ = read_log(out.getvalue().encode(), STOCHASTIC, "log.csv")
+    fits = [_estimates(fit_log(p, STOCHASTIC.dynamics, seed=0)) for p in (a, b, c)]
+    assert fits[0] == fits[1] == fits[2]
+
+
+def test_the_fit_is_invariant_to_row_order_and_deterministic_from_its_seed(stochastic_log):
+    text = stochastic_log.to_csv(with_latent=False).decode().splitlines()
+    rng = np.random.default_rng(3)
+    shuffled = [text[0]] + [text[1:][i] for i in rng.permutation(len(text) - 1)]
+    a, _ = read_log("\n".join(text).encode(), STOCHASTIC, "a.csv")
+    b, _ = read_log("\n".join(shuffled).encode(), STOCHASTIC, "b.csv")
+    fa, fb = fit_log(a, STOCHASTIC.dynamics, seed=5), fit_log(b, STOCHASTIC.dynamics, seed=5)
+    assert _estimates(fa) == _estimates(fb)
+    assert _estimates(fit_log(a, STOCHASTIC.dynamics, seed=5)) == _estimates(fa)
+    assert [w.model_dump() for w in fa.draws(3)] == [w.model_dump() for w in fb.draws(3)]
+
+
+def test_a_parameter_the_log_cannot_inform_is_reported_not_estimated():
+    """An MRT that never sends a generic message says nothing of its gain: not identified, config value kept."""
+    sim = simulate_mrt(DETERMINISTIC.dynamics, 20, 40, seed=6, probabilities=np.array([0.4, 0.0, 0.3, 0.3]))
+    fit = fit_log(sim.panel, DETERMINISTIC.dynamics, seed=0)
+    e = fit.estimates["generic_reward"]
+    assert not e.identified and "no generic message" in e.note
+    assert fit.dynamics.generic_reward == DETERMINISTIC.dynamics.generic_reward
+    assert any("generic_reward" in n for n in fit.notes)
+    assert fit.estimates["tailored_reward"].identified
+
+
+def test_fixed_parameters_are_held(stochastic_log):
+    fit = fit_log(stochastic_log.panel, STOCHASTIC.dynamics, {"habituation_decay": 0.1, "wrong_tailored_reward": 0.0},
+                  seed=0)
+    for name in ("habituation_decay", "wrong_tailored_reward"):
+        e = fit.estimates[name]
+        assert e.fixed and e.estimate == e.lo95 == e.hi95 == BY_NAME[name].value(STOCHASTIC.dynamics)
+    assert fit.estimates["generic_reward"].identified
+
+
+def test_an_in_family_log_fits_and_a_weekly_rhythm_is_a_misfit(stochastic_log, stochastic_fit):
+    checks = posterior_predictive(stochastic_fit)
+    assert set(checks) == {"action_context", "by_day", "day_of_week", "engaged", "returns", "spread"}
+    assert verdict(checks) == "fits", {k: c.p_value for k, c in checks.items()}
+    panel = stochastic_log.panel
+    weekend = (np.arange(panel.days) % 7 >= 5)[None, :] & panel.observed
+    odd = replace(panel, reward=np.where(weekend, panel.reward + 40.0, panel.reward))
+    bad = posterior_predictive(fit_log(odd, STOCHASTIC.dynamics, seed=0))
+    assert verdict(bad) == "misfit" and bad["day_of_week"].flag
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_a_log_too_small_says_what_is_needed():
+    sim = simulate_mrt(DETERMINISTIC.dynamics, 3, 5, seed=1)
+    with pytest.raises(LogInputError, match="at least 4 participants"):
+        read_log(sim.to_csv(), DETERMINISTIC, "tiny.csv")
+
+
+def test_rows_that_disagree_name_their_line_and_column(stochastic_log):
+    lines = stochastic_log.to_csv(with_latent=False).decode().splitlines()
+    header = lines[0].split(",")
+    bad = [lines[0]] + lines[1:]
+    row = bad[5].split(",")
+    row[header.index("C")] = "2"
+    bad[5] = ",".join(row)
+    row = bad[9].split(",")
+    row[header.index("reward")] = "-3"
+    bad[9] = ",".join(row)
+    row = bad[12].split(",")
+    row[header.index("day")] = "99"
+    bad[12] = ",".join(row)
+    with pytest.raises(LogInputError) as err:
+        read_log("\n".join(bad).encode(), STOCHASTIC, "pilot.csv")
+    text = "\n".join(err.value.problems)
+    assert "line 13, column day" in text  # checked by the ingestion rules first
+    with pytest.raises(LogInputError) as err:
+        read_log("\n".join(bad[:12] + bad[13:]).encode(), STOCHASTIC, "pilot.csv")
+    text = "\n".join(err.value.problems)
+    assert "pilot.csv line 6, column C: the true context must be 0 or 1" in text
+    assert "pilot.csv line 10, column reward" in text
+    no_c = "\n".join(",".join(c for j, c in enumerate(r.split(",")) if j != header.index("C")) for r in lines)
+    with pytest.raises(LogInputError, match="C"):
+        read_log(no_c.encode(), STOCHASTIC, "pilot.csv")
+
+
+def test_the_cli_fits_writes_a_scenario_that_runs_and_refuses_bad_arguments(tmp_path, stochastic_log, capsys):
+    log = tmp_path / "pilot.csv"
+    log.write_bytes(stochastic_log.to_csv(with_latent=False))
+    out = tmp_path / "fit"
+    assert main(["fit", str(log), "--scenario", "stochastic-uniform", "--out", str(out), "--draws", "3"]) == 0
+    doc = json.loads((out / "fit.json").read_text())
+    assert set(doc["parameters"]) == {p.name for p in PARAMETERS}
+    assert doc["verdict"] in ("fits", "misfit") and doc["data"]["sha256"] and doc["seed"] == 0
+    assert all({"estimate", "lo95", "hi95", "identified"} <= set(v) for v in doc["parameters"].values())
+    scenario = tomllib.loads((out / "fitted.toml").read_text())
+    assert scenario["name"] == "fitted-pilot" and "pilot.csv" in scenario["description"]
+    assert len(list((out / "draws").glob("draw-*.toml"))) == 3
+    html = (out / "report.html").read_text()
+    assert "Estimates" in html and "Checks" in html and "plotly" in html
+    run = tmp_path / "run"
+    assert main(["run", "--scenario", str(out / "fitted.toml"), "--schedule", "R3B4", "--reps", "1", "--workers", "1",
+                 "--method", "ts-update", "--out", str(run)]) == 0
+    assert (run / "summary.json").exists()
+    capsys.readouterr()
+    assert main(["fit", str(log), "--out", str(out), "--fix", "nope=1"]) == 2
+    err = capsys.readouterr().err
+    assert "invalid argument" in err and "FIELD one of habituation_decay" in err
+    assert main(["fit", str(log), "--out", str(out), "--fix", "habituation_decay=3"]) == 2
+    assert "outside its range 0 to 1" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("participant,day,action,reward\n0,0,1,3\n")
+    assert main(["fit", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "unusable decision log" in err and "Traceback" not in err
+
+
+def test_a_study_is_fitted_on_its_recorded_rounds(tmp_path, capsys):
+    cfg = tmp_path / "study.toml"
+    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4]\nepisode_length = 30\n')
+    db = tmp_path / "s.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "fit", "--db", str(db), "--out", str(tmp_path / "f")]) == 2
+    assert "no recorded rows" in capsys.readouterr().err
+    assert main(["study", "next", "--db", str(db), "--out", str(tmp_path / "r0")]) == 0
+    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    panel, config = panel_from_store(db, [0])
+    assert panel.n == 12 and config.schedule.episode_length == 30
+    assert main(["study", "fit", "--db", str(db), "--out", str(tmp_path / "f"), "--rounds", "0"]) == 0
+    doc = json.loads((tmp_path / "f" / "fit.json").read_text())
+    assert doc["data"]["study"] == "s.db" and doc["data"]["rounds"] == [0]
+    assert main(["study", "fit", "--db", str(db), "--out", str(tmp_path / "f"), "--rounds", "1"]) == 2
+    assert "not recorded" in capsys.readouterr().err
+
+
+def test_dynamics_functions_take_parameter_arrays():
+    """The fit evaluates the simulator's own functions for many parameter values at once."""
+    from types import SimpleNamespace
+
+    p = SimpleNamespace(habituation_decay=np.array([[0.1], [0.5]]), habituation_increment=np.array([[0.05], [0.2]]))
+    h = dyn.next_habituation(np.full((2, 3), 0.5), np.array([True, False, True]), p)
+    np.testing.assert_allclose(h, [[0.55, 0.45, 0.55], [0.7, 0.25, 0.7]])
+    assert DynamicsConfig().habituation_decay == 0.1
