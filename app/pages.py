@@ -41,12 +41,15 @@ class PageRecord:
 PLAN, RUN = "Plan a study", "Run a real study"
 RUN_JOB, COMPARE_JOB, TOY_JOB, SWEEP_JOB = (JobSlot("run", "design"), JobSlot("compare", "compare"),
                                             JobSlot("toy", "toy"), JobSlot("sweep", "sweep"))
+CALIBRATE_JOB = JobSlot("fit", "calibrate")
 
 PAGES: tuple[PageRecord, ...] = (
     PageRecord("design.py", "Design & simulate", ":material/tune:", "design", PLAN, ("cfg.", "design."), (RUN_JOB,),
                default=True),
     PageRecord("compare.py", "Compare", ":material/compare_arrows:", "compare", PLAN, ("cmp.", "toy."),
                (COMPARE_JOB, TOY_JOB)),
+    PageRecord("calibrate.py", "Calibrate to data", ":material/query_stats:", "calibrate", PLAN, ("cal.",),
+               (CALIBRATE_JOB,)),
     PageRecord("scenarios.py", "Scenarios", ":material/grid_view:", "scenarios", PLAN, ("sweep.",), (SWEEP_JOB,)),
     PageRecord("plan.py", "Study plan", ":material/calendar_month:", "plan", PLAN),
     PageRecord("method.py", "Method", ":material/menu_book:", "method", PLAN),

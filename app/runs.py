@@ -296,3 +296,67 @@ class SweepJob(Job):
         run_sweep(self.sweep, self.folder, client=self.client, on_start=started, on_progress=progress,
                   stop=lambda: self.stop_requested)
         self.done = self.total
+
+
+@dataclass
+class CalibrateJob(Job):
+    """A fit of the JITAI dynamics to an uploaded decision log or a study's recorded rounds (Calibrate page).
+
+    ``data`` holds the uploaded CSV's bytes (or ``db`` a study file of the server's studies folder);
+    the result is plain data the page draws and offers for download: ``fit.json``'s document, the
+    parameter table, the checks, ``fitted.toml``, the draws and ``report.html``.
+    """
+
+    published = ("result",)
+
+    kind: str = "calibrate"
+    data: bytes = b""
+    file_name: str = "log.csv"
+    db: str = ""
+    config: StudyConfig | None = None
+    fixed: dict = field(default_factory=dict)
+    draws: int = 20
+    seed: int = 0
+    result: dict | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.total = 3
+
+    def work(self) -> None:
+        import tomli_w
+
+        from bots_engine.calibration.checks import posterior_predictive, verdict
+        from bots_engine.calibration.data import panel_from_store, read_log
+        from bots_engine.calibration.fit import fit_log
+        from bots_engine.calibration.results import describe, fit_document, scenario_name, scenario_table
+        from bots_engine.export.calibration import parameter_table, report_html
+
+        self.detail = "reading the log"
+        config = self.config or StudyConfig()
+        warnings: list[str] = []
+        if self.db:
+            panel, config = panel_from_store(self.db)
+        else:
+            panel, warnings = read_log(self.data, config, self.file_name)
+        self.data = b""  # not kept in the job once read
+        self.done, self.detail = 1, f"fitting {panel.n} participants, {panel.num_rows} logged days"
+        self.checkpoint()
+        fit = fit_log(panel, config.dynamics, self.fixed, seed=self.seed)
+        self.done, self.detail = 2, "checking the fit against replays of the logged design"
+        self.checkpoint()
+        checks = posterior_predictive(fit)
+        name = scenario_name(panel.source)
+        description = describe(fit, checks)
+        draws = [tomli_w.dumps(scenario_table(w, f"{name}-draw-{i:02d}", f"Draw {i} of {self.draws} from the fit's "
+                                              "uncertainty. " + description))
+                 for i, w in enumerate(fit.draws(self.draws), start=1)]
+        self.result = {
+            "name": name, "verdict": verdict(checks), "document": fit_document(fit, checks, config, self.draws),
+            "table": parameter_table(fit).to_dict(orient="records"), "warnings": warnings, "notes": list(fit.notes),
+            "checks": {k: c.to_dict() | {"name": k} for k, c in checks.items()},
+            "fitted_toml": tomli_w.dumps(scenario_table(fit.dynamics, name, description)), "draws_toml": draws,
+            "report_html": report_html(fit, checks, f"Fit of the JITAI dynamics: {name}"),
+            "dynamics": fit.dynamics.model_dump(mode="json"), "config": config.to_dict(),
+        }
+        self.done = 3

@@ -3,6 +3,8 @@
     bots fit LOG.csv [--config CONFIG.toml] [--scenario NAME|FILE] --out DIR [--fix FIELD=VALUE ...]
              [--draws 20] [--seed 0]
     bots study fit --db STUDY --out DIR [--rounds 0,1] [--fix FIELD=VALUE ...] [--draws 20] [--seed 0]
+    bots mrt-size [CONFIG.toml] [--scenario NAME|FILE] [--sizes 10,20,40,80] [--reps 20] [--target-power 0.8]
+                  [--target-identified 0.9] [--returns REPS] [--json FILE]
 
 The config (and scenario) give the model family - the variant and its noise kind - the episode
 length and the values a parameter the data cannot pin down keeps. ``DIR`` receives
@@ -14,8 +16,11 @@ one message per problem naming the line and column or the field and its range, e
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from .calibration.checks import posterior_predictive, verdict
 from .calibration.data import LogInputError, panel_from_store, read_log
@@ -115,6 +120,73 @@ def cmd_study_fit(args: argparse.Namespace) -> int:
     return _run(panel, config, args, [])
 
 
+MAX_SIZES, MAX_SIZE, MAX_REPS = 20, 100_000, 10_000
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise FitArgumentError([f"--sizes {text!r}: give participant counts separated by commas, e.g. 10,20,40,80"]) \
+            from None
+    if not sizes or len(sizes) > MAX_SIZES or sizes[0] < 4 or sizes[-1] > MAX_SIZE:
+        raise FitArgumentError([f"--sizes {text!r}: 1 to {MAX_SIZES} sizes, each 4 to {MAX_SIZE} participants"])
+    return sizes
+
+
+def cmd_mrt_size(args: argparse.Namespace) -> int:
+    from .calibration.mrt_size import size_curve, smallest_size
+
+    config = _config(args)
+    sizes = _sizes(args.sizes)
+    problems = []
+    if not 2 <= args.reps <= MAX_REPS:
+        problems.append(f"--reps: {args.reps} is outside 2 to {MAX_REPS}")
+    for name in ("target_power", "target_identified"):
+        v = getattr(args, name)
+        if v is not None and not 0 < v <= 1:
+            problems.append(f"--{name.replace('_', '-')}: {v:g} is outside (0, 1]")
+    if args.returns is not None and not 1 <= args.returns <= MAX_REPS:
+        problems.append(f"--returns: {args.returns} is outside 1 to {MAX_REPS}")
+    if problems:
+        raise FitArgumentError(problems)
+    print(f"simulating {args.reps} MRTs of each size {sizes} over {config.schedule.episode_length} days ...", flush=True)
+    out = size_curve(config, sizes, reps=args.reps, seed=args.seed)
+    rows = out["sizes"]
+    print(f"proximal effect of a message {out['effect']:.3g} steps (residual sd {out['residual_sd']:.3g}, "
+          f"standardised {out['standardised_effect']:.3g}); MRT message probability {out['message_probability']:.2f}")
+    if not out["formula_applies"]:
+        print("closed-form formula: not applicable here (" + "; ".join(out["formula_not_applicable_because"]) + ")")
+    print(f"{'N':>6}  {'power (sim)':>14}  {'formula':>8}  {'gain width':>11}  {'hab. inc. width':>15}  identified")
+    for r in rows:
+        formula = "n/a" if r.formula is None else f"{r.formula:.3f}"
+        low = min(r.identified.values()) if r.identified else float("nan")
+        print(f"{r.participants:>6}  {r.power:.3f} ± {r.power_se:.3f}  {formula:>8}  "
+              f"{r.width.get('tailored_reward', float('nan')):>11.3g}  "
+              f"{r.width.get('habituation_increment', float('nan')):>15.3g}  {low:.0%} (least)")
+    returns = []
+    if args.returns:
+        from .simulation import run_repetitions
+
+        for n in sizes:
+            res = run_repetitions(config.with_overrides(schedule={"mrt_size": n}), args.returns, workers=args.workers)
+            v = np.array([float(r.metrics["study_average_return"]) for r in res])
+            se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
+            returns.append({"participants": n, "study_average_return": float(v.mean()), "se": se})
+            print(f"  MRT {n}: study-average return {v.mean():.1f} ± {se:.1f} ({v.size} studies)")
+    best = smallest_size(rows, args.target_power, args.target_identified)
+    if args.target_power is not None or args.target_identified is not None:
+        print("smallest size meeting the targets: " + (str(best) if best is not None else "none of these sizes"))
+    if args.json:
+        doc = {k: v for k, v in out.items() if k != "sizes"} | {"sizes": [r.to_dict() for r in rows],
+                                                                 "returns": returns, "smallest_meeting_targets": best,
+                                                                 "seed": args.seed, "config": config.to_dict()}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=1, default=str), encoding="utf-8")
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for fitted.toml, draws/, fit.json, report.html")
     p.add_argument("--fix", action="append", metavar="FIELD=VALUE",
@@ -140,3 +212,17 @@ def add_fit_commands(sub: argparse._SubParsersAction, study: argparse._SubParser
     s.add_argument("--rounds", help="rounds to fit, e.g. 0 or 0,1 (default: every recorded round)")
     _options(s)
     s.set_defaults(func=guard(cmd_study_fit))
+    m = sub.add_parser("mrt-size", help="how big the MRT must be: fit precision, the power of its primary analysis "
+                       "and the study's return by MRT size")
+    m.add_argument("config", metavar="CONFIG.toml", nargs="?", default=None, help="study config (default: built-in)")
+    m.add_argument("--scenario", metavar="NAME|FILE", help="a scenario laid over the config first (e.g. a fitted.toml)")
+    m.add_argument("--sizes", default="10,20,40,80", help="MRT sizes to compare (default 10,20,40,80)")
+    m.add_argument("--reps", type=int, default=20, help="simulated MRTs per size (default 20)")
+    m.add_argument("--target-power", type=float, help="the power the MRT's proximal-effect test must reach")
+    m.add_argument("--target-identified", type=float,
+                   help="the share of MRTs that must identify every parameter")
+    m.add_argument("--returns", type=int, metavar="REPS", help="also simulate REPS whole studies per size")
+    m.add_argument("--workers", type=int, default=None, help="worker processes for --returns")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--json", metavar="FILE", help="write the curves as JSON")
+    m.set_defaults(func=guard(cmd_mrt_size))

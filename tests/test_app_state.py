@@ -39,6 +39,9 @@ EDITS = {
     "views/real_study.py": [("text_input", "study.new_name", "pilot-2027"), ("radio", "study.source", "Preset")],
     "views/scenarios.py": [("number_input", "sweep.reps", 7), ("multiselect", "sweep.scenarios", ["default"]),
                            ("text_input", "sweep.name", "robust-2027"), ("number_input", "sweep.seed", 5)],
+    "views/calibrate.py": [("number_input", "cal.draws", 7), ("number_input", "cal.seed", 3),
+                           ("multiselect", "cal.fixed", ["habituation_decay"]),
+                           ("radio", "cal.source", "A study's recorded rounds")],
 }
 
 

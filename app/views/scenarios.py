@@ -82,14 +82,35 @@ state.init_defaults({"sweep.designs": [n for n in names if n in ("figure1-r4b60.
                      or names[:1], "sweep.scenarios": ["default", "fast-habituation", "noisy-context"],
                      "sweep.methods": ["bots-budget", "turbo-qei"], "sweep.spaces": ["beta"], "sweep.reps": 3, "sweep.seed": 0,
                      "sweep.reference": "ts-update", "sweep.where": LOCAL, "sweep.name": "my-sweep", "sweep.open": ""})
-scenario_names = list_scenarios()
+FITTED = "fitted"  # the Calibrate page's fitted worlds and their draws, in the sweeps folder
+
+
+def _fitted_scenarios() -> list[str]:
+    """Scenario files the Calibrate page wrote (``<sweeps folder>/fitted/<name>/*.toml``), as paths."""
+    folder = (_root() / FITTED).resolve()
+    if not folder.is_dir():
+        return []
+    return [str(p) for p in sorted(folder.glob("*/*.toml")) if p.is_file() and not p.is_symlink()]
+
+
+def _scenario_label(option: str) -> str:
+    if option.endswith(".toml"):
+        path = Path(option)
+        return f"fitted: {path.parent.name} / {path.stem}"
+    return option
+
+
+scenario_names = list_scenarios() + _fitted_scenarios()
 
 c1, c2 = st.columns(2)
 with c1:
     st.multiselect("Designs", [CURRENT, *names], key="sweep.designs",
                    help="presets from presets/ and the design of the Design & simulate page; each runs in every scenario")
-    st.multiselect("Scenarios", scenario_names, key="sweep.scenarios",
-                   help="dynamics overlays from presets/scenarios/: each is one plausible truth")
+    st.session_state["sweep.scenarios"] = [n for n in st.session_state.get("sweep.scenarios", [])
+                                           if n in scenario_names]
+    st.multiselect("Scenarios", scenario_names, key="sweep.scenarios", format_func=_scenario_label,
+                   help="dynamics overlays from presets/scenarios/, and the worlds fitted on the Calibrate page with "
+                        "their draws: each is one plausible truth")
     st.multiselect("Methods", list(METHOD_NAMES), key="sweep.methods", format_func=lambda m: get_method(m).display)
 with c2:
     st.multiselect("Parameter spaces", ["beta", "beta+sigma", "beta+sigma_a"], key="sweep.spaces",
@@ -103,7 +124,7 @@ with c2:
 with st.expander("What the chosen scenarios assume", expanded=False):
     for name in st.session_state.get("sweep.scenarios", []):
         try:
-            st.markdown(f"**{state.md(name)}**: {state.md(load_scenario(name).description)}")
+            st.markdown(f"**{state.md(_scenario_label(name))}**: {state.md(load_scenario(name).description)}")
         except ConfigError as exc:
             st.error(state.md("; ".join(exc.problems)))
 

@@ -39,7 +39,8 @@ X_AXES = {
 }
 
 
-def _x(name: str, n: int) -> list:
+def check_x(name: str, n: int) -> list:
+    """The x values of check ``name``'s chart (``n`` entries)."""
     if name == "action_context":
         return [f"a{a}, c{c}" for a in range(4) for c in range(2)][:n]
     if name == "returns":
@@ -78,7 +79,7 @@ def report_html(fit: Fit, checks: dict[str, Check], title: str) -> str:
                 "design in worlds drawn from the fit; a p-value below 0.05/6 flags a misfit.",
                 tables=[pd.DataFrame([{"check": c.label, "p-value": f"{c.p_value:.3f}",
                                        "misfit": "yes" if c.flag else "no"} for c in checks.values()])],
-                figures=[charts.fit_check(c.label, _x(c.name, len(c.observed)), c.observed.tolist(), c.expected.tolist(),
+                figures=[charts.fit_check(c.label, check_x(c.name, len(c.observed)), c.observed.tolist(), c.expected.tolist(),
                                           c.lo.tolist(), c.hi.tolist(),
                                           *X_AXES[c.name], c.p_value, c.flag) for c in checks.values()]),
     ]

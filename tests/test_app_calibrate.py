@@ -1,0 +1,70 @@
+"""The Calibrate page: fit a study's recorded MRT in the background, see the verdict, send the world on."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from app_testing import finish_jobs, new_app, texts
+
+from bots_engine.cli import main
+
+
+def _study(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = folder / "pilot.toml"
+    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 16\nsobol_size = 4\nbatch_sizes = [4]\nepisode_length = 30\n'
+                   '[dynamics]\nvariant = "stochastic"\n')
+    db = folder / "pilot.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
+    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    return db
+
+
+def test_the_calibrate_page_fits_a_study_and_sends_its_world_on(monkeypatch, tmp_path):
+    _study(tmp_path / "studies")
+    at = new_app(monkeypatch, tmp_path, page="views/calibrate.py")
+    assert "Calibrate the simulator" in " ".join(t.value for t in at.title)
+    at.radio(key="cal.source").set_value("A study's recorded rounds").run()
+    assert at.selectbox(key="cal.study").value == "pilot.db"
+    at.number_input(key="cal.draws").set_value(4).run()
+    at.button(key="btn.cal_fit").click().run()
+    assert not at.exception, at.exception
+    finish_jobs(at)
+    heads = " ".join(texts(at.subheader))
+    assert "Verdict: the model" in heads, heads
+    table = at.dataframe[0].value
+    assert {"parameter", "estimate", "95% interval", "identified"} <= set(table.columns) and len(table) == 11
+    assert len([c for c in at.get("plotly_chart")]) == 6
+    # the inputs survive a page switch
+    at.switch_page("views/method.py").run()
+    at.switch_page("views/calibrate.py").run()
+    assert at.number_input(key="cal.draws").value == 4 and at.radio(key="cal.source").value.startswith("A study")
+    # the draws go to the Scenarios page, as files of the sweeps folder
+    at.button(key="btn.cal_scenarios").click().run()
+    assert not at.exception, at.exception
+    written = sorted((tmp_path / "sweeps" / "fitted").glob("*/*.toml"))
+    assert [p.name for p in written] == ["draw-01.toml", "draw-02.toml", "draw-03.toml", "draw-04.toml", "fitted.toml"]
+    at.switch_page("views/scenarios.py").run()
+    assert not at.exception, at.exception
+    chosen = at.multiselect(key="sweep.scenarios").value
+    assert len(chosen) == 5 and all(c.endswith(".toml") for c in chosen)
+    # the fitted world opens on Design & simulate
+    at.switch_page("views/calibrate.py").run()
+    at.button(key="btn.cal_design").click().run()
+    assert not at.exception, at.exception
+    from app import state
+
+    design = at.session_state[state.DESIGN_KEY]
+    fitted = tomllib.loads((written[-1]).read_text())["dynamics"]
+    assert "(fitted-pilot)" in design.name
+    assert design.dynamics.generic_reward == fitted["generic_reward"]
+    assert design.dynamics.habituation_increment == fitted["habituation_increment"]
+
+def test_the_calibrate_page_asks_for_data_first(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, page="views/calibrate.py")
+    at.button(key="btn.cal_fit").click().run()
+    assert any("Choose a decision log" in e for e in texts(at.error))
+    at.radio(key="cal.source").set_value("A study's recorded rounds").run()
+    assert any("No study file" in i for i in texts(at.info))
