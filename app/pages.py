@@ -41,7 +41,7 @@ class PageRecord:
 PLAN, RUN = "Plan a study", "Run a real study"
 RUN_JOB, COMPARE_JOB, TOY_JOB, SWEEP_JOB = (JobSlot("run", "design"), JobSlot("compare", "compare"),
                                             JobSlot("toy", "toy"), JobSlot("sweep", "sweep"))
-CALIBRATE_JOB = JobSlot("fit", "calibrate")
+CALIBRATE_JOB, REPLAN_JOB = JobSlot("fit", "calibrate"), JobSlot("replan", "replan")
 
 PAGES: tuple[PageRecord, ...] = (
     PageRecord("design.py", "Design & simulate", ":material/tune:", "design", PLAN, ("cfg.", "design."), (RUN_JOB,),
@@ -53,7 +53,7 @@ PAGES: tuple[PageRecord, ...] = (
     PageRecord("scenarios.py", "Scenarios", ":material/grid_view:", "scenarios", PLAN, ("sweep.",), (SWEEP_JOB,)),
     PageRecord("plan.py", "Study plan", ":material/calendar_month:", "plan", PLAN),
     PageRecord("method.py", "Method", ":material/menu_book:", "method", PLAN),
-    PageRecord("real_study.py", "Run a study", ":material/play_circle:", "run", RUN, ("study.",)),
+    PageRecord("real_study.py", "Run a study", ":material/play_circle:", "run", RUN, ("study.",), (REPLAN_JOB,)),
 )
 
 

@@ -360,3 +360,44 @@ class CalibrateJob(Job):
             "dynamics": fit.dynamics.model_dump(mode="json"), "config": config.to_dict(),
         }
         self.done = 3
+
+
+@dataclass
+class ReplanJob(Job):
+    """Re-plan a real study between rounds (Run a study page): fit its recorded rounds, then simulate each candidate
+    remaining schedule and method in the fitted world and its draws. Writes nothing to the study."""
+
+    published = ("results", "left")
+
+    kind: str = "replan"
+    db: str = ""
+    schedules: tuple = ()
+    methods: tuple = ()
+    worlds: int = 10
+    seed: int = 0
+    results: list = field(default_factory=list)
+    left: int = 0
+
+    def work(self) -> None:
+        from bots_engine.calibration.data import panel_from_store
+        from bots_engine.calibration.fit import fit_log
+        from bots_engine.calibration.replan import candidate_config, parse_candidates, replan, study_point
+
+        candidates = parse_candidates(list(self.schedules), list(self.methods))
+        point = study_point(self.db)
+        for c in candidates:
+            candidate_config(point, c)
+        self.left = point.participants_left
+        self.detail = "fitting the recorded rounds"
+        panel, config = panel_from_store(self.db)
+        fit = fit_log(panel, config.dynamics, seed=self.seed)
+        worlds = [fit.dynamics] + fit.draws(self.worlds - 1, seed=self.seed + 1)
+        self.total = 1000
+
+        def progress(f: float) -> None:
+            self.done = int(1000 * f)
+            self.detail = f"simulating the candidates in {len(worlds)} worlds"
+            self.checkpoint()
+
+        self.results = [r.to_dict() for r in replan(point, candidates, worlds, on_progress=progress)]
+        self.done = self.total

@@ -3,6 +3,7 @@
     bots fit LOG.csv [--config CONFIG.toml] [--scenario NAME|FILE] --out DIR [--fix FIELD=VALUE ...]
              [--draws 20] [--seed 0]
     bots study fit --db STUDY --out DIR [--rounds 0,1] [--fix FIELD=VALUE ...] [--draws 20] [--seed 0]
+    bots study replan --db STUDY --schedules 10,10,10 15,15 [--methods bots-budget,turbo-qei] [--worlds 10]
     bots mrt-size [CONFIG.toml] [--scenario NAME|FILE] [--sizes 10,20,40,80] [--reps 20] [--target-power 0.8]
                   [--target-identified 0.9] [--returns REPS] [--json FILE]
 
@@ -187,6 +188,47 @@ def cmd_mrt_size(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replan(args: argparse.Namespace) -> int:
+    from .calibration.replan import parse_candidates, replan, study_point
+    from .storage.store import StoreError
+
+    if not 1 <= args.worlds <= 200:
+        raise FitArgumentError([f"--worlds: {args.worlds} is outside 1 to 200"])
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    candidates = parse_candidates(args.schedules, methods)
+    try:
+        point = study_point(args.db)
+        panel, config = panel_from_store(args.db)
+    except StoreError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from .calibration.replan import candidate_config
+
+    for c in candidates:
+        candidate_config(point, c)  # every candidate checked before any simulation
+    print(f"{point.participants_left} participants left in {point.rounds_left} round(s); fitting the "
+          f"{panel.num_rows} logged days so far ...", flush=True)
+    fit = fit_log(panel, config.dynamics, parse_fixed(args.fix), seed=args.seed)
+    worlds = [fit.dynamics] + fit.draws(args.worlds - 1)
+    print(f"simulating {len(candidates)} candidate(s) and TS(Update) in {len(worlds)} world(s) (the fitted world and "
+          f"{len(worlds) - 1} draws) ...", flush=True)
+    results = replan(point, candidates, worlds)
+    print(f"{'candidate':<58}  {'remaining return':>22}  {'gain over TS(Update)':>24}")
+    for r in sorted(results, key=lambda r: -r.returns.mean()):
+        d = r.to_dict()
+        a, g = d["remaining_return"], d["gain_over_ts_update"]
+        print(f"{r.candidate.label:<58}  {a['mean']:8.1f} [{a['lo95']:6.1f}, {a['hi95']:6.1f}]  "
+              f"{g['mean']:+8.1f} [{g['lo95']:+6.1f}, {g['hi95']:+6.1f}]")
+    print("(mean over the worlds and the range of 95% of them; nothing was written to the study)")
+    if args.json:
+        doc = {"study": Path(args.db).name, "participants_left": point.participants_left, "worlds": len(worlds),
+               "seed": args.seed, "candidates": [r.to_dict() for r in results],
+               "fitted_world": fit.dynamics.model_dump(mode="json")}
+        Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for fitted.toml, draws/, fit.json, report.html")
     p.add_argument("--fix", action="append", metavar="FIELD=VALUE",
@@ -212,6 +254,19 @@ def add_fit_commands(sub: argparse._SubParsersAction, study: argparse._SubParser
     s.add_argument("--rounds", help="rounds to fit, e.g. 0 or 0,1 (default: every recorded round)")
     _options(s)
     s.set_defaults(func=guard(cmd_study_fit))
+    r = study.add_parser("replan", help="compare remaining schedules and methods by simulation in the worlds the "
+                         "study's data allow (writes nothing to the study)",
+                         description="re-plan between rounds: fit the recorded rounds, then simulate each candidate's "
+                                     "remaining rounds in the fitted world and its draws")
+    r.add_argument("--db", required=True, metavar="FILE", help="the study store (SQLite file)")
+    r.add_argument("--schedules", nargs="+", required=True, metavar="SIZES",
+                   help="remaining schedules, each the sizes of the rounds still to come, e.g. 10,10,10 15,15")
+    r.add_argument("--methods", default="bots-budget", help="methods to compare, comma-separated (default bots-budget)")
+    r.add_argument("--worlds", type=int, default=10, help="the fitted world and worlds-1 draws (default 10)")
+    r.add_argument("--fix", action="append", metavar="FIELD=VALUE", help="hold a parameter of the fit at a value")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--json", metavar="FILE", help="write the comparison as JSON")
+    r.set_defaults(func=guard(cmd_replan))
     m = sub.add_parser("mrt-size", help="how big the MRT must be: fit precision, the power of its primary analysis "
                        "and the study's return by MRT size")
     m.add_argument("config", metavar="CONFIG.toml", nargs="?", default=None, help="study config (default: built-in)")

@@ -68,3 +68,26 @@ def test_the_calibrate_page_asks_for_data_first(monkeypatch, tmp_path):
     assert any("Choose a decision log" in e for e in texts(at.error))
     at.radio(key="cal.source").set_value("A study's recorded rounds").run()
     assert any("No study file" in i for i in texts(at.info))
+
+
+def test_a_real_study_is_replanned_between_rounds(monkeypatch, tmp_path):
+    folder = tmp_path / "studies"
+    folder.mkdir(parents=True)
+    cfg = folder / "s.toml"
+    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
+                   '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
+    db = folder / "s.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
+    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    before = db.read_bytes()
+    at = new_app(monkeypatch, tmp_path, page="views/real_study.py")
+    assert at.text_input(key="study.replan_schedules").value == "4,4,4"
+    at.text_input(key="study.replan_schedules").set_value("4,4,4; 8,4").run()
+    at.multiselect(key="study.replan_methods").set_value(["bots-budget", "ts-fixed"]).run()
+    at.number_input(key="study.replan_worlds").set_value(2).run()
+    at.button(key="btn.study_replan").click().run()
+    finish_jobs(at)
+    table = next(d.value for d in at.dataframe if "gain over TS(Update)" in d.value.columns)
+    assert len(table) == 4 and table["remaining participants' mean return"].notna().all()
+    assert db.read_bytes() == before  # nothing was written to the study

@@ -234,3 +234,41 @@ def test_dynamics_functions_take_parameter_arrays():
     h = dyn.next_habituation(np.full((2, 3), 0.5), np.array([True, False, True]), p)
     np.testing.assert_allclose(h, [[0.55, 0.45, 0.55], [0.7, 0.25, 0.7]])
     assert DynamicsConfig().habituation_decay == 0.1
+
+
+def test_a_study_is_replanned_in_the_worlds_its_data_allow(tmp_path, capsys):
+    from bots_engine.calibration.replan import Candidate, candidate_config, parse_candidates, replan, study_point
+    from bots_engine.config import ConfigError
+    from bots_engine.storage.store import StoreError
+
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
+                   '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
+    db = tmp_path / "s.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "next", "--db", str(db), "--out", str(tmp_path / "r0")]) == 0
+    with pytest.raises(StoreError, match="awaiting its data"):
+        study_point(db)
+    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    point = study_point(db)
+    assert (point.next_round, point.participants_left, point.rounds_left) == (1, 12, 3)
+    with pytest.raises(ConfigError, match="12 left"):
+        candidate_config(point, Candidate((4, 4), "bots-budget"))
+    with pytest.raises(ConfigError, match="deep-RL"):
+        candidate_config(point, Candidate((4, 4, 4), "ppo"))
+    with pytest.raises(ConfigError, match="sizes"):
+        parse_candidates(["4,x"], ["bots-budget"])
+    cands = parse_candidates(["4,4,4", "8,4"], ["bots-budget"])
+    worlds = [DynamicsConfig(), DynamicsConfig(generic_reward=80.0)]
+    a = replan(point, cands, worlds)
+    b = replan(point, cands, worlds)
+    assert [r.to_dict() for r in a] == [r.to_dict() for r in b]  # common random numbers, reproducible
+    assert all(r.returns.shape == (2,) and np.isfinite(r.gains).all() for r in a)
+    before = db.read_bytes()
+    out = tmp_path / "rp.json"
+    assert main(["study", "replan", "--db", str(db), "--schedules", "4,4,4", "8,4", "--worlds", "2",
+                 "--json", str(out)]) == 0
+    assert len(json.loads(out.read_text())["candidates"]) == 2 and db.read_bytes() == before
+    capsys.readouterr()
+    assert main(["study", "replan", "--db", str(db), "--schedules", "5,5", "--worlds", "2"]) == 2
+    assert "12 left" in capsys.readouterr().err

@@ -125,6 +125,47 @@ def test_new_strategies_propose_distinct_points_in_the_box_reproducibly(key, tin
         assert np.allclose(c, c[0])
 
 
+def test_pathwise_ts_gives_each_participant_the_maximiser_of_its_own_path(tiny_config):
+    import torch
+    from botorch.acquisition.thompson_sampling import PathwiseThompsonSampling
+
+    from bots_engine.optimisation.acquisition import sobol_points
+    from bots_engine.optimisation.gp import DTYPE
+    from bots_engine.optimisation.strategy import ProposalContext
+
+    X, Y, model = _fitted()
+    lower, upper = np.array([0.1, 0.2, 0.3]), np.array([0.6, 0.9, 0.7])
+    q, seed, opt = 5, 11, tiny_config.optimiser
+    ctx = ProposalContext(round_index=2, size=q, X=X, Y=Y, model=model, lengthscales=np.ones(3), optimiser=opt,
+                          bo_round_sizes=(q, q), seed=seed)
+    s = S.get_strategy("pathwise_ts")
+    x = s.propose_in(ctx, (lower, upper), X[int(np.argmax(Y))], Y)
+    assert x.shape == (q, 3) and np.all(x >= lower) and np.all(x <= upper)
+    torch.manual_seed(seed)  # the round's seed draws the same q paths again
+    acq = PathwiseThompsonSampling(model)
+    acq.redraw(batch_size=q)
+
+    def on_paths(points):  # (q, m, d) or (m, d) -> (q, m): path j at the points of participant j (or all)
+        with torch.no_grad():
+            return acq.samples(torch.as_tensor(points, dtype=DTYPE)).squeeze(-1).numpy()
+
+    own = on_paths(x[:, None, :])[:, 0]
+    cand = lower + (upper - lower) * sobol_points(opt.ts_candidates, 3, seed)  # the strategy's candidates
+    on_cand = on_paths(cand)
+    assert on_cand.shape == (q, opt.ts_candidates)
+    assert np.all(own >= on_cand.max(axis=1))  # never worse than the best candidate of its own path
+    assert np.all(own > on_cand.max(axis=1) - 1e-9) and np.any(own > on_cand.max(axis=1) + 1e-6)  # polished
+    # a local maximum of its path: no point nearby in the box does better
+    near = np.clip(x[:, None, :] + 1e-3 * np.random.default_rng(0).normal(size=(q, 200, 3)), lower, upper)
+    assert np.all(on_paths(near) <= own[:, None] + 1e-6 * np.abs(own)[:, None])
+    # each participant follows its own path: under path j, participant j's point beats every other participant's
+    cross = on_paths(np.repeat(x[None], q, axis=0))  # (path, participant)
+    assert np.all(np.diag(cross) >= cross.max(axis=1) - 1e-9)
+    # another seed draws other paths, so other points
+    other = s.propose_in(ProposalContext(**{**ctx.__dict__, "seed": seed + 1}), (lower, upper), None, Y)
+    assert not np.allclose(other, x)
+
+
 @pytest.mark.parametrize("method", ["turbo-pts", "bots-ucb"])
 def test_new_methods_run_a_study_and_resume_identically(method, tiny_config):
     from bots_engine.study.core import RoundOutcome, Study

@@ -10,9 +10,10 @@ from pathlib import Path
 import pandas as pd
 import streamlit as st
 
-from app import panels, state, workers
+from app import panels, runs, state, workers
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts
+from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.export import views as V
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
 from bots_engine.storage.ingest import MAX_FILE_BYTES
@@ -212,6 +213,62 @@ def _next_step(info: dict) -> str:
     return (f"propose round {nxt} with 'Propose round {nxt}' below (or rehearse it with 'Simulate round {nxt}').")
 
 
+def _replan_start(db: Path) -> None:
+    schedules = [t.strip() for t in str(st.session_state.get("study.replan_schedules", "")).split(";") if t.strip()]
+    methods = list(st.session_state.get("study.replan_methods", [])) or ["bots-budget"]
+    state.start_job(state.REPLAN_KEY, runs.ReplanJob(db=str(db), schedules=tuple(schedules), methods=tuple(methods),
+                                                     worlds=int(st.session_state.get("study.replan_worlds", 10))))
+
+
+def _replan_section(db: Path, info: dict) -> None:
+    """Between rounds: compare remaining schedules and methods in the worlds the recorded data allow."""
+    st.subheader("Re-plan the remaining rounds")
+    if info["complete"] or info["pending_round"] is not None or not info["rounds_recorded"]:
+        st.caption("Re-planning works between rounds: after a round is recorded and before the next is proposed.")
+        return
+    from bots_engine.calibration.replan import study_point
+
+    try:
+        point = study_point(db)
+    except StoreError as exc:
+        st.caption(state.md(state.one_line(exc)))
+        return
+    sizes = list(point.config.schedule.round_sizes[point.next_round:])
+    left = point.participants_left
+    state.init_defaults({"study.replan_schedules": ",".join(map(str, sizes)) if sizes else str(left),
+                         "study.replan_methods": ["bots-budget", "turbo-qei"], "study.replan_worlds": 10})
+    st.caption(f"{left} participants left. The recorded rounds are fitted (as on the Calibrate page); each candidate's "
+               "remaining rounds are then simulated in the fitted world and its draws, the recorded rounds kept as "
+               "they happened. Nothing is written to the study.")
+    c1, c2, c3 = st.columns([3, 3, 1])
+    c1.text_input("Remaining schedules", key="study.replan_schedules",
+                  help=f"the sizes of the rounds still to come, summing to {left}; several schedules separated by ';' "
+                       "(e.g. 10,10,10; 15,15)")
+    c2.multiselect("Methods", [m for m in METHOD_NAMES if get_method(m).real_study], key="study.replan_methods",
+                   format_func=lambda m: get_method(m).display)
+    c3.number_input("Worlds", key="study.replan_worlds", min_value=1, max_value=200, step=1)
+    job = state.job_of(state.REPLAN_KEY, "replan")
+    running = job is not None and job.running
+    st.button("Compare", key="btn.study_replan", on_click=_replan_start, args=(db,), disabled=running)
+    if running:
+        panels.job_progress(state.REPLAN_KEY, "replan", lambda j: j.detail or "starting")
+    elif job is not None and job.status == "failed":
+        st.error(f"The re-plan failed: {state.md(job.message)}")
+    elif job is not None and job.results:
+        rows = [{"candidate": r["label"], "remaining participants' mean return": r["remaining_return"]["mean"],
+                 "95% of worlds": f"{r['remaining_return']['lo95']:,.1f} to {r['remaining_return']['hi95']:,.1f}",
+                 "gain over TS(Update)": r["gain_over_ts_update"]["mean"],
+                 "gain, 95% of worlds": f"{r['gain_over_ts_update']['lo95']:+,.1f} to "
+                                        f"{r['gain_over_ts_update']['hi95']:+,.1f}"} for r in job.results]
+        st.dataframe(pd.DataFrame(rows).sort_values("remaining participants' mean return", ascending=False),
+                     hide_index=True, key="df.study.replan",
+                     column_config={"remaining participants' mean return": st.column_config.NumberColumn(format="%.1f"),
+                                    "gain over TS(Update)": st.column_config.NumberColumn(format="%+.1f")})
+        st.caption(f"Each candidate in {job.results[0]['worlds']} worlds (the fitted world and draws from the fit's "
+                   "uncertainty), common random numbers; adopting a new schedule is not yet possible from here - "
+                   "the study keeps its planned schedule.")
+
+
 # ----------------------------------------------------------------------------- page
 folder = _folder()
 st.caption(f"Study folder: {state.md(folder)} - set by the server (${state.STUDIES_ENV}, else ./studies); study files "
@@ -367,6 +424,8 @@ if db is not None and db.is_file():
             panels.proposals_chart(config, views, "study")
         with tabs[4]:
             panels.distributions_chart(views, "study")
+
+    _replan_section(db, info)
 
     st.subheader("Export")
     if st.button("Prepare an export (zip)", key="btn.study_export",
