@@ -6,5 +6,6 @@ arrays (the latent habituation and disengagement reconstructed from the logged a
 ``environment/dynamics.py``); ``fit`` estimates them with intervals and says which ones the data pin
 down; ``checks`` simulates the logged design in the fitted world and compares it with the log;
 ``outputs`` writes the fitted scenario, its draws, ``fit.json`` and the report; ``cli`` is
-``bots fit`` and ``bots study fit``. The method is written down in docs/method.md §8.
+``bots fit`` and ``bots study fit``; ``mrt_size`` answers how big the MRT must be; ``replan``
+re-plans a real study between rounds. The method is written down in docs/method.md §9.
 """
