@@ -33,7 +33,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from .features import FEATURE_NAMES
-from .methods import SETTINGS_SECTIONS, BudgetAwareConfig, MethodSettings, get_method
+from .methods import SETTINGS_SECTIONS, BudgetAwareConfig, MethodSettings, get_method  # noqa: F401 (re-exported)
 
 # BudgetAwareConfig (re-exported here): the budget-aware methods' settings, beside their MethodSpec in bots_engine.methods
 

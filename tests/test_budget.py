@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bots_engine.config import StudyConfig, TrustRegionConfig
+from bots_engine.optimisation.space import make_space
 from bots_engine.optimisation.strategies.budget import batch_split, explore_share, restart_allowed
 from bots_engine.optimisation.strategy import BatchSplit
-from bots_engine.optimisation.space import make_space
 from bots_engine.optimisation.turbo import init_trust_region, update_trust_region
 from bots_engine.simulation.cache import cached_class_ceiling, simulation_settings
 from bots_engine.storage.codec import proposal_from_dict, proposal_to_dict

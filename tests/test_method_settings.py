@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from bots_engine import methods
-from bots_engine.config import ConfigError, OptimiserConfig, StudyConfig, simulation_settings
+from bots_engine.config import ConfigError, OptimiserConfig, simulation_settings
 from bots_engine.methods import METHODS, SETTINGS_SECTIONS, MethodSettings, MethodSpec, register_method
 from bots_engine.optimisation.strategy import CORE_RECORD_KEYS, get_strategy
 from bots_engine.simulation import iterate_study
@@ -160,7 +160,7 @@ def test_adding_a_method_with_settings_is_its_spec_its_strategy_and_its_test(tin
 
 def _trust_region_table(method: str, config_json: str) -> None:  # runs inside AppTest's script
     from app import panels
-    from bots_engine.config import StudyConfig
+    from bots_engine.config import StudyConfig  # AppTest runs this function's source on its own
     from bots_engine.export.views import round_views
     from bots_engine.simulation import iterate_study
 

@@ -13,8 +13,8 @@ import streamlit as st
 from app import panels, runs, state, workers
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts
-from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.export import views as V
+from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
 from bots_engine.storage.ingest import MAX_FILE_BYTES
 from bots_engine.storage.store import is_within, study_file_name

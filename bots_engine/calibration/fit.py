@@ -8,7 +8,7 @@ and the logged probability is not needed. Two parts, fitted apart because they s
   wrongly tailored gains). Given the habituation parameters, the latent ``h'`` follows from the
   actions (:mod:`.model`) and a step count is linear in the other five, so the fit is nonlinear
   least squares by variable projection: a grid over the two habituation parameters, each point's
-  five gains by least squares, then Nelder-Mead from the best point. Intervals are Wald intervals
+  five gains by least squares, then Nelder-Mead from the five best points. Intervals are Wald intervals
   with the cluster-robust (participant) sandwich covariance and ``t`` quantiles on ``N - 1``
   degrees of freedom - robust to the within-participant correlation that the stochastic variant's
   latent noise leaves in the residuals. The noise sd of the stochastic variant is the residual
@@ -37,13 +37,27 @@ from scipy import optimize, stats
 
 from ..config import DynamicsConfig
 from .data import PanelLog, check_enough
-from .model import BY_NAME, DROPOUT, HABITUATION, LINEAR, PARAMETERS, disengagement_after, habituation_after, \
-    leave_hazard, leave_loglik_filtered, replay, reward_columns, with_values
+from .model import (
+    BY_NAME,
+    DROPOUT,
+    HABITUATION,
+    LINEAR,
+    PARAMETERS,
+    disengagement_after,
+    habituation_after,
+    leave_hazard,
+    leave_loglik_filtered,
+    replay,
+    reward_columns,
+    with_values,
+)
 
 STEP_SCALE_FLOOR = 10.0  # steps: an interval of a step-count parameter this narrow is identified, whatever its estimate
 TRADE_OFF = 0.99
 MAX_CELLS = 4_000_000  # parameter values x observed days evaluated at once (memory)
 POSTERIOR_SAMPLES = 4000
+GRID = 31  # grid points per habituation parameter before Nelder-Mead
+STARTS = 5  # Nelder-Mead starts, from the best grid points
 PROPOSALS = 300  # importance-sampling proposals of the stochastic variant's leaving posterior
 
 
@@ -170,18 +184,22 @@ class _StepCounts:
         if d == 0:
             x = np.zeros(0)
             return x, self.profile(x[None])[1][0]
-        grid_1d = np.linspace(0.0, 1.0, 21 if d == 2 else 41)
+        grid_1d = np.linspace(0.0, 1.0, GRID if d == 2 else 4 * GRID)
         grid = np.stack(np.meshgrid(*[grid_1d] * d, indexing="ij"), axis=-1).reshape(-1, d)
         rss, _ = self.profile(grid)
-        start = grid[int(np.argmin(rss))]
 
         def objective(v: np.ndarray) -> float:
             return float(self.profile(np.clip(v, 0.0, 1.0)[None])[0][0])
 
-        best = optimize.minimize(objective, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
-                                 options={"xatol": 1e-8, "fatol": 1e-10 * (1.0 + float(rss.min())), "maxiter": 2000})
-        x = np.clip(best.x, 0.0, 1.0) if best.fun <= rss.min() else start
-        return x, self.profile(x[None])[1][0]
+        # the cap h' <= 1 makes the surface kinked, with several basins: Nelder-Mead from the best grid points
+        best_x, best_f = grid[int(np.argmin(rss))], float(rss.min())
+        for k in np.argsort(rss)[:STARTS]:
+            res = optimize.minimize(objective, grid[k], method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                                    options={"xatol": 1e-9, "fatol": 1e-12 * (1.0 + float(rss.min())),
+                                             "maxiter": 2000})
+            if res.fun < best_f:
+                best_x, best_f = np.clip(res.x, 0.0, 1.0), float(res.fun)
+        return best_x, self.profile(best_x[None])[1][0]
 
     def jacobian(self, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """``(n, p)`` derivatives of the step counts in the free parameters (habituation by central differences)."""

@@ -27,9 +27,9 @@ from botorch.sampling import SobolQMCNormalSampler
 from torch.quasirandom import SobolEngine
 
 from ..config import OptimiserConfig
-from .strategy import BatchSplit
 from .fast_qei import CachedQExpectedImprovement
 from .gp import DTYPE
+from .strategy import BatchSplit
 
 
 def sobol_points(n: int, dim: int, seed: int) -> np.ndarray:

@@ -37,7 +37,7 @@ from .turbo import TrustRegionState, trust_region_bounds
 
 @dataclass(frozen=True)
 class BatchSplit:
-    """How one round's batch is split: ``exploit`` participants at the posterior-mean maximiser, ``explore`` by the acquisition."""
+    """How a round's batch is split: ``exploit`` participants at the posterior-mean maximiser, ``explore`` by acquisition."""
 
     exploit: int
     explore: int

@@ -13,8 +13,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from ..optimisation.strategy import CORE_RECORD_KEYS
 from ..optimisation.gp import GPSnapshot
+from ..optimisation.strategy import CORE_RECORD_KEYS
 from ..optimisation.turbo import TrustRegionState
 from ..policy.thompson import GaussianPrior
 from ..study.core import RoundProposal, TrustRegionView

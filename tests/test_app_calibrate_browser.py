@@ -1,0 +1,245 @@
+"""The Calibrate page and the re-plan of a real study in a real browser (headless Chromium, Playwright).
+
+What only a browser shows: a fit started from the Calibrate page runs in the background and its result
+(the verdict, the estimates table, the six check charts) appears without an exception or error element;
+a reload finds the result again (the job id is in the URL as ``?fit=...``); the fit's draws reach the
+Scenarios page's multiselect; and on "Run a study" the re-plan of the remaining rounds draws its table.
+It saves full-page screenshots of the Calibrate result and the re-plan table to ``tests/artifacts/``.
+
+The study is a tiny one (MRT of 12, one Sobol round of 4, two BO rounds of 4, 20-day episodes) whose MRT
+is recorded with simulated participants through the CLI before the server starts.
+
+Needs Debian's Chromium (``/usr/bin/chromium``) and Playwright; without them the test is skipped with its
+reason - except in CI (``CI`` set), where a missing browser is a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from pathlib import Path
+
+import pytest
+from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
+
+from bots_engine.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = ROOT / "tests" / "artifacts"
+
+IN_CI = bool(os.environ.get("CI"))
+if not IN_CI:  # on a developer's machine the test says what it needs; in CI a skip would hide a missing install
+    pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium (apt-get install "
+                                                                  "chromium) - the browser test needs it")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+else:
+    from playwright import sync_api
+
+STUDY_TOML = ('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
+              '[dynamics]\nvariant = "stochastic"\n'
+              '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
+
+
+def _study(folder: Path) -> Path:
+    """A study file in ``folder`` whose MRT (round 0) is recorded with simulated participants; round 1 not proposed."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = folder / "pilot.toml"
+    cfg.write_text(STUDY_TOML)
+    db = folder / "pilot.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
+    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    return db
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("calibrate-browser")
+    db = _study(tmp / "studies")
+    with streamlit_server(tmp) as info:
+        yield {**info, "tmp": tmp, "db": db}
+
+
+def _idle(page, timeout_ms: int = 120_000) -> None:
+    """Wait until the run the last click or edit asked for has finished and is drawn (see ``wait_settled``)."""
+    wait_settled(page, timeout_ms)
+
+
+def _no_errors(page) -> None:
+    for testid in ("stException", "stAlertContentError"):
+        found = page.locator(f'[data-testid="{testid}"]')
+        assert found.count() == 0, f"{testid}: {found.first.inner_text()}"
+
+
+def _widget(page, key: str):
+    """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
+    return page.locator(".st-key-" + key.replace(".", "-")).first
+
+
+def _go(page, title: str, heading: str) -> None:
+    page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
+    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
+    _idle(page)
+
+
+def _pick(page, key: str, option: str) -> None:
+    """Choose ``option`` in the select box with this key and wait until it shows (reopening the list if a rerun
+    closed it under the click)."""
+    selector = ".st-key-" + key.replace(".", "-")
+    shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
+             " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
+    for attempt in range(4):
+        _widget(page, key).get_by_role("combobox").first.click()
+        page.get_by_role("option", name=option).first.click()
+        try:
+            page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
+            break
+        except sync_api.TimeoutError:
+            page.keyboard.press("Escape")
+            if attempt == 3:
+                raise
+    _idle(page)
+
+
+def _set_number(page, key: str, value: str) -> None:
+    """Type ``value`` into the number input with this key, commit it and wait until the rerun has drawn it."""
+    field = _widget(page, key).locator("input").first
+    field.fill(value)
+    field.press("Enter")
+    _idle(page)
+    sync_api.expect(field).to_have_value(value, timeout=30_000)
+
+
+def _screenshot(page, name: str) -> Path:
+    height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
+                           " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
+    tall = int(min(max(height + 40, 900), 16000))
+    page.set_viewport_size({"width": 1400, "height": tall})
+    page.wait_for_function("h => window.innerHeight === h", arg=tall, timeout=30_000)
+    wait_charts_drawn(page)  # the charts are laid out again at their containers' new size
+    wait_settled(page)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    page.set_viewport_size({"width": 1400, "height": 900})
+    return path
+
+
+def _table(page, frame):
+    """The rows of the dataframe ``frame`` as its toolbar's "Download as CSV" gives them (its cells are drawn in a
+    canvas, so the DOM does not hold them)."""
+    import pandas as pd
+
+    frame.hover()  # the toolbar shows on hover
+    with page.expect_download(timeout=30_000) as download:
+        frame.get_by_role("button", name="Download as CSV").click()
+    return pd.read_csv(download.value.path(), encoding="utf-8-sig")
+
+
+def _calibrate_result(page, timeout_ms: int = 30_000) -> None:
+    """The fit's result is drawn: the verdict, the estimates table of 11 parameters, six check charts laid out."""
+    page.get_by_role("heading", name=re.compile(r"^Verdict: the model")).first.wait_for(timeout=timeout_ms)
+    page.get_by_role("heading", name=re.compile(r"^Checks: the log against")).first.wait_for(timeout=timeout_ms)
+    page.get_by_text("pilot.db: 12 participants").first.wait_for(timeout=timeout_ms)
+    _idle(page)
+    frame = page.locator('[data-testid="stMain"] [data-testid="stDataFrame"]')
+    sync_api.expect(frame).to_have_count(1, timeout=timeout_ms)  # the estimates: the page's only table
+    table = _table(page, frame.first)
+    assert {"parameter", "estimate", "95% interval", "identified"} <= set(table.columns), list(table.columns)
+    assert len(table) == 11, table
+    charts = page.locator('[class*="st-key-chart-cal-"] [data-testid="stPlotlyChart"]')
+    sync_api.expect(charts).to_have_count(6, timeout=timeout_ms)
+    wait_charts_drawn(page)
+    _no_errors(page)
+
+
+def test_calibrate_then_replan_in_browser(server):
+    assert CHROMIUM.exists(), "no Chromium at /usr/bin/chromium: .ci/run installs it (apt-get install chromium)"
+    timings = {"server_start_s": round(server["server_start_s"], 2)}
+    before = server["db"].read_bytes()
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                    args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        watch_runs(page)
+        # without the File System Access API a dataframe's "Download as CSV" is a plain download Playwright catches
+        page.add_init_script("delete window.showSaveFilePicker;")
+        try:
+            # 1. the Calibrate page fits the study's recorded MRT in the background
+            page.goto(server["url"] + "/calibrate")
+            page.get_by_role("heading", name="Calibrate the simulator to your data").wait_for(timeout=60_000)
+            _idle(page)
+            _no_errors(page)
+            _widget(page, "cal.source").get_by_text("A study's recorded rounds").click()
+            _idle(page)
+            sync_api.expect(_widget(page, "cal.study").get_by_role("combobox")).to_have_value("pilot.db", timeout=30_000)
+            _set_number(page, "cal.draws", "4")
+            t0 = time.perf_counter()
+            page.get_by_role("button", name="Fit", exact=True).click()
+            page.get_by_role("heading", name=re.compile(r"^Verdict: the model")).first.wait_for(timeout=240_000)
+            timings["fit_ui_s"] = round(time.perf_counter() - t0, 2)
+            _calibrate_result(page)
+            assert "fit=" in page.url, page.url
+            _screenshot(page, "10-calibrate")
+
+            # 2. a reload finds the result again: the URL names the job
+            fit_url = page.url
+            page.reload()
+            page.get_by_role("heading", name="Calibrate the simulator to your data").wait_for(timeout=60_000)
+            _calibrate_result(page, timeout_ms=60_000)
+            assert page.url == fit_url, (page.url, fit_url)
+
+            # 3. the draws go to the Scenarios page, chosen as its scenarios
+            page.get_by_role("button", name="Send the draws to Scenarios").click()
+            page.get_by_text("The fitted world and its 4 draws are on the Scenarios page").first.wait_for(timeout=30_000)
+            _idle(page)
+            _no_errors(page)
+            written = sorted(p.name for p in (server["tmp"] / "sweeps" / "fitted").glob("*/*.toml"))
+            assert written == ["draw-01.toml", "draw-02.toml", "draw-03.toml", "draw-04.toml", "fitted.toml"], written
+            _go(page, "Scenarios", "Scenarios: which design holds up?")
+            _no_errors(page)
+            chosen = _widget(page, "sweep.scenarios")
+            sync_api.expect(chosen).to_contain_text("fitted:", timeout=30_000)
+            # a chosen option is a tag with a "Remove <label>" button
+            labels = [b.get_attribute("aria-label") or "" for b in chosen.get_by_role("button").all()]
+            labels = [t.removeprefix("Remove ") for t in labels if t.startswith("Remove ")]
+            assert len(labels) == 5 and all(t.startswith("fitted:") for t in labels), labels
+            assert any(t.endswith("/ fitted") for t in labels), labels
+            assert sum(bool(re.search(r"/ draw-0[1-4]$", t)) for t in labels) == 4, labels
+
+            # 4. Run a study: open the study and re-plan its remaining rounds
+            _go(page, "Run a study", "Run a study")
+            _no_errors(page)
+            _pick(page, "study.open", "pilot.db")
+            page.get_by_role("heading", name="Study: pilot").first.wait_for(timeout=30_000)
+            page.get_by_role("heading", name="Re-plan the remaining rounds").first.wait_for(timeout=30_000)
+            _idle(page)
+            _no_errors(page)
+            _set_number(page, "study.replan_worlds", "2")
+            t1 = time.perf_counter()
+            page.get_by_role("button", name="Compare", exact=True).click()
+            # st.dataframe draws no st-key-<key> class unless it takes selections: the re-plan table is the first
+            # dataframe after the Compare button
+            frame = page.locator('.st-key-btn-study_replan ~ [data-testid="stElementContainer"] '
+                                 '[data-testid="stDataFrame"]').first
+            frame.wait_for(state="visible", timeout=240_000)
+            timings["replan_ui_s"] = round(time.perf_counter() - t1, 2)
+            page.get_by_text("Each candidate in 2 worlds").first.wait_for(timeout=30_000)
+            _idle(page)
+            _no_errors(page)
+            table = _table(page, frame)
+            assert {"candidate", "remaining participants' mean return", "gain over TS(Update)"} <= set(table.columns), \
+                list(table.columns)
+            assert len(table) == 2 and table["remaining participants' mean return"].notna().all(), table
+            frame.scroll_into_view_if_needed()
+            _screenshot(page, "11-replan")
+            _no_errors(page)
+        finally:
+            browser.close()
+    assert server["db"].read_bytes() == before  # the study file was only read
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "calibrate_browser_timings.json").write_text(json.dumps(timings, indent=2))
+    print("\ncalibrate browser timings:", timings)
