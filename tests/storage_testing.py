@@ -53,3 +53,22 @@ def bots(*args: str, env: dict | None = None, timeout: int = 120) -> subprocess.
     """``python -m bots_engine.cli ARGS`` in the repository root."""
     return subprocess.run([sys.executable, "-m", "bots_engine.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, env={**os.environ, **(env or {})})
+
+
+TINY_STUDY = ('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
+              '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
+
+
+def mrt_study(folder: Path, toml: str = TINY_STUDY, name: str = "pilot", record: bool = True) -> Path:
+    """A study file ``folder/<name>.db`` made through ``bots study``, its MRT proposed and (``record``) simulated."""
+    from bots_engine.cli import main
+
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = folder / f"{name}.toml"
+    cfg.write_text(toml, encoding="utf-8")
+    db = folder / f"{name}.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    assert main(["study", "next", "--db", str(db), "--out", str(folder / f"{name}-r0")]) == 0
+    if record:
+        assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    return db

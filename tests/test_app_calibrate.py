@@ -6,20 +6,12 @@ import tomllib
 from pathlib import Path
 
 from app_testing import finish_jobs, new_app, texts
-
-from bots_engine.cli import main
+from storage_testing import mrt_study
 
 
 def _study(folder: Path) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    cfg = folder / "pilot.toml"
-    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 16\nsobol_size = 4\nbatch_sizes = [4]\nepisode_length = 30\n'
-                   '[dynamics]\nvariant = "stochastic"\n')
-    db = folder / "pilot.db"
-    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
-    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
-    assert main(["study", "simulate-round", "--db", str(db)]) == 0
-    return db
+    return mrt_study(folder, 'name = "pilot"\n[schedule]\nmrt_size = 16\nsobol_size = 4\nbatch_sizes = [4]\n'
+                             'episode_length = 30\n[dynamics]\nvariant = "stochastic"\n')
 
 
 def test_the_calibrate_page_fits_a_study_and_sends_its_world_on(monkeypatch, tmp_path):
@@ -71,15 +63,7 @@ def test_the_calibrate_page_asks_for_data_first(monkeypatch, tmp_path):
 
 
 def test_a_real_study_is_replanned_between_rounds(monkeypatch, tmp_path):
-    folder = tmp_path / "studies"
-    folder.mkdir(parents=True)
-    cfg = folder / "s.toml"
-    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
-                   '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
-    db = folder / "s.db"
-    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
-    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
-    assert main(["study", "simulate-round", "--db", str(db)]) == 0
+    db = mrt_study(tmp_path / "studies")
     before = db.read_bytes()
     at = new_app(monkeypatch, tmp_path, page="views/real_study.py")
     assert at.text_input(key="study.replan_schedules").value == "4,4,4"

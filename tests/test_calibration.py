@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from storage_testing import mrt_study
 
 from bots_engine.calibration.checks import posterior_predictive, verdict
 from bots_engine.calibration.data import LogInputError, panel_from_store, read_log
@@ -209,13 +210,10 @@ def test_the_cli_fits_writes_a_scenario_that_runs_and_refuses_bad_arguments(tmp_
 
 
 def test_a_study_is_fitted_on_its_recorded_rounds(tmp_path, capsys):
-    cfg = tmp_path / "study.toml"
-    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4]\nepisode_length = 30\n')
-    db = tmp_path / "s.db"
-    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
+    db = mrt_study(tmp_path, 'name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4]\n'
+                             'episode_length = 30\n', name="s", record=False)
     assert main(["study", "fit", "--db", str(db), "--out", str(tmp_path / "f")]) == 2
     assert "no recorded rows" in capsys.readouterr().err
-    assert main(["study", "next", "--db", str(db), "--out", str(tmp_path / "r0")]) == 0
     assert main(["study", "simulate-round", "--db", str(db)]) == 0
     panel, config = panel_from_store(db, [0])
     assert panel.n == 12 and config.schedule.episode_length == 30
@@ -241,12 +239,7 @@ def test_a_study_is_replanned_in_the_worlds_its_data_allow(tmp_path, capsys):
     from bots_engine.config import ConfigError
     from bots_engine.storage.store import StoreError
 
-    cfg = tmp_path / "s.toml"
-    cfg.write_text('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
-                   '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
-    db = tmp_path / "s.db"
-    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
-    assert main(["study", "next", "--db", str(db), "--out", str(tmp_path / "r0")]) == 0
+    db = mrt_study(tmp_path, record=False)
     with pytest.raises(StoreError, match="awaiting its data"):
         study_point(db)
     assert main(["study", "simulate-round", "--db", str(db)]) == 0
