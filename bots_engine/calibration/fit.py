@@ -58,7 +58,7 @@ MAX_CELLS = 4_000_000  # parameter values x observed days evaluated at once (mem
 POSTERIOR_SAMPLES = 4000
 GRID = 31  # grid points per habituation parameter before Nelder-Mead
 STARTS = 5  # Nelder-Mead starts, from the best grid points
-PROPOSALS = 300  # importance-sampling proposals of the stochastic variant's leaving posterior
+PROPOSALS = 200  # importance-sampling proposals of the stochastic variant's leaving posterior
 
 
 @dataclass
@@ -312,9 +312,9 @@ class _Leaving:
             return leave_loglik_filtered(day_class, self.stay, self.leave, a, b, c, self.dynamics)
 
         starts = [np.array([BY_NAME[n].value(self.dynamics) for n in names]), 0.5 * (lows + highs)]
-        best = min((optimize.minimize(lambda x: -loglik(x), x0, method="Nelder-Mead", bounds=list(zip(lows, highs)),
-                                      options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 300}) for x0 in starts),
-                   key=lambda r: r.fun)
+        start = max(starts, key=loglik)  # Nelder-Mead from the likelier of the config's values and the middle
+        best = optimize.minimize(lambda x: -loglik(x), start, method="Nelder-Mead", bounds=list(zip(lows, highs)),
+                                 options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 300})
         x0 = np.clip(best.x, lows, highs)
         step = 1e-3 * (highs - lows)
         centre = np.clip(x0, lows + 2 * step, highs - 2 * step)
