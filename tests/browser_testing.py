@@ -178,3 +178,52 @@ def wait_charts_drawn(page, root=None, timeout_ms: int = 30_000) -> None:
     except PlaywrightTimeout:
         raise AssertionError(f"charts not laid out at their container's width after {timeout_ms / 1000:.0f} s: "
                              f"{page.evaluate(CHARTS_OFF_JS, root)}") from None
+
+
+# ----------------------------------------------------------------------------- page actions shared by the browser tests
+def idle(page, timeout_ms: int = 120_000) -> None:
+    """Wait until the run the last click or edit asked for has finished and is drawn (see ``wait_settled``)."""
+    wait_settled(page, timeout_ms)
+
+
+def no_errors(page) -> None:
+    """No exception and no error box anywhere on the page."""
+    for testid in ("stException", "stAlertContentError"):
+        found = page.locator(f'[data-testid="{testid}"]')
+        assert found.count() == 0, f"{testid}: {found.first.inner_text()}"
+
+
+def widget(page, key: str):
+    """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
+    return page.locator(".st-key-" + key.replace(".", "-")).first
+
+
+def go(page, title: str, heading: str) -> None:
+    """Open the page ``title`` from the sidebar and wait until its ``heading`` shows and its run has settled."""
+    page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
+    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
+    idle(page)
+
+
+def pick(page, key: str, option: str) -> None:
+    """Choose ``option`` in the select box or multiselect with this key, and wait until the widget shows it.
+
+    A rerun of the page that arrives while the list is open closes it under the click, so the list is
+    opened again until the choice shows (at most four times).
+    """
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    selector = ".st-key-" + key.replace(".", "-")
+    shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
+             " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
+    for attempt in range(4):
+        widget(page, key).get_by_role("combobox").first.click()
+        page.get_by_role("option", name=option).first.click()
+        try:
+            page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
+            break
+        except PlaywrightTimeout:
+            page.keyboard.press("Escape")
+            if attempt == 3:
+                raise
+    idle(page)

@@ -21,7 +21,12 @@ import time
 from pathlib import Path
 
 import pytest
+from browser_testing import go as _go
+from browser_testing import idle as _idle
+from browser_testing import no_errors as _no_errors
+from browser_testing import pick as _pick
 from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
+from browser_testing import widget as _widget
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -41,18 +46,6 @@ else:
 def server(tmp_path_factory):
     with streamlit_server(tmp_path_factory.mktemp("browser")) as info:
         yield info
-
-
-def _idle(page, timeout_ms: int = 120_000) -> None:
-    """Wait until the run the last click or edit asked for has finished and is drawn (see ``wait_settled``)."""
-    wait_settled(page, timeout_ms)
-
-
-def _no_errors(page) -> None:
-    assert page.locator('[data-testid="stException"]').count() == 0, page.locator(
-        '[data-testid="stException"]').first.inner_text()
-    assert page.locator('[data-testid="stAlertContentError"]').count() == 0, page.locator(
-        '[data-testid="stAlertContentError"]').first.inner_text()
 
 
 def _visible(locator, timeout_ms: int = 60_000) -> None:
@@ -75,39 +68,6 @@ def _screenshot(page, name: str) -> None:
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, SCREENSHOTS / f"{name}.png")
     page.set_viewport_size({"width": 1400, "height": 900})
-
-
-def _go(page, title: str, heading: str) -> None:
-    page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
-    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
-    _idle(page)
-
-
-def _widget(page, key: str):
-    """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
-    return page.locator(".st-key-" + key.replace(".", "-")).first
-
-
-def _pick(page, key: str, option: str) -> None:
-    """Choose ``option`` in the select box or multiselect with this key, and wait until the widget shows it.
-
-    A rerun of the page that arrives while the list is open closes it under the click, so the list is
-    opened again until the choice shows (at most four times).
-    """
-    selector = ".st-key-" + key.replace(".", "-")
-    shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
-             " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
-    for attempt in range(4):
-        _widget(page, key).get_by_role("combobox").first.click()
-        page.get_by_role("option", name=option).first.click()
-        try:
-            page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
-            break
-        except sync_api.TimeoutError:
-            page.keyboard.press("Escape")
-            if attempt == 3:
-                raise
-    _idle(page)
 
 
 def _fill(page, label: str, value: str) -> None:

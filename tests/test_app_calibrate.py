@@ -18,8 +18,11 @@ def test_the_calibrate_page_fits_a_study_and_sends_its_world_on(monkeypatch, tmp
     _study(tmp_path / "studies")
     at = new_app(monkeypatch, tmp_path, page="views/calibrate.py")
     assert "Calibrate the simulator" in " ".join(t.value for t in at.title)
+    assert any("from the current design (Design & simulate): deterministic variant" in c for c in texts(at.caption))
     at.radio(key="cal.source").set_value("A study's recorded rounds").run()
     assert at.selectbox(key="cal.study").value == "pilot.db"
+    assert any("from the study's own config: stochastic variant (uniform noise), 30 days" in c
+               for c in texts(at.caption)), texts(at.caption)
     at.number_input(key="cal.draws").set_value(4).run()
     at.button(key="btn.cal_fit").click().run()
     assert not at.exception, at.exception

@@ -22,9 +22,13 @@ import time
 from pathlib import Path
 
 import pytest
+from browser_testing import go as _go
+from browser_testing import idle as _idle
+from browser_testing import no_errors as _no_errors
+from browser_testing import pick as _pick
 from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
-
-from bots_engine.cli import main
+from browser_testing import widget as _widget
+from storage_testing import TINY_STUDY, mrt_study
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -38,70 +42,17 @@ if not IN_CI:  # on a developer's machine the test says what it needs; in CI a s
 else:
     from playwright import sync_api
 
-STUDY_TOML = ('name = "pilot"\n[schedule]\nmrt_size = 12\nsobol_size = 4\nbatch_sizes = [4, 4]\nepisode_length = 20\n'
-              '[dynamics]\nvariant = "stochastic"\n'
-              '[optimiser]\nmethod = "bots-budget"\nnum_restarts = 1\nraw_samples = 16\nmc_samples = 32\n')
-
-
-def _study(folder: Path) -> Path:
-    """A study file in ``folder`` whose MRT (round 0) is recorded with simulated participants; round 1 not proposed."""
-    folder.mkdir(parents=True, exist_ok=True)
-    cfg = folder / "pilot.toml"
-    cfg.write_text(STUDY_TOML)
-    db = folder / "pilot.db"
-    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0
-    assert main(["study", "next", "--db", str(db), "--out", str(folder / "r0")]) == 0
-    assert main(["study", "simulate-round", "--db", str(db)]) == 0
-    return db
+# the tiny study of the re-plan test (MRT of 12, Sobol 4, BO rounds of 4 and 4, 20-day episodes), stochastic dynamics
+STUDY_TOML = TINY_STUDY.replace("[optimiser]", '[dynamics]\nvariant = "stochastic"\n[optimiser]')
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
+    assert 'variant = "stochastic"' in STUDY_TOML, STUDY_TOML
     tmp = tmp_path_factory.mktemp("calibrate-browser")
-    db = _study(tmp / "studies")
+    db = mrt_study(tmp / "studies", STUDY_TOML)  # its MRT recorded with simulated participants
     with streamlit_server(tmp) as info:
         yield {**info, "tmp": tmp, "db": db}
-
-
-def _idle(page, timeout_ms: int = 120_000) -> None:
-    """Wait until the run the last click or edit asked for has finished and is drawn (see ``wait_settled``)."""
-    wait_settled(page, timeout_ms)
-
-
-def _no_errors(page) -> None:
-    for testid in ("stException", "stAlertContentError"):
-        found = page.locator(f'[data-testid="{testid}"]')
-        assert found.count() == 0, f"{testid}: {found.first.inner_text()}"
-
-
-def _widget(page, key: str):
-    """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
-    return page.locator(".st-key-" + key.replace(".", "-")).first
-
-
-def _go(page, title: str, heading: str) -> None:
-    page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
-    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
-    _idle(page)
-
-
-def _pick(page, key: str, option: str) -> None:
-    """Choose ``option`` in the select box with this key and wait until it shows (reopening the list if a rerun
-    closed it under the click)."""
-    selector = ".st-key-" + key.replace(".", "-")
-    shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
-             " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
-    for attempt in range(4):
-        _widget(page, key).get_by_role("combobox").first.click()
-        page.get_by_role("option", name=option).first.click()
-        try:
-            page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
-            break
-        except sync_api.TimeoutError:
-            page.keyboard.press("Escape")
-            if attempt == 3:
-                raise
-    _idle(page)
 
 
 def _set_number(page, key: str, value: str) -> None:
@@ -133,6 +84,7 @@ def _table(page, frame):
     canvas, so the DOM does not hold them)."""
     import pandas as pd
 
+    frame.evaluate("e => e.scrollIntoView({block: 'center'})")  # the toolbar floats above the table's top edge
     frame.hover()  # the toolbar shows on hover
     with page.expect_download(timeout=30_000) as download:
         frame.get_by_role("button", name="Download as CSV").click()

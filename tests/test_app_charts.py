@@ -173,3 +173,15 @@ def test_plan_timeline(tiny_run):
     assert list(bo.base) == [rows[2]["start"].isoformat(), rows[3]["start"].isoformat()]
     assert list(bo.x) == [cfg.schedule.episode_length * 86_400_000] * 2
     assert rows[0]["start"] == dt.date(2027, 1, 4)
+
+
+def test_a_fit_check_draws_the_log_against_the_replays():
+    from bots_engine.export import charts as C
+
+    days = C.fit_check("mean step count by day", [0, 1, 2], [10, 12, 11], [10, 11, 11], [8, 9, 9], [12, 13, 13],
+                       "day", "steps", 0.4, False)
+    assert [t.name for t in days.data] == ["fitted world: 95% of replays", "fitted world: mean of replays", "the log"]
+    assert days.data[0].fill == "toself" and "p = 0.400: consistent" in days.layout.title.text
+    cells = C.fit_check("spread", ["participants"], [7.0], [3.0], [2.0], [4.0], "", "sd", 0.001, True)
+    assert cells.data[0].error_y.array == (1.0,) and cells.data[0].error_y.arrayminus == (1.0,)
+    assert "misfit" in cells.layout.title.text and cells.data[-1].y == (7.0,)

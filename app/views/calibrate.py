@@ -21,8 +21,10 @@ import streamlit as st
 from app import form, runs, state
 from bots_engine.calibration.model import BY_NAME, PARAMETERS
 from bots_engine.common import write_atomic
+from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts
 from bots_engine.export.calibration import X_AXES, check_x
+from bots_engine.storage.store import StoreError, StudyStore
 
 UPLOAD, STUDY = "Upload a decision log (CSV)", "A study's recorded rounds"
 FITTED_FOLDER = "fitted"  # inside the sweeps folder: fitted worlds and their draws, offered on the Scenarios page
@@ -42,8 +44,29 @@ def _studies() -> tuple[Path, list[str]]:
     return folder, files
 
 
+def _study_config(name: str | None) -> StudyConfig | None:
+    """The config of study file ``name`` of the studies folder (None: not one of its files, or unreadable)."""
+    folder, files = _studies()
+    if name not in files:
+        return None
+    try:
+        with StudyStore.open(folder / name, readonly=True) as store:
+            return store.study().config
+    except (StoreError, ConfigError):
+        return None
+
+
+def _family() -> StudyConfig:
+    """The config whose model family, episode length and values the fit uses: the study's own, else the design's."""
+    if st.session_state.get("cal.source") == STUDY:
+        own = _study_config(st.session_state.get("cal.study"))
+        if own is not None:
+            return own
+    return state.design_config()
+
+
 def _start() -> None:
-    config = state.design_config()
+    config = _family()
     fixed = {n: BY_NAME[n].value(config.dynamics) for n in st.session_state.get("cal.fixed", [])}
     job = runs.CalibrateJob(config=config, fixed=fixed, draws=int(st.session_state.get("cal.draws", 20)),
                             seed=int(st.session_state.get("cal.seed", 0)))
@@ -122,12 +145,14 @@ with c1:
         st.file_uploader("Decision log (CSV)", type=["csv"], key="upload.cal_log",
                          help="columns participant, day, C (the true context), action, reward, and optionally "
                               "probability and disengaged; others (H and D among them) are ignored")
-    st.caption(f"Model family and episode length from the current design: {design.dynamics.variant} variant"
-               + (f" ({design.dynamics.stochastic_kind} noise)" if design.dynamics.variant == "stochastic" else "")
-               + f", {design.schedule.episode_length} days. Parameters the data cannot pin down keep the design's "
-               "values.")
+    family = _family()
+    whose = "the study's own config" if family is not design else "the current design (Design & simulate)"
+    st.caption(f"Model family and episode length from {whose}: {family.dynamics.variant} variant"
+               + (f" ({family.dynamics.stochastic_kind} noise)" if family.dynamics.variant == "stochastic" else "")
+               + f", {family.schedule.episode_length} days. Parameters the data cannot pin down, and those held "
+               "fixed, take its values.")
 with c2:
-    st.multiselect("Hold fixed at the design's value", [p.name for p in PARAMETERS], key="cal.fixed",
+    st.multiselect("Hold fixed (at the config's value)", [p.name for p in PARAMETERS], key="cal.fixed",
                    format_func=lambda n: BY_NAME[n].label)
     a, b = st.columns(2)
     a.number_input("Draws", key="cal.draws", min_value=0, max_value=200, step=1,
@@ -160,18 +185,19 @@ if result:
     for w in result["warnings"]:
         st.warning(state.md(w))
     table = pd.DataFrame(result["table"])
-    st.dataframe(table, hide_index=True, key="df.cal.estimates",
-                 column_config={c: st.column_config.NumberColumn(format="%.4g")
-                                for c in ("config value", "estimate", "fitted world")})
+    st.dataframe(table, hide_index=True, key="df.cal.estimates", height=38 + 35 * len(table),  # every row shows
+                 column_config={**{c: st.column_config.NumberColumn(format="%.4g")
+                                   for c in ("config value", "estimate", "fitted world")},
+                                "note": st.column_config.TextColumn(width="large")})
     loose = [r["parameter"] for r in result["table"] if r["identified"] == "no"]
     if loose:
-        st.info("Not identified by these data (the fitted world keeps the design's values, the draws span what the "
-                f"data allow): {state.md(', '.join(loose))}.")
+        st.info("Not identified by these data (the fitted world keeps the config's values, the draws of the leaving "
+                f"parameters span what the data allow): {state.md(', '.join(loose))}.")
     for note in result["notes"]:
         st.caption(state.md(note))
     d1, d2, d3, d4 = st.columns(4)
-    d1.button("Open the fitted world on Design & simulate", key="btn.cal_design", on_click=_open_on_design,
-              args=(result,))
+    d1.button("Open on Design & simulate", key="btn.cal_design", on_click=_open_on_design, args=(result,),
+              help="the current design with the fitted world as its dynamics")
     d2.button("Send the draws to Scenarios", key="btn.cal_scenarios", on_click=_send_to_scenarios, args=(result,),
               disabled=not result["draws_toml"])
     d3.download_button("fitted.toml", result["fitted_toml"], file_name="fitted.toml", key="dl.cal_fitted")

@@ -472,17 +472,31 @@ def axis_curves(rows: Sequence[Mapping], field: str, title: str) -> go.Figure:
 
 def fit_check(label: str, x: Sequence, observed: Sequence[float], expected: Sequence[float], lo: Sequence[float],
               hi: Sequence[float], x_title: str, y_title: str, p_value: float, misfit: bool) -> go.Figure:
-    """One posterior predictive check: the log's summary against the fitted world's replays (mean and 95% band)."""
+    """One posterior predictive check: the log's summary against the fitted world's replays (mean and 95% band).
+
+    Over days (numbers on x) the band is a ribbon; over categories it is an error bar per category.
+    """
     fig = go.Figure()
     xs = list(x)
-    fig.add_trace(go.Scatter(x=xs + xs[::-1], y=list(hi) + list(lo)[::-1], fill="toself", line=dict(width=0),
-                             fillcolor=_rgba(PALETTE[0], 0.2), name="fitted world: 95% of replays", hoverinfo="skip"))
-    fig.add_trace(go.Scatter(x=xs, y=list(expected), mode="lines", line=dict(color=PALETTE[0]),
-                             name="fitted world: mean of replays"))
-    fig.add_trace(go.Scatter(x=xs, y=list(observed), mode="lines+markers", line=dict(color="#222"),
-                             marker=dict(size=5), name="the log"))
+    band = _rgba(PALETTE[0], 0.2)
+    if all(isinstance(v, (int, float)) for v in xs):
+        fig.add_trace(go.Scatter(x=xs + xs[::-1], y=list(hi) + list(lo)[::-1], fill="toself", mode="lines",
+                                 line=dict(width=0),
+                                 fillcolor=band, name="fitted world: 95% of replays", hoverinfo="skip"))
+        fig.add_trace(go.Scatter(x=xs, y=list(expected), mode="lines", line=dict(color=PALETTE[0]),
+                                 name="fitted world: mean of replays"))
+        mode = "lines+markers"
+    else:
+        up = [h - e for h, e in zip(hi, expected)]
+        down = [e - lo_ for e, lo_ in zip(expected, lo)]
+        fig.add_trace(go.Scatter(x=xs, y=list(expected), mode="markers", marker=dict(color=PALETTE[0], size=9),
+                                 error_y=dict(type="data", array=up, arrayminus=down, color=PALETTE[0], thickness=2),
+                                 name="fitted world: mean and 95% of replays"))
+        mode = "markers"
+    fig.add_trace(go.Scatter(x=xs, y=list(observed), mode=mode, line=dict(color="#222"),
+                             marker=dict(size=7, color="#222", symbol="diamond"), name="the log"))
     verdict = "misfit" if misfit else "consistent"
-    _layout(fig, f"{label} (p = {p_value:.3f}: {verdict})")
+    _layout(fig, f"{label}<br><sup>p = {p_value:.3f}: {verdict}</sup>")
     fig.update_xaxes(title=x_title)
     fig.update_yaxes(title=y_title)
     return fig

@@ -2,34 +2,26 @@
 
 Each of the round's ``q`` participants gets the maximiser of its own posterior sample path of the
 GP in the box - the TuRBO trust region, with the paper's GP, centre and restarts. The ``q`` paths
-are drawn once by Matheron's rule (``draw_matheron_paths``, through the acquisition: a
-random-feature prior path updated by the data), so a path is a function on the continuous box, not
-a sample on a finite candidate set (TuRBO(TS)'s perturbed Sobol points). It is maximised in two
-steps:
+are drawn once, independently, by Matheron's rule (``draw_matheron_paths``, through the
+acquisition: a random-feature prior path updated by the data), so each is a function that can be
+evaluated anywhere in the box at little cost. All ``q`` paths are evaluated on one shared set of
+``ts_candidates`` scrambled Sobol points in the box (seeded by the round's seed), and participant
+``j`` gets the candidate where path ``j`` is largest. The paths are independent, so this is ``q``
+separate maximisations done in one tensor product - no joint search over all ``q x d`` coordinates.
 
-1. *Search*: all ``q`` paths are evaluated on one shared set of ``ts_candidates`` scrambled Sobol
-   points in the box (seeded by the round's seed), and each path keeps its ``num_restarts`` best
-   candidates as starting points.
-2. *Polish*: L-BFGS-B (``gen_candidates_scipy``, at most ``max_iterations`` iterations) from those
-   starts, on the sum over participants of path ``j`` at point ``j`` - a separable objective, so its
-   maximiser is each path's own maximiser. Each participant gets the best of its starts and their
-   polished points under its own path, so its point is never worse, under its path, than the best
-   candidate.
-
-The paths' maximisers are independent of each other, which replaces BoTorch's default - one joint
-L-BFGS over all ``q x d`` coordinates from random joint starts - by ``q`` well-started local
-searches: faster, and closer to each path's maximum.
+(BoTorch's default, one L-BFGS-B over the sum of the ``q`` paths from random joint starts, took
+1.2-1.4 times bots-budget's seconds per study at R14 B10. Polishing each path's best candidate by
+L-BFGS-B to the path's continuous maximiser was tried as well: it moved more participants onto the
+box's faces, and on the selection seeds - study seed 1000, 20 repetitions, the eight cells of
+``benchmarks/strategy_quality.py`` - its study-average return was 17.3 +- 7.8 below the default's
+where the candidate maximiser's was 1.3 +- 6.0 below, so the candidates' maximiser is kept.)
 """
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import torch
 from botorch.acquisition.thompson_sampling import PathwiseThompsonSampling
-from botorch.exceptions.warnings import OptimizationWarning
-from botorch.generation.gen import gen_candidates_scipy
 
 from ..acquisition import sobol_points
 from ..gp import DTYPE
@@ -37,33 +29,19 @@ from ..strategy import BOStrategy, ProposalContext
 
 
 def path_maximisers(acq: PathwiseThompsonSampling, lower: np.ndarray, upper: np.ndarray, n_candidates: int,
-                    starts: int, max_iterations: int, seed: int) -> np.ndarray:
-    """Each drawn path's maximiser ``(q, d)`` in ``[lower, upper]``: best Sobol candidates, then L-BFGS-B.
+                    seed: int) -> np.ndarray:
+    """Each drawn path's maximiser ``(q, d)`` among ``n_candidates`` scrambled Sobol points in ``[lower, upper]``.
 
-    ``acq`` holds ``q`` paths already drawn (:meth:`PathwiseThompsonSampling.redraw`); path ``j``
-    answers for point ``j`` of a batch. ``seed`` seeds the Sobol candidates.
+    ``acq`` holds its ``q`` paths already (:meth:`PathwiseThompsonSampling.redraw`); row ``j`` is
+    path ``j``'s. ``seed`` seeds the Sobol points.
     """
-    assert acq.samples is not None and acq.batch_size is not None, "draw the paths first (acq.redraw)"
+    if acq.samples is None or acq.batch_size is None:
+        raise ValueError("draw the paths first (acq.redraw)")
     q = acq.batch_size
-    lo, hi = torch.as_tensor(lower, dtype=DTYPE), torch.as_tensor(upper, dtype=DTYPE)
-    n_candidates = max(n_candidates, starts)
-    cand = lo + (hi - lo) * torch.as_tensor(sobol_points(n_candidates, lo.shape[0], seed), dtype=DTYPE)  # (N, d)
+    cand = lower + (upper - lower) * sobol_points(n_candidates, len(lower), seed)  # (N, d)
     with torch.no_grad():
-        values = acq.samples(cand).reshape(q, n_candidates)  # every path on every candidate
-    best = values.topk(starts, dim=-1).indices  # (q, k): each path's best candidates, best first
-    x0 = cand[best].transpose(0, 1).contiguous()  # (k, q, d): restart r gives path j its r-th best candidate
-    if max_iterations > 0:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", OptimizationWarning)
-            warnings.filterwarnings("ignore", message="Optimization failed", category=RuntimeWarning)
-            polished, _ = gen_candidates_scipy(x0, acq, lo, hi, options={"maxiter": max_iterations})
-        x = torch.cat([x0, polished.detach().clamp(lo, hi)])  # (2k, q, d)
-    else:
-        x = x0
-    with torch.no_grad():
-        own = acq._pathwise_forward(x)  # (2k, q): path j at point j of each restart
-    pick = own.argmax(dim=0)  # the objective is separable: the best restart per path
-    return x[pick, torch.arange(q)].numpy()
+        values = acq.samples(torch.as_tensor(cand, dtype=DTYPE)).reshape(q, n_candidates)  # every path, every point
+    return cand[values.argmax(dim=-1).numpy()]
 
 
 class PathwiseTS(BOStrategy):
@@ -73,8 +51,7 @@ class PathwiseTS(BOStrategy):
         acq = PathwiseThompsonSampling(ctx.model)
         acq.redraw(batch_size=ctx.size)  # the q paths, from torch's generator (seeded by propose_in)
         acq.batch_size = ctx.size
-        opt = ctx.optimiser
-        x = path_maximisers(acq, lower, upper, opt.ts_candidates, opt.num_restarts, opt.max_iterations, ctx.seed)
+        x = path_maximisers(acq, lower, upper, ctx.optimiser.ts_candidates, ctx.seed)
         return np.clip(x, lower, upper)
 
 
