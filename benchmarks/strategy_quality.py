@@ -1,6 +1,7 @@
 """The two strategies added with the strategy objects, against bots-budget and turbo-qei (a script, not a test).
 
     python benchmarks/strategy_quality.py [--reps 10] [--workers 2] [--out benchmarks/results/strategy_quality.json]
+    python benchmarks/strategy_quality.py --methods turbo-pts   # rerun only these methods, merged into --out
 
 1. *Selection*, on seeds of its own (study seed 1000, 4 repetitions; R14 B10, β+σa, prior updated):
    the setting each new strategy has - ``ucb_beta`` and ``explore_power`` of ``bots-ucb``, the trust
@@ -13,6 +14,11 @@
    scenario, all 140 participants; the study-average return's mean and standard error, the paired
    difference to bots-budget (common random numbers: the same MRT cohort and Sobol round per
    repetition), and the seconds per study - all in one run, so the times compare.
+
+``--methods`` reruns 1 and 2 for the named methods only and merges them into the report in ``--out``:
+the other methods' rows stay as stored, and a rerun method's paired difference is taken against the
+stored bots-budget ``per_rep`` of the same cell (the same repetitions, so still paired) unless
+bots-budget is rerun too. Its seconds per study then come from another run than the stored rows'.
 """
 
 from __future__ import annotations
@@ -56,11 +62,14 @@ def mean_se(x) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
 
 
-def speed(reps: int = 3) -> dict:
-    """Median seconds per study and the ratio to bots-budget, methods interleaved in this process."""
+def speed(reps: int = 3, chosen: dict | None = None) -> dict:
+    """Median seconds per study and the ratio to bots-budget, methods interleaved in this process.
+
+    ``chosen``: each method's selected settings (the report's); missing ones as last selected.
+    """
     import time
 
-    chosen = {"bots-ucb": CANDIDATES["bots-ucb"][3], "turbo-pts": CANDIDATES["turbo-pts"][1]}  # as selected
+    chosen = {"bots-ucb": CANDIDATES["bots-ucb"][3], "turbo-pts": CANDIDATES["turbo-pts"][1], **(chosen or {})}
     out = {}
     for space in ("beta", "beta+sigma_a"):
         times: dict[str, list[float]] = {m: [] for m in ("bots-budget", "bots-ucb", "turbo-pts")}
@@ -85,14 +94,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "strategy_quality.json")
     ap.add_argument("--speed-only", action="store_true", help="only the speed comparison, merged into --out")
+    ap.add_argument("--methods", nargs="+", choices=METHODS, metavar="METHOD",
+                    help=f"rerun only these methods ({', '.join(METHODS)}), merged into the report in --out")
     args = ap.parse_args(argv)
+    stored = json.loads(args.out.read_text()) if args.out.is_file() else {}
     if args.speed_only:
-        report = json.loads(args.out.read_text()) if args.out.is_file() else {}
-        report["speed"] = speed()
-        args.out.write_text(json.dumps(report, indent=1) + "\n")
+        stored["speed"] = speed(chosen=stored.get("chosen"))
+        args.out.write_text(json.dumps(stored, indent=1) + "\n")
         return 0
-    report: dict = {"selection": {}, "chosen": {}, "cells": []}
+    methods = METHODS if args.methods is None else [m for m in METHODS if m in args.methods]
+    if args.methods is None:
+        report: dict = {"selection": {}, "chosen": {}, "cells": []}
+    else:
+        if not stored.get("cells"):
+            raise SystemExit(f"--methods merges into a full report, and {args.out} has none: run without it first")
+        report = {**stored, "selection": dict(stored.get("selection", {})), "chosen": dict(stored.get("chosen", {}))}
     for method, options in CANDIDATES.items():
+        if method not in methods:
+            continue
         scores = []
         for opt in options:
             vals, _ = returns(config(method, "beta+sigma_a", "update", "R14B10", SELECTION_SEED, opt), args.selection_reps,
@@ -101,10 +120,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"select {method} {opt}: {np.mean(vals):,.1f}", flush=True)
         report["selection"][method] = [{"mean": m, "settings": o} for m, o in scores]
         report["chosen"][method] = max(scores, key=lambda s: s[0])[1]
+    cells = []
     for schedule, space, prior in itertools.product(["R14B10", "R4B60"], ["beta", "beta+sigma_a"], ["fixed", "update"]):
-        cell = {"schedule": schedule, "space": space, "prior": prior, "methods": {}}
-        reference = None
+        old = next((c for c in stored.get("cells", []) if (c["schedule"], c["space"], c["prior"]) == (schedule, space, prior)),
+                   None)
+        if args.methods is not None and old is None:
+            raise SystemExit(f"{args.out} has no cell {schedule} {space} {prior} to merge into")
+        cell = {"schedule": schedule, "space": space, "prior": prior,
+                "methods": {} if args.methods is None else dict(old["methods"])}
+        reference = None if args.methods is None else cell["methods"]["bots-budget"]["per_rep"]
         for method in METHODS:
+            if method not in methods:
+                continue
             vals, secs = returns(config(method, space, prior, schedule, REPORT_SEED, report["chosen"].get(method)),
                                  args.reps, args.workers)
             m, se = mean_se(vals)
@@ -112,12 +139,16 @@ def main(argv: list[str] | None = None) -> int:
             if method == "bots-budget":
                 reference = vals
             else:
+                if reference is None or len(reference) != len(vals):
+                    raise SystemExit(f"no bots-budget result of {len(vals)} repetitions to pair {method} with "
+                                     f"({schedule} {space} {prior})")
                 diff = np.asarray(vals) - np.asarray(reference)
                 row["paired_diff_vs_budget"], row["paired_diff_se"] = mean_se(diff)
             cell["methods"][method] = row
             print(f"{schedule} {space:13s} {prior:6s} {method:12s} {m:8.1f} ± {se:5.1f}  {secs:5.1f} s/study", flush=True)
-        report["cells"].append(cell)
-    report["speed"] = speed()
+        cells.append(cell)
+    report["cells"] = cells
+    report["speed"] = speed(chosen=report["chosen"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"written {args.out}")

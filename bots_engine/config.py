@@ -305,7 +305,7 @@ class _OptimiserFields(_Section):
     max_iterations: int = Field(60, ge=1, le=10_000, description="L-BFGS iterations per acquisition optimisation")
     best_f: Literal["observed", "posterior_mean"] = Field(
         "observed", description="qEI incumbent: best observed return (paper) or best GP mean at evaluated points")
-    ts_candidates: int = Field(2000, ge=10, le=100_000, description="candidate points for turbo-ts")
+    ts_candidates: int = Field(2000, ge=10, le=100_000, description="candidate points of turbo-ts and turbo-pts")
     first_bo_round_global: bool = Field(False, description="the first BO round after Sobol optimises over the whole cube")
     recommendation_participants: int = Field(100, ge=1, le=100_000,
                                              description="fresh participants to score the final recommendation")

@@ -153,11 +153,8 @@ def test_pathwise_ts_gives_each_participant_the_maximiser_of_its_own_path(tiny_c
     cand = lower + (upper - lower) * sobol_points(opt.ts_candidates, 3, seed)  # the strategy's candidates
     on_cand = on_paths(cand)
     assert on_cand.shape == (q, opt.ts_candidates)
-    assert np.all(own >= on_cand.max(axis=1))  # never worse than the best candidate of its own path
-    assert np.all(own > on_cand.max(axis=1) - 1e-9) and np.any(own > on_cand.max(axis=1) + 1e-6)  # polished
-    # a local maximum of its path: no point nearby in the box does better
-    near = np.clip(x[:, None, :] + 1e-3 * np.random.default_rng(0).normal(size=(q, 200, 3)), lower, upper)
-    assert np.all(on_paths(near) <= own[:, None] + 1e-6 * np.abs(own)[:, None])
+    np.testing.assert_array_equal(x, cand[on_cand.argmax(axis=1)])  # participant j: path j's best candidate
+    np.testing.assert_allclose(own, on_cand.max(axis=1), rtol=1e-12)
     # each participant follows its own path: under path j, participant j's point beats every other participant's
     cross = on_paths(np.repeat(x[None], q, axis=0))  # (path, participant)
     assert np.all(np.diag(cross) >= cross.max(axis=1) - 1e-9)

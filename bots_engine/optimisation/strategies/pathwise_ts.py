@@ -9,12 +9,13 @@ evaluated anywhere in the box at little cost. All ``q`` paths are evaluated on o
 ``j`` gets the candidate where path ``j`` is largest. The paths are independent, so this is ``q``
 separate maximisations done in one tensor product - no joint search over all ``q x d`` coordinates.
 
-(BoTorch's default, one L-BFGS-B over the sum of the ``q`` paths from random joint starts, took
-1.2-1.4 times bots-budget's seconds per study at R14 B10. Polishing each path's best candidate by
-L-BFGS-B to the path's continuous maximiser was tried as well: it moved more participants onto the
-box's faces, and on the selection seeds - study seed 1000, 20 repetitions, the eight cells of
-``benchmarks/strategy_quality.py`` - its study-average return was 17.3 +- 7.8 below the default's
-where the candidate maximiser's was 1.3 +- 6.0 below, so the candidates' maximiser is kept.)
+(This replaced BoTorch's default - one L-BFGS-B over the sum of the ``q`` paths, all ``q x d``
+coordinates at once from random joint starts - which took 1.2-1.4 times bots-budget's seconds per
+study at R14 B10. Polishing each path's best candidate by L-BFGS-B to the path's continuous
+maximiser was tried as well: it moved more participants onto the box's faces, and on the selection
+seeds (study seed 1000, 20 repetitions, the eight cells of ``benchmarks/strategy_quality.py``,
+paired by repetition) its study-average return was 17.3 +- 7.8 below the joint optimiser's, the
+candidates' maximiser's 1.3 +- 6.0 below; so the candidates' maximiser it is.)
 """
 
 from __future__ import annotations
