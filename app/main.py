@@ -21,46 +21,53 @@ from app.pages import PAGES as RECORDS  # noqa: E402
 
 PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
 
-# the icon is a file of the app: a Material icon or an emoji would make every browser fetch it from a font host
-st.set_page_config(page_title="BOTS study designer", page_icon=str(Path(__file__).resolve().parent / "favicon.png"),
-                   layout="wide")
 
-state.keep_widget_state()
-# a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
-problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
-if problem:
-    st.session_state[state.LINK_PROBLEM_KEY] = problem
-if state.DESIGN_KEY not in st.session_state:
-    state.set_design(*form.build_config())
+def _app() -> None:
+    """The page: set up, keep the form, navigate, draw the sidebar."""
+    # the icon is a file of the app: a Material icon or an emoji would make every browser fetch it from a font host
+    st.set_page_config(page_title="BOTS study designer", page_icon=str(Path(__file__).resolve().parent / "favicon.png"),
+                       layout="wide")
 
-sections: dict[str, list] = {}  # the sidebar, from app/pages.py: one record per page
-for record in RECORDS:
-    sections.setdefault(record.section, []).append(
-        st.Page(PAGES / record.file, title=record.title, icon=record.icon, url_path=record.url_path,
-                default=record.default))
-design = next(r for r in RECORDS if r.default)
-page = st.navigation(sections)
+    state.keep_widget_state()
+    # a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
+    problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
+    if problem:
+        st.session_state[state.LINK_PROBLEM_KEY] = problem
+    if state.DESIGN_KEY not in st.session_state:
+        state.set_design(*form.build_config())
 
-if page.title != design.title:
-    form.refresh_schedule_table()  # the table editor restarts from the last edited rows on the next visit
+    sections: dict[str, list] = {}  # the sidebar, from app/pages.py: one record per page
+    for record in RECORDS:
+        sections.setdefault(record.section, []).append(
+            st.Page(PAGES / record.file, title=record.title, icon=record.icon, url_path=record.url_path,
+                    default=record.default))
+    design = next(r for r in RECORDS if r.default)
+    page = st.navigation(sections)
 
-page.run()
-state.remember_widget_state()
-state.keep_job_ids_in_url()
-form.keep_design_in_url(state.design_config())
+    if page.title != design.title:
+        form.refresh_schedule_table()  # the table editor restarts from the last edited rows on the next visit
+
+    page.run()
+    state.remember_widget_state()
+    state.keep_job_ids_in_url()
+    form.keep_design_in_url(state.design_config())
+
+    def _sidebar_status() -> None:
+        run = state.current_run()
+        if run is not None:
+            st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
+            if run.running and page.title != design.title:
+                st.caption("It goes on while you look at other pages; its results are on Design & simulate.")
+
+    with st.sidebar:
+        st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
+                   "studies run in rounds under a participant budget.")
+        followed = state.current_run()
+        # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
+        (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()
 
 
-def _sidebar_status() -> None:
-    run = state.current_run()
-    if run is not None:
-        st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
-        if run.running and page.title != design.title:
-            st.caption("It goes on while you look at other pages; its results are on Design & simulate.")
-
-
-with st.sidebar:
-    st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
-               "studies run in rounds under a participant budget.")
-    followed = state.current_run()
-    # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
-    (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()
+# A worker process the server's Dask cluster spawns (a restarted one, say) re-imports the parent's __main__ -
+# this script, while Streamlit runs it - as "__mp_main__": it must draw nothing there.
+if __name__ != "__mp_main__":
+    _app()

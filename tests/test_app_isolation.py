@@ -116,3 +116,17 @@ def test_a_misconfigured_worker_pool_is_a_message_on_the_page(monkeypatch, tmp_p
     finally:
         monkeypatch.delenv("BOTS_APP_WORKERS")
         workers.shutdown()
+
+
+def test_a_spawned_worker_that_reimports_the_app_script_draws_nothing():
+    """A worker process the server's cluster spawns later (a restart) re-imports the running script as __mp_main__."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    code = ("import runpy, sys; ns = runpy.run_path(sys.argv[1], run_name='__mp_main__'); "
+            "print('ok', callable(ns['_app']))")
+    done = subprocess.run([sys.executable, "-c", code, str(root / "app" / "main.py")], capture_output=True, text=True,
+                          timeout=120, cwd=root)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok True"), done.stderr[-2000:]
