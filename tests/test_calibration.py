@@ -265,3 +265,14 @@ def test_a_study_is_replanned_in_the_worlds_its_data_allow(tmp_path, capsys):
     capsys.readouterr()
     assert main(["study", "replan", "--db", str(db), "--schedules", "5,5", "--worlds", "2"]) == 2
     assert "12 left" in capsys.readouterr().err
+
+
+def test_intervals_are_never_inverted_and_round_off_is_no_misfit():
+    """Two cases the recovery benchmark found: an estimate cut at a bound gave [0, -0.33]; a deterministic world's
+    checks ranked round-off (1e-9 steps) against itself and called the log a misfit."""
+    sim = simulate_mrt(STOCHASTIC.dynamics, 50, 50, seed=10100002)
+    fit = fit_log(sim.panel, STOCHASTIC.dynamics, seed=0)
+    assert all(e.lo95 <= e.estimate <= e.hi95 for e in fit.estimates.values()), fit.estimates
+    exact = simulate_mrt(DETERMINISTIC.dynamics, 100, 50, seed=10030000)
+    checks = posterior_predictive(fit_log(exact.panel, DETERMINISTIC.dynamics, seed=0))
+    assert not checks["spread"].flag, checks["spread"].p_value

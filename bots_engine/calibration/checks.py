@@ -136,6 +136,8 @@ def _p_value(s_obs: np.ndarray, s_rep: np.ndarray) -> float:
     scale = np.maximum(np.abs(mean), 1.0)
     var = np.maximum(var, (1e-6 * scale) ** 2)
     d_obs = float(np.sum((x - mean) ** 2 / var))
+    if np.all(np.abs(x - mean) <= 1e-6 * scale):  # the log and the replays agree to round-off: nothing to rank
+        return 1.0
     d_rep = np.empty(r)
     for i in range(r):  # each replay against the others
         others = np.delete(xs, i, axis=0)

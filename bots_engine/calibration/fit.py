@@ -411,8 +411,8 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
         p = BY_NAME[name]
         se = float(np.sqrt(max(cov[j, j], 0.0)))
         raw = float(theta[j])
-        lo, hi = max(p.low, raw - tq * se), min(p.high, raw + tq * se)
-        est = min(max(raw, p.low), p.high)  # the interval is the unconstrained one, cut to the range
+        lo, hi = (min(max(v, p.low), p.high) for v in (raw - tq * se, raw + tq * se))
+        est = min(max(raw, p.low), p.high)  # the interval is the unconstrained one, cut to the range (never inverted)
         if not informed[j]:
             estimates[name] = Estimate(name, est, p.low, p.high, False,
                                        note="the log carries no information on it" + _why_not(name, panel))
