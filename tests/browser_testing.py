@@ -227,3 +227,17 @@ def pick(page, key: str, option: str) -> None:
             if attempt == 3:
                 raise
     idle(page)
+
+
+def full_page_screenshot(page, path, width: int = 1400) -> None:
+    """The whole page as one PNG at ``path``: the window made as tall as the page, every chart redrawn to its size."""
+    height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
+                           " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
+    tall = int(min(max(height + 40, 900), 16000))
+    page.set_viewport_size({"width": width, "height": tall})
+    page.wait_for_function("h => window.innerHeight === h", arg=tall, timeout=30_000)
+    wait_charts_drawn(page)  # the charts are laid out again at their containers' new size
+    wait_settled(page)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(path), full_page=True)
+    page.set_viewport_size({"width": width, "height": 900})

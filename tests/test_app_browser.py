@@ -21,11 +21,11 @@ import time
 from pathlib import Path
 
 import pytest
+from browser_testing import full_page_screenshot, streamlit_server, wait_charts_drawn, watch_runs
 from browser_testing import go as _go
 from browser_testing import idle as _idle
 from browser_testing import no_errors as _no_errors
 from browser_testing import pick as _pick
-from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
 from browser_testing import widget as _widget
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,20 +54,11 @@ def _visible(locator, timeout_ms: int = 60_000) -> None:
 
 
 def _screenshot(page, name: str) -> None:
-    height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
-                           " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
-    tall = int(min(max(height + 40, 900), 16000))
-    page.set_viewport_size({"width": 1400, "height": tall})
-    page.wait_for_function("h => window.innerHeight === h", arg=tall, timeout=30_000)
-    wait_charts_drawn(page)  # the charts are laid out again at their containers' new size
-    wait_settled(page)
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    full_page_screenshot(page, path)
     if os.environ.get("BOTS_UPDATE_SCREENSHOTS") == "1":  # refresh the README's screenshots only when asked
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, SCREENSHOTS / f"{name}.png")
-    page.set_viewport_size({"width": 1400, "height": 900})
 
 
 def _fill(page, label: str, value: str) -> None:

@@ -22,11 +22,11 @@ import time
 from pathlib import Path
 
 import pytest
+from browser_testing import full_page_screenshot, streamlit_server, wait_charts_drawn, watch_runs
 from browser_testing import go as _go
 from browser_testing import idle as _idle
 from browser_testing import no_errors as _no_errors
 from browser_testing import pick as _pick
-from browser_testing import streamlit_server, wait_charts_drawn, wait_settled, watch_runs
 from browser_testing import widget as _widget
 from storage_testing import TINY_STUDY, mrt_study
 
@@ -65,17 +65,8 @@ def _set_number(page, key: str, value: str) -> None:
 
 
 def _screenshot(page, name: str) -> Path:
-    height = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
-                           " return Math.max(m ? m.scrollHeight : 0, document.body.scrollHeight); }")
-    tall = int(min(max(height + 40, 900), 16000))
-    page.set_viewport_size({"width": 1400, "height": tall})
-    page.wait_for_function("h => window.innerHeight === h", arg=tall, timeout=30_000)
-    wait_charts_drawn(page)  # the charts are laid out again at their containers' new size
-    wait_settled(page)
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
-    page.set_viewport_size({"width": 1400, "height": 900})
+    full_page_screenshot(page, path)
     return path
 
 

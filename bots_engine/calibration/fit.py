@@ -15,11 +15,12 @@ and the logged probability is not needed. Two parts, fitted apart because they s
   variance less what the latent noise alone leaves, found by replaying the log in the fitted
   world without step noise (indirect inference); its interval comes from replays at the estimate.
 * **Leaving** (disengagement decay, increment and threshold): each participant's day of leaving
-  (or its last day, if it stayed) under the leaving hazard of the configured variant
-  (:func:`.model.leave_hazard`), on a grid over the three parameters refined around its mode; flat
-  priors on their valid ranges give a posterior whose 2.5, 50 and 97.5% quantiles are the interval
-  and the estimate. A deterministic world's rule slips with probability 1e-4, so its posterior is
-  flat over the set of parameters that explain every leaving day.
+  (or its last day, if it stayed). Deterministic variant: the rule of :func:`.model.leave_hazard`
+  (it slips with probability 1e-4) on a grid over the three parameters refined around its mode, so
+  the posterior is flat over the parameters that explain every leaving day. Stochastic variant: the
+  forward filter of :func:`.model.leave_loglik_filtered`, its maximum, then importance resampling.
+  Flat priors on the valid ranges; the posterior's 2.5, 50 and 97.5% quantiles are the interval and
+  the estimate.
 
 A parameter is **identified** when its 95% interval is narrower than half its valid range (for the
 [0, 1] parameters) or than twice its estimate, at least 10 steps (for step counts), and the data
@@ -260,7 +261,7 @@ class _Leaving:
         for start in range(0, decay.size, step):
             d = disengagement_after(self.action, self.context, decay[start:start + step],
                                     increment[start:start + step])
-            q = leave_hazard(d[:, None], threshold[None, :, None, None], self.dynamics)  # (g, K, N, T)
+            q = leave_hazard(d[:, None], threshold[None, :, None, None])  # (g, K, N, T)
             out[start:start + step] = (np.log1p(-q) * self.stay).sum(axis=(2, 3)) + (np.log(q) * self.leave).sum(
                 axis=(2, 3))
         return out

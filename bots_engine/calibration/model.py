@@ -133,27 +133,14 @@ def reward_columns(h_new: np.ndarray, action: np.ndarray, context: np.ndarray) -
     return np.stack([np.asarray(c, dtype=float) for c in cols], axis=-1)
 
 
-def leave_hazard(d_new: np.ndarray, threshold: np.ndarray, dynamics: DynamicsConfig) -> np.ndarray:
-    """The chance a participant leaves on a day whose model ``d'`` is ``d_new``, given the threshold.
+def leave_hazard(d_new: np.ndarray, threshold: np.ndarray) -> np.ndarray:
+    """The deterministic leaving rule ``d' >= threshold``, with a slip of :data:`DETERMINISTIC_SLIP` either way.
 
-    Stochastic variant: the chance that the day's perturbation of ``d'`` reaches the threshold
-    (uniform ``d' U``, ``U ~ U(1-a, 1+a)``, or ``Beta(k d', k (1-d'))``), kept inside
-    ``[1e-6, 1 - 1e-6]``. Deterministic variant (or a zero width): ``d' >= threshold`` with a slip of
-    :data:`DETERMINISTIC_SLIP` either way. So a log the model nearly explains is unlikely, never
-    impossible, and the likelihood of a deterministic log is flat over the parameters that explain it.
+    So a log the model nearly explains is unlikely, never impossible, and the likelihood of a
+    deterministic log is flat over the parameters that explain it. (In the stochastic variant ``d``
+    is latent noise too: :func:`leave_loglik_filtered`.)
     """
-    d = np.clip(d_new, 1e-9, 1.0)
-    if dynamics.variant == "stochastic" and dynamics.stochastic_kind == "beta":
-        k = dynamics.stochastic_concentration
-        m = np.clip(d, 1e-6, 1 - 1e-6)
-        q = 1.0 - betainc(k * m, k * (1 - m), np.clip(threshold, 0.0, 1.0))
-    elif dynamics.variant == "stochastic" and dynamics.stochastic_width > 0:
-        a = dynamics.stochastic_width
-        q = np.clip(((1.0 + a) - threshold / d) / (2.0 * a), 0.0, 1.0)
-        q = np.where(threshold <= 1.0, q, 0.0)
-    else:
-        return np.where(d >= threshold, 1.0 - DETERMINISTIC_SLIP, DETERMINISTIC_SLIP)
-    return np.clip(q, 1e-6, 1.0 - 1e-6)
+    return np.where(np.clip(d_new, 1e-9, 1.0) >= threshold, 1.0 - DETERMINISTIC_SLIP, DETERMINISTIC_SLIP)
 
 
 # ----------------------------------------------------------------------------- replaying the logged design
