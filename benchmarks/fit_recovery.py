@@ -66,7 +66,7 @@ import numpy as np  # noqa: E402
 
 from bots_engine.calibration.checks import FAMILIES, posterior_predictive, verdict  # noqa: E402
 from bots_engine.calibration.data import panel_from_rows  # noqa: E402
-from bots_engine.calibration.fit import fit_log  # noqa: E402
+from bots_engine.calibration.fit import context_noise, fit_log  # noqa: E402
 from bots_engine.calibration.model import PARAMETERS  # noqa: E402
 from bots_engine.calibration.synthetic import simulate_mrt  # noqa: E402
 from bots_engine.config import NUM_ACTIONS, DynamicsConfig, StudyConfig  # noqa: E402
@@ -85,6 +85,8 @@ FALSE_ALARM_GOAL = 0.10
 ONE_CORE_GOAL_S = 10.0
 WEEKEND_BUMP = 25.0
 GAIN_SPREAD = 0.3
+SET_IDENTIFIED = ("disengagement_decay", "disengagement_increment", "disengagement_threshold")
+CONTEXT_NOISE_LEVELS = (0.3, 0.6, 1.5)
 
 # held-out worlds: fixed once, before any result was seen; never used to tune the fit
 HELD_OUT: dict[str, dict] = {
@@ -315,7 +317,16 @@ def goals(report: dict) -> list[dict]:
                 v = params[name].get("median_abs_rel_error")
                 out.append({"goal": f"median |rel. error| of {name} <= {limit:.0%}", "phase": phase, "world": scen,
                             "size": GOAL_SIZE, "value": v, "met": v is not None and v <= limit})
+            exact_world = world(scen).variant == "deterministic"
             for name, e in params.items():
+                if e.get("n_identified") and exact_world and name in SET_IDENTIFIED:
+                    # a deterministic world's leaving days are explained by a set of values: its bounds are
+                    # certain, so the goal is that the set holds the truth in every fit
+                    c = e["coverage_identified_tol1e-6"]
+                    out.append({"goal": f"the identified set of {name} holds the truth in every fit", "phase": phase,
+                                "world": scen, "size": GOAL_SIZE, "value": c, "n_identified": e["n_identified"],
+                                "met": c == 1.0})
+                    continue
                 if e.get("n_identified"):
                     # covered within 1e-6 max(1, |true|): an exact fit's zero-width interval counts as covering
                     c, se = e["coverage_identified_tol1e-6"], e["coverage_identified_mc_se"]
@@ -332,6 +343,10 @@ def goals(report: dict) -> list[dict]:
                 out.append({"goal": f"false-alarm rate <= {FALSE_ALARM_GOAL:.0%}", "phase": phase, "world": scen,
                             "size": GOAL_SIZE, "value": chk["misfit_rate"], "mc_se": chk["misfit_rate_mc_se"],
                             "met": chk["misfit_rate"] <= FALSE_ALARM_GOAL})
+    for sigma, level in report.get("context_noise", {}).get("levels", {}).items():
+        c = level["P"]["coverage"]
+        out.append({"goal": f"coverage of context_noise from P in 90-98% [sigma {sigma}]", "value": c,
+                    "mc_se": level["P"]["mc_se"], "met": COVERAGE_GOAL[0] <= c <= COVERAGE_GOAL[1]})
     one = report.get("one_core_100x50_recheck") or report.get("one_core_100x50")
     if one:
         # CPU seconds of the fitting process where measured (what one core spends, whatever else the machine runs)
@@ -339,6 +354,30 @@ def goals(report: dict) -> list[dict]:
         out.append({"goal": f"a 100x50 fit under {ONE_CORE_GOAL_S:g} s on one core", "value": v,
                     "measure": "process CPU s" if "cpu_median_s" in one else "wall s", "wall_median_s": one["median_s"],
                     "world": one.get("slowest_world", ""), "met": v < ONE_CORE_GOAL_S})
+    return out
+
+
+def context_noise_coverage(reps: int) -> dict:
+    """Coverage of the context-noise interval from ``P`` and from ``L`` alone, ``reps`` 50 x 50 MRTs per level."""
+    out: dict = {"reps": reps, "participants": GOAL_SIZE, "days": DAYS, "levels": {}}
+    base = world("stochastic-uniform")
+    for k, sigma in enumerate(CONTEXT_NOISE_LEVELS):
+        dynamics = DynamicsConfig.model_validate({**base.model_dump(), "context_noise": sigma})
+        rows: dict[str, list] = {"P": [], "L": []}
+        for r in range(reps):
+            panel = simulate_mrt(dynamics, GOAL_SIZE, DAYS, 5_000_000 + 1000 * k + r).panel
+            for source, p in (("P", panel), ("L", dataclasses.replace(panel, sensed=None))):
+                e = context_noise(p)
+                rows[source].append((e.estimate, e.lo95, e.hi95, e.identified))
+        level = {}
+        for source, v in rows.items():
+            a = np.array(v, dtype=float)
+            cov = float(np.mean((a[:, 1] <= sigma) & (sigma <= a[:, 2])))
+            level[source] = {"coverage": _r(cov), "mc_se": _r(_se(cov, reps)),
+                             "median_abs_rel_error": _r(float(np.median(np.abs(a[:, 0] - sigma)) / sigma)),
+                             "median_width": _r(float(np.median(a[:, 2] - a[:, 1]))),
+                             "identified_share": _r(float(np.mean(a[:, 3])))}
+        out["levels"][str(sigma)] = level
     return out
 
 
@@ -464,6 +503,7 @@ def main() -> None:
                     help="rebuild --out from a --raw file of an earlier run (its settings must be given again)")
     ap.add_argument("--recheck-one-core", action="store_true",
                     help="only time the one-core 100x50 fits again and add them to the existing --out")
+    ap.add_argument("--context-reps", type=int, default=200, help="MRTs per level of the context-noise coverage")
     ap.add_argument("--ppc-all-sizes", action="store_true",
                     help="run the posterior predictive checks at every size (default: only at 50)")
     args = ap.parse_args()
@@ -509,7 +549,8 @@ def main() -> None:
         metas = [r for r in records if r.get("phase") == "meta"]
         head = metas[-1] if metas else None
         if head:
-            for k in ("command", "machine", "one_core_100x50", "phase_wall_s", "wall_s", "engine_files_at_start"):
+            for k in ("command", "machine", "one_core_100x50", "context_noise", "phase_wall_s", "wall_s",
+                      "engine_files_at_start"):
                 if k in head:
                     report[k] = head[k]
         for phase, cells in phases:
@@ -530,10 +571,15 @@ def main() -> None:
     def meta() -> None:
         if raw is not None:
             raw.write(json.dumps({"phase": "meta", **{k: report.get(k) for k in (
-                "command", "machine", "one_core_100x50", "phase_wall_s", "wall_s", "engine_files_at_start")
+                "command", "machine", "one_core_100x50", "context_noise", "phase_wall_s", "wall_s",
+                "engine_files_at_start")
                 if k in report}}) + "\n")
             raw.flush()
 
+    t0 = time.time()
+    report["context_noise"] = context_noise_coverage(args.context_reps)
+    report["phase_wall_s"]["context_noise"] = round(time.time() - t0, 1)
+    print(f"context noise: {json.dumps(report['context_noise']['levels'])}", flush=True)
     t0 = time.time()
     report["one_core_100x50"] = one_core_timing()
     report["phase_wall_s"]["one_core"] = round(time.time() - t0, 1)

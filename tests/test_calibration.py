@@ -19,7 +19,7 @@ from storage_testing import mrt_study
 from bots_engine.calibration.checks import posterior_predictive, verdict
 from bots_engine.calibration.data import LogInputError, panel_from_store, read_log
 from bots_engine.calibration.fit import fit_log
-from bots_engine.calibration.model import BY_NAME, PARAMETERS, habituation_after
+from bots_engine.calibration.model import BY_NAME, PARAMETERS, habituation_after, habituation_mean_after, replay
 from bots_engine.calibration.synthetic import simulate_mrt
 from bots_engine.cli import main
 from bots_engine.config import DynamicsConfig, StudyConfig
@@ -53,6 +53,40 @@ def test_the_latent_habituation_is_the_simulators(stochastic_log):
     # the simulator's H of day t+1 is h' of day t
     both = logged[:, 1:] & ~np.isnan(h_before[:, 1:])
     np.testing.assert_allclose(h[:, :-1][both], h_before[:, 1:][both], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["uniform", "beta"])
+def test_the_mean_latent_habituation_is_the_stochastic_simulators(kind):
+    """Near the cap, the stochastic variant's h' falls below the noise-free recursion; the fit's Monte Carlo
+    mean of h' does not (2000 participants x 50 days, no leaving)."""
+    world = DynamicsConfig.model_validate({**STOCHASTIC.dynamics.model_dump(), "stochastic_kind": kind,
+                                           "stochastic_width": 0.15, "stochastic_concentration": 40.0,
+                                           "disengagement_increment": 0.0, "disengagement_threshold": 1.0})
+    sim = simulate_mrt(world, 2000, 50, seed=21)
+    args = (sim.panel.action, np.array([world.habituation_decay]), np.array([world.habituation_increment]))
+    noise_free, mean = habituation_after(*args)[0][:, :-1], habituation_mean_after(*args, world)[0][:, :-1]
+    simulated = sim.latent["H"][:, 1:]  # H of day t+1 is h' of day t
+    near_cap = ~np.isnan(simulated) & (noise_free >= 0.9)
+    assert near_cap.sum() > 10_000
+    assert np.mean(simulated[near_cap] - noise_free[near_cap]) < -0.015
+    assert abs(np.mean(simulated[near_cap] - mean[near_cap])) < 0.003
+    everywhere = ~np.isnan(simulated)
+    assert abs(np.mean(simulated[everywhere] - mean[everywhere])) < 0.002
+
+
+def test_deterministic_leaving_is_the_set_of_values_that_explain_it():
+    """The leaving days of a deterministic world are explained by a set of (decay, increment, threshold): every
+    interval contains the truth, and the fitted world and each draw leave on exactly the logged days."""
+    sim = simulate_mrt(DETERMINISTIC.dynamics, 50, 50, seed=1001)
+    assert (sim.panel.left >= 0).sum() >= 10
+    fit = fit_log(sim.panel, DETERMINISTIC.dynamics, seed=0)
+    for name in ("disengagement_decay", "disengagement_increment", "disengagement_threshold"):
+        e = fit.estimates[name]
+        assert e.lo95 <= BY_NAME[name].value(DETERMINISTIC.dynamics) <= e.hi95, (name, e)
+    worlds = [fit.dynamics] + fit.draws(5)
+    rep = replay(sim.panel, worlds, np.random.default_rng(0))
+    for r in range(len(worlds)):
+        np.testing.assert_array_equal(rep.left[r], sim.panel.left)
 
 
 def test_a_deterministic_world_is_recovered_exactly():
@@ -135,13 +169,26 @@ def test_fixed_parameters_are_held(stochastic_log):
 
 def test_an_in_family_log_fits_and_a_weekly_rhythm_is_a_misfit(stochastic_log, stochastic_fit):
     checks = posterior_predictive(stochastic_fit)
-    assert set(checks) == {"action_context", "by_day", "day_of_week", "engaged", "returns", "spread"}
+    assert set(checks) == {"action_context", "by_day", "day_of_week", "engaged", "returns", "spread", "residual_sd"}
     assert verdict(checks) == "fits", {k: c.p_value for k, c in checks.items()}
     panel = stochastic_log.panel
     weekend = (np.arange(panel.days) % 7 >= 5)[None, :] & panel.observed
     odd = replace(panel, reward=np.where(weekend, panel.reward + 40.0, panel.reward))
     bad = posterior_predictive(fit_log(odd, STOCHASTIC.dynamics, seed=0))
     assert verdict(bad) == "misfit" and bad["day_of_week"].flag
+
+
+def test_gains_that_differ_between_participants_are_a_misfit():
+    """Each participant's correctly tailored gain scaled by exp(N(0, 0.3^2)): the spread of the participants' mean
+    residuals on those days is larger than the fitted world makes it."""
+    sim = simulate_mrt(STOCHASTIC.dynamics, 50, 50, seed=31)
+    panel = sim.panel
+    factor = np.exp(0.3 * np.random.default_rng(5).standard_normal(panel.n))[:, None]
+    base = np.asarray(STOCHASTIC.dynamics.baseline_steps)[np.maximum(panel.context, 0)]
+    tailored = (panel.action >= 2) & (panel.action == panel.context + 2) & panel.observed
+    reward = np.where(tailored, base + (panel.reward - base) * factor, panel.reward)
+    checks = posterior_predictive(fit_log(replace(panel, reward=reward), STOCHASTIC.dynamics, seed=0))
+    assert verdict(checks) == "misfit" and checks["spread"].flag, {k: c.p_value for k, c in checks.items()}
 
 
 # ----------------------------------------------------------------------------- bad input

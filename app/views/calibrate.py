@@ -19,6 +19,7 @@ import pandas as pd
 import streamlit as st
 
 from app import form, runs, state
+from bots_engine.calibration.checks import FAMILIES, REPLICATES
 from bots_engine.calibration.model import BY_NAME, PARAMETERS
 from bots_engine.common import write_atomic
 from bots_engine.config import ConfigError, StudyConfig
@@ -209,8 +210,9 @@ if result:
     e2.download_button("fit.json", json.dumps(result["document"], indent=1, default=str), file_name="fit.json",
                        key="dl.cal_json")
     st.subheader("Checks: the log against replays of its design in the fitted world")
-    st.caption("Each chart sets a summary of the log beside 300 replays of the logged design in worlds drawn from the "
-               "fit; a p-value below 0.05/6 is a misfit (the model family cannot produce data like these).")
+    st.caption(f"Each chart sets a summary of the log beside {REPLICATES} replays of the logged design in worlds drawn "
+               f"from the fit; a p-value below 0.05/{len(FAMILIES)} is a misfit (the model family cannot produce data "
+               "like these).")
     cols = st.columns(2)
     for i, (name, c) in enumerate(result["checks"].items()):
         fig = charts.fit_check(c["label"], check_x(name, len(c["observed"])), c["observed"], c["expected"], c["lo95"],

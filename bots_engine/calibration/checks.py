@@ -1,7 +1,7 @@
 """Posterior predictive checks: does the log look like the fitted world running the logged design?
 
 The fitted world's draws (:meth:`.fit.Fit.draws`) each replay the log's design (:func:`.model.replay`:
-the logged actions and contexts, the participants' own days), and six summaries of each replay are
+the logged actions and contexts, the participants' own days), and seven summaries of each replay are
 set beside the log's:
 
 * ``action_context`` - the mean step count of each action in each context;
@@ -10,11 +10,16 @@ set beside the log's:
 * ``engaged`` - the share of participants still in the study on each day;
 * ``returns`` - the deciles of the participants' returns;
 * ``spread`` - how much participants' mean residuals (step count less the fitted model's) differ,
-  the sign of gains or baselines that vary between participants.
+  over message days and over days with a correctly tailored message: the sign of
+  gains or baselines that vary between participants;
+* ``residual_sd`` - the sd of the residuals of each action: a day without a message varies by the
+  step noise alone, a message day by the latent habituation too, so gains that differ between
+  participants (which the fit can only take for noise) show as message days noisier than the
+  fitted world makes them, or days without a message quieter.
 
 Each summary's discrepancy is the sum over its entries of ``(log - replay mean)^2 / replay
 variance``; its p-value is the share of replays whose own discrepancy (against the other replays)
-is at least the log's. The verdict is ``misfit`` when any p-value is below 0.05 / 6 (Bonferroni),
+is at least the log's. The verdict is ``misfit`` when any p-value is below 0.05 / 7 (Bonferroni),
 else ``fits``. Posterior predictive p-values are conservative; the false-alarm rate on logs from
 inside the model family and the detection rate on logs from outside it are measured by
 ``benchmarks/fit_recovery.py``.
@@ -38,9 +43,10 @@ FAMILIES: dict[str, str] = {
     "engaged": "share of participants still in the study, by day",
     "returns": "deciles of the participants' returns",
     "spread": "spread of the participants' mean residuals",
+    "residual_sd": "sd of the residuals by action",
 }
 ALPHA = 0.05
-REPLICATES = 300  # the smallest p-value is 1 / 301, below the Bonferroni level 0.05 / 6
+REPLICATES = 300  # the smallest p-value is 1 / 301, below the Bonferroni level 0.05 / 7
 
 
 @dataclass
@@ -66,7 +72,7 @@ class Check:
 
 def summaries(reward: np.ndarray, left: np.ndarray, action: np.ndarray, context: np.ndarray,
               fitted_mean: np.ndarray, last: np.ndarray) -> dict[str, np.ndarray]:
-    """The six summaries of one log (``reward (N, T)``, NaN where no step count; ``left (N,)``, -1: stayed;
+    """The seven summaries of one log (``reward (N, T)``, NaN where no step count; ``left (N,)``, -1: stayed;
     ``last (N,)`` the last day a participant that stayed was followed)."""
     n, t = reward.shape
     obs = ~np.isnan(reward)
@@ -90,9 +96,15 @@ def summaries(reward: np.ndarray, left: np.ndarray, action: np.ndarray, context:
     returns = np.nansum(reward, axis=1)
     out["returns"] = np.quantile(returns, np.linspace(0.05, 0.95, 10))
     both = obs & ~np.isnan(fitted_mean)
-    k = both.sum(axis=1)
-    resid = np.where(both, reward - np.nan_to_num(fitted_mean), 0.0).sum(axis=1) / np.maximum(k, 1)
-    out["spread"] = np.array([np.std(resid[k >= 5]) if (k >= 5).sum() >= 3 else np.nan])
+    spread = []
+    for days in (both & (action >= 1), both & (action >= 2) & (action == context + 2)):
+        k = days.sum(axis=1)
+        resid = np.where(days, reward - np.nan_to_num(fitted_mean), 0.0).sum(axis=1) / np.maximum(k, 1)
+        spread.append(np.std(resid[k >= 5]) if (k >= 5).sum() >= 3 else np.nan)
+    out["spread"] = np.array(spread)
+    day_resid = reward - fitted_mean
+    out["residual_sd"] = np.array([np.std(day_resid[both & (action == a)]) if (both & (action == a)).sum() >= 3
+                                   else np.nan for a in range(4)])
     return out
 
 

@@ -3,7 +3,9 @@
 A log is read with the same parser and rules as a study's rounds (``storage.ingest``: bounds,
 exact numbers, one message per bad cell naming its CSV line and column), but it needs only
 ``participant, day, C, action, reward`` (the true context ``C``: the fit needs it to say whether a
-tailored message was correct) and reads ``disengaged`` and ``probability`` when present. Every
+tailored message was correct) and reads ``disengaged`` and ``probability`` when present, and the
+sensed context - ``P`` (the probability of context 1) or ``L`` (the inferred context) - which
+informs the context noise. Every
 other column - ``H`` and ``D`` among them - is ignored: habituation and disengagement are latent,
 reconstructed from the logged actions (:mod:`.model`), never read.
 
@@ -16,7 +18,7 @@ participants, ``T`` = the episode length.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,7 @@ from ..config import ConfigError, StudyConfig
 from ..storage.ingest import MAX_FILE_BYTES, LogSpec, read_table, table_participants, validate
 
 CONTEXT = "C"
+SENSED = ("P", "L")  # the sensed context, read when logged: the probability of context 1 and the inferred context
 MIN_PARTICIPANTS = 4
 MIN_DAYS = 40  # logged days with a step count, in all
 
@@ -54,6 +57,8 @@ class PanelLog:
     last: np.ndarray
     probability: np.ndarray
     source: dict
+    sensed: np.ndarray | None = None  # (N, T) the logged P (probability of context 1), NaN where not logged
+    inferred: np.ndarray | None = None  # (N, T) the logged L (inferred context), -1 where not logged
 
     @property
     def n(self) -> int:
@@ -78,14 +83,14 @@ class PanelLog:
         return int(self.logged.sum())
 
     def with_source(self, **extra) -> PanelLog:
-        return PanelLog(self.participants, self.action, self.reward, self.context, self.left, self.last,
-                        self.probability, {**self.source, **extra})
+        return replace(self, source={**self.source, **extra})
 
 
 def panel_from_rows(participant: np.ndarray, day: np.ndarray, context: np.ndarray, action: np.ndarray,
                     reward: np.ndarray, disengaged: np.ndarray, probability: np.ndarray, episode_length: int,
-                    source: dict) -> PanelLog:
-    """The ``(N, T)`` panel of rows given as arrays of length ``n`` (checked already: see :func:`read_log`)."""
+                    source: dict, sensed: np.ndarray | None = None, inferred: np.ndarray | None = None) -> PanelLog:
+    """The ``(N, T)`` panel of rows given as arrays of length ``n`` (checked already: see :func:`read_log`);
+    ``sensed`` and ``inferred`` the rows' logged ``P`` and ``L``, if the log has them."""
     ids, row = np.unique(np.asarray(participant, dtype=np.int64), return_inverse=True)
     n, t = ids.size, int(episode_length)
     act = np.full((n, t), -1, dtype=np.int64)
@@ -102,7 +107,14 @@ def panel_from_rows(participant: np.ndarray, day: np.ndarray, context: np.ndarra
     left[row[gone]] = day[gone]
     last = np.full(n, -1, dtype=np.int64)
     np.maximum.at(last, row, day)
-    return PanelLog(ids, act, rew, ctx, left, last, prob, dict(source))
+    p_sensed = l_inferred = None
+    if sensed is not None:
+        p_sensed = np.full((n, t), np.nan)
+        p_sensed[row, day] = np.asarray(sensed, dtype=float)
+    if inferred is not None:
+        l_inferred = np.full((n, t), -1, dtype=np.int64)
+        l_inferred[row, day] = np.asarray(inferred, dtype=np.int64)
+    return PanelLog(ids, act, rew, ctx, left, last, prob, dict(source), p_sensed, l_inferred)
 
 
 def check_enough(panel: PanelLog) -> None:
@@ -125,6 +137,12 @@ def read_log(data: bytes, config: StudyConfig, name: str = "log.csv") -> tuple[P
     table, errors, warnings = read_table(data, spec)
     if table is None or errors:
         raise LogInputError(_messages(errors, name))
+    sensing = tuple(c for c in SENSED if c in table.header)
+    if sensing:  # the sensed context is read (and checked) too: it informs the context noise
+        spec = LogSpec((CONTEXT, *sensing), config.schedule.episode_length, max_bytes=MAX_FILE_BYTES)
+        table, errors, warnings = read_table(data, spec)
+        if table is None or errors:
+            raise LogInputError(_messages(errors, name))
     ids = table_participants(table)
     slots = range(int(ids.min()) if ids.size else 0, int(ids.max()) + 1 if ids.size else 1)
     log, errors, more = validate(table, spec, slots, allow_missing=True, round_label="the log")
@@ -134,6 +152,12 @@ def read_log(data: bytes, config: StudyConfig, name: str = "log.csv") -> tuple[P
     c = log.obs[:, 0]
     for i in np.flatnonzero((c != 0) & (c != 1))[:20]:
         problems.append(f"{name} line {log.line[i]}, column C: the true context must be 0 or 1 (got {c[i]:g})")
+    columns = {col: log.obs[:, 1 + j] for j, col in enumerate(sensing)}
+    if "L" in columns:
+        bad = np.flatnonzero((columns["L"] != 0) & (columns["L"] != 1))
+        for i in bad[:20]:
+            problems.append(f"{name} line {log.line[i]}, column L: the inferred context must be 0 or 1 "
+                            f"(got {columns['L'][i]:g})")
     bad_reward = (log.reward < 0) & ~log.disengaged
     for i in np.flatnonzero(bad_reward)[:20]:
         problems.append(f"{name} line {log.line[i]}, column reward: a step count is at least 0 (got {log.reward[i]:g})")
@@ -146,7 +170,8 @@ def read_log(data: bytes, config: StudyConfig, name: str = "log.csv") -> tuple[P
                         "reconstructed from the logged actions")
     source = {"file": Path(name).name, "sha256": hashlib.sha256(data).hexdigest(), "rows": int(log.num_rows)}
     panel = panel_from_rows(log.slot, log.day, c.astype(np.int64), log.action, log.reward, log.disengaged,
-                            log.probability, config.schedule.episode_length, source)
+                            log.probability, config.schedule.episode_length, source, columns.get("P"),
+                            columns.get("L"))
     gaps = int(((~panel.logged) & (np.arange(panel.days)[None, :] < panel.last[:, None])).sum())
     if gaps:
         warnings.append(f"{gaps} day(s) without a row before a participant's last logged day: taken as days "
@@ -203,12 +228,14 @@ def panel_from_store(db_path: str | Path, rounds: list[int] | None = None) -> tu
                              "(`bots study record`)"])
     slot = np.array([r[0] for r in rows])
     day = np.array([r[1] for r in rows])
-    context = np.array([json.loads(r[2])[j] for r in rows], dtype=float)
+    features = np.array([json.loads(r[2]) for r in rows], dtype=float).reshape(len(rows), -1)
+    context = features[:, j]
+    sensed = {c: features[:, names.index(c)] for c in SENSED if c in names}
     panel = panel_from_rows(slot, day, context.astype(np.int64), np.array([r[3] for r in rows]),
                             np.array([r[5] for r in rows], dtype=float), np.array([bool(r[6]) for r in rows]),
                             np.array([np.nan if r[4] is None else r[4] for r in rows], dtype=float),
                             config.schedule.episode_length,
                             {"study": Path(db_path).name, "rounds": wanted, "rows": len(rows),
-                             "sha256": digest.hexdigest()})
+                             "sha256": digest.hexdigest()}, sensed.get("P"), sensed.get("L"))
     check_enough(panel)
     return panel, config

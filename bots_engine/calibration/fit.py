@@ -35,17 +35,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize, stats
+from scipy.special import gammaln
 
 from ..config import DynamicsConfig
+from ..environment.dynamics import PERFECT_INFERENCE_SIGMA
 from .data import PanelLog, check_enough
 from .model import (
     BY_NAME,
     DROPOUT,
     HABITUATION,
+    LATENT_PATHS,
     LINEAR,
     PARAMETERS,
     disengagement_after,
     habituation_after,
+    habituation_mean_after,
+    latent_noise,
     leave_hazard,
     leave_loglik_filtered,
     replay,
@@ -55,11 +60,16 @@ from .model import (
 
 STEP_SCALE_FLOOR = 10.0  # steps: an interval of a step-count parameter this narrow is identified, whatever its estimate
 TRADE_OFF = 0.99
+MIN_SENSED = 20  # days with a sensed context the context-noise fit needs
+ROUND_OFF = 1e-6  # the least half-width of a step-count interval, relative to 1 + |estimate|
 MAX_CELLS = 4_000_000  # parameter values x observed days evaluated at once (memory)
 POSTERIOR_SAMPLES = 4000
 GRID = 31  # grid points per habituation parameter before Nelder-Mead
 STARTS = 5  # Nelder-Mead starts, from the best grid points
-PROPOSALS = 200  # importance-sampling proposals of the stochastic variant's leaving posterior
+RULE_CANDIDATES = 6  # starts of the stochastic variant's leaving fit from the noise-free rule's best grid points
+RANDOM_CANDIDATES = 48  # and from random points
+ROUNDS = 4  # rounds of the adaptive importance sampler
+PROPOSALS = 300  # importance-sampling proposals of the stochastic variant's leaving posterior
 
 
 @dataclass
@@ -116,6 +126,9 @@ class Fit:
             s, se = self.noise
             if self.dynamics.variant == "stochastic" and not self.estimates["step_noise_sd"].fixed:
                 values["step_noise_sd"] = max(0.0, s + se * rng.standard_normal())
+            e = self.estimates.get("context_noise")
+            if e is not None and e.identified and not e.fixed and e.hi95 > e.lo95:
+                values["context_noise"] = max(0.0, e.estimate + (e.hi95 - e.lo95) / 3.92 * rng.standard_normal())
             if self.dropout_names:
                 row = self.dropout_samples[rng.integers(len(self.dropout_samples))]
                 values.update(dict(zip(self.dropout_names, row)))
@@ -127,7 +140,8 @@ class Fit:
 class _StepCounts:
     """The step-count part of the fit over the observed days of a panel."""
 
-    def __init__(self, panel: PanelLog, fixed: dict[str, float]):
+    def __init__(self, panel: PanelLog, fixed: dict[str, float], dynamics: DynamicsConfig, seed: int = 0):
+        self.dynamics, self.seed = dynamics, seed
         self.mask = panel.observed
         self.rows = np.nonzero(self.mask)[0]  # participant of each observed day
         self.y = panel.reward[self.mask]
@@ -145,17 +159,23 @@ class _StepCounts:
         cols = {n: x[:, j] for j, n in enumerate(self.free_h)}
         return tuple(cols.get(n, np.full(g, self.fixed.get(n, 0.0))) for n in HABITUATION)  # type: ignore[return-value]
 
-    def columns(self, x: np.ndarray) -> np.ndarray:
+    def columns(self, x: np.ndarray, exact: bool = True) -> np.ndarray:
+        """The design ``(G, n, 5)`` at free habituation values ``x (G, d)``: with ``E[h']`` over the latent
+        noise (:func:`.model.habituation_mean_after`), or with the noise-free recursion if not ``exact``."""
         decay, inc = self.h_values(x)
-        h = habituation_after(self.action, decay, inc)[:, self.mask]
+        if exact:
+            h = habituation_mean_after(self.action, decay, inc, self.dynamics, seed=self.seed)[:, self.mask]
+        else:
+            h = habituation_after(self.action, decay, inc)[:, self.mask]
         return reward_columns(h, self.a_obs, self.c_obs)  # (G, n, 5)
 
-    def profile(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def profile(self, x: np.ndarray, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(rss (G,), gains (G, free linear))`` with the free gains at their least-squares values."""
         rss, gains = [], []
-        step = max(1, MAX_CELLS // max(1, self.y.size * 5))
+        paths = LATENT_PATHS if exact and latent_noise(self.dynamics) else 1
+        step = max(1, MAX_CELLS // max(1, self.y.size * 5 * paths))
         for start in range(0, x.shape[0], step):
-            X = self.columns(x[start:start + step])
+            X = self.columns(x[start:start + step], exact)
             target = np.broadcast_to(self.y - (X[..., self.fixed_lin] @ self.fixed_lin_values if self.fixed_lin
                                                else 0.0), X.shape[:2])
             Xf = X[..., self.free_lin]
@@ -187,19 +207,24 @@ class _StepCounts:
             return x, self.profile(x[None])[1][0]
         grid_1d = np.linspace(0.0, 1.0, GRID if d == 2 else 4 * GRID)
         grid = np.stack(np.meshgrid(*[grid_1d] * d, indexing="ij"), axis=-1).reshape(-1, d)
-        rss, _ = self.profile(grid)
+        rss, _ = self.profile(grid, exact=False)  # the grid on the noise-free recursion: only the starts
 
         def objective(v: np.ndarray) -> float:
             return float(self.profile(np.clip(v, 0.0, 1.0)[None])[0][0])
 
-        # the cap h' <= 1 makes the surface kinked, with several basins: Nelder-Mead from the best grid points
-        best_x, best_f = grid[int(np.argmin(rss))], float(rss.min())
-        for k in np.argsort(rss)[:STARTS]:
-            res = optimize.minimize(objective, grid[k], method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
-                                    options={"xatol": 1e-9, "fatol": 1e-12 * (1.0 + float(rss.min())),
+        # the cap h' <= 1 makes the surface kinked, with several basins: Nelder-Mead from the best grid
+        # points to a coarse tolerance, then the best of them polished
+        def descend(start: np.ndarray, xatol: float, fatol: float) -> tuple[np.ndarray, float]:
+            res = optimize.minimize(objective, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                                    options={"xatol": xatol, "fatol": fatol * (1.0 + float(rss.min())),
                                              "maxiter": 2000})
-            if res.fun < best_f:
-                best_x, best_f = np.clip(res.x, 0.0, 1.0), float(res.fun)
+            return np.clip(res.x, 0.0, 1.0), float(res.fun)
+
+        found = [descend(start, 1e-4, 1e-7) for start in grid[np.argsort(rss)[:STARTS]]]
+        best_x, best_f = min(found, key=lambda r: r[1])
+        polished = descend(best_x, *((1e-6, 1e-10) if latent_noise(self.dynamics) else (1e-9, 1e-12)))
+        if polished[1] <= best_f:
+            best_x, best_f = polished
         return best_x, self.profile(best_x[None])[1][0]
 
     def jacobian(self, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -235,8 +260,100 @@ def _identified_in_data(J: np.ndarray) -> np.ndarray:
 
 def _wide(name: str, lo: float, hi: float, estimate: float) -> bool:
     p = BY_NAME[name]
+    if p.part == "context":  # the context noise: an interval wider than the estimate itself
+        return (hi - lo) > max(estimate, PERFECT_INFERENCE_SIGMA)
     span = (p.high - p.low) if p.unit_range else 2.0 * max(abs(estimate), STEP_SCALE_FLOOR)
     return (hi - lo) > 0.5 * span
+
+
+# ----------------------------------------------------------------------------- the context noise
+LOGIT_CAP = 34.5  # |logit p| beyond this is stored as p = 0 or 1 exactly: such a row says only that it is beyond
+
+
+def context_noise(panel: PanelLog) -> Estimate:
+    """The sd of the context feature's noise from the sensed context the log holds, beside the true one.
+
+    The model (docs/method.md §1): ``x ~ N(c, sigma^2)``, ``p1 = logistic((x - 1/2) / sigma^2)``,
+    ``l = [p1 > 1/2]``, for ``sigma > 0.1`` (below, inference is perfect: ``p1 = c``). Each day but the
+    first (the start, ``p1 = 1/2``, is not sensed) is an independent draw, so the likelihood is exact:
+
+    * with ``P``: ``logit p1 ~ N((c - 1/2) tau, tau)``, ``tau = 1 / sigma^2`` (a row at 0 or 1 is
+      censored beyond :data:`LOGIT_CAP`); maximum likelihood, and the interval where twice the log
+      likelihood ratio is below the chi-square(1) 95% point;
+    * with only ``L``: the share of days with ``l != c`` is ``Phi(-1 / (2 sigma))``; its
+      Clopper-Pearson interval, mapped through that increasing function.
+    """
+    name = "context_noise"
+    later = np.arange(panel.days)[None, :] > 0
+    if panel.sensed is not None:
+        m = later & panel.logged & ~np.isnan(panel.sensed)
+        if m.sum() >= MIN_SENSED:
+            return _noise_from_probability(panel.sensed[m], panel.context[m])
+    if panel.inferred is not None:
+        m = later & panel.logged & (panel.inferred >= 0)
+        if m.sum() >= MIN_SENSED:
+            return _noise_from_inferred(panel.inferred[m], panel.context[m])
+    return Estimate(name, 0.0, 0.0, BY_NAME[name].high, False,
+                    note=f"the log has no sensed context (a P or L column on at least {MIN_SENSED} days after the "
+                         "first)")
+
+
+def _noise_from_probability(p1: np.ndarray, c: np.ndarray) -> Estimate:
+    name = "context_noise"
+    if np.all(p1 == c):
+        return Estimate(name, PERFECT_INFERENCE_SIGMA, 0.0, PERFECT_INFERENCE_SIGMA, True,
+                        note="the sensed context equals the true one: inference is perfect (a noise sd of at most 0.1)")
+    with np.errstate(divide="ignore"):
+        logit = np.log(p1) - np.log1p(-p1)
+    high, low = logit >= LOGIT_CAP, logit <= -LOGIT_CAP
+    exact = ~(high | low)
+    centre = c - 0.5
+
+    def loglik(sigma: float) -> float:
+        tau = 1.0 / sigma**2
+        sd = np.sqrt(tau)
+        mu = centre * tau
+        out = stats.norm.logpdf(logit[exact], mu[exact], sd).sum()
+        out += stats.norm.logsf(LOGIT_CAP, mu[high], sd).sum() + stats.norm.logcdf(-LOGIT_CAP, mu[low], sd).sum()
+        return float(out)
+
+    lo_b, hi_b = PERFECT_INFERENCE_SIGMA, BY_NAME[name].high
+    res = optimize.minimize_scalar(lambda z: -loglik(float(np.exp(z))), bounds=(np.log(lo_b), np.log(hi_b)),
+                                   method="bounded", options={"xatol": 1e-8})
+    best = float(np.exp(res.x))
+    top = loglik(best)
+    cut = top - 0.5 * float(stats.chi2.ppf(0.95, 1))
+
+    def edge(a: float, b: float) -> float:
+        if (loglik(a) - cut) * (loglik(b) - cut) > 0:
+            return a
+        return float(optimize.brentq(lambda z: loglik(z) - cut, a, b, xtol=1e-10))
+
+    lo = edge(lo_b, best) if best > lo_b else lo_b
+    hi = edge(hi_b, best) if best < hi_b else hi_b
+    return Estimate(name, best, min(lo, best), max(hi, best), not _wide(name, lo, hi, best))
+
+
+def _noise_from_inferred(inferred: np.ndarray, c: np.ndarray) -> Estimate:
+    name = "context_noise"
+    n, k = inferred.size, int((inferred != c).sum())
+    r_lo = float(stats.beta.ppf(0.025, k, n - k + 1)) if k > 0 else 0.0
+    r_hi = float(stats.beta.ppf(0.975, k + 1, n - k)) if k < n else 1.0
+
+    def sigma(rate: float) -> float:  # the inverse of Phi(-1 / (2 sigma)), capped at the range
+        if rate <= 0.0:
+            return 0.0
+        if rate >= 0.5:
+            return BY_NAME[name].high
+        return float(min(BY_NAME[name].high, -0.5 / stats.norm.ppf(rate)))
+
+    if k == 0:
+        hi = max(sigma(r_hi), PERFECT_INFERENCE_SIGMA)
+        return Estimate(name, min(PERFECT_INFERENCE_SIGMA, hi), 0.0, hi, not _wide(name, 0.0, hi, 0.0),
+                        note="the inferred context was never wrong")
+    est, lo, hi = sigma(k / n), sigma(r_lo), sigma(r_hi)
+    return Estimate(name, est, lo, hi, not _wide(name, lo, hi, est),
+                    note=f"from the share of days the inferred context was wrong ({k} of {n})")
 
 
 # ----------------------------------------------------------------------------- leaving
@@ -252,6 +369,8 @@ class _Leaving:
         self.dynamics = dynamics
         self.fixed = fixed
         self.free = [n for n in DROPOUT if n not in fixed]
+        self.exact_set: dict[str, tuple[float, float, float]] | None = None
+        self.note = ""
 
     def loglik(self, decay: np.ndarray, increment: np.ndarray, threshold: np.ndarray) -> np.ndarray:
         """Log-likelihood ``(G, K)`` for ``G`` (decay, increment) pairs and ``K`` thresholds."""
@@ -291,7 +410,102 @@ class _Leaving:
             return np.zeros((0, 0))
         if self.filtered:
             return self._filtered_posterior(rng)
+        exact = self._feasible_set(rng)
+        if exact is not None:
+            return exact
+        self.note = ("no parameter values explain every leaving day exactly: the leaving rule is fitted allowing "
+                     "slips (each day it gets wrong costs a factor 1e-4)")
         return self._grid_posterior(rng)
+
+    def summary(self, samples: np.ndarray) -> dict[str, tuple[float, float, float]]:
+        """``{name: (estimate, lo95, hi95)}``: the posterior's median and 2.5 / 97.5% quantiles, or, for a
+        deterministic log the rule explains exactly, a point of the set of explaining values and the
+        set's extent (its bounds are certain, not a 95% interval)."""
+        if self.exact_set is not None:
+            return self.exact_set
+        out = {}
+        for j, name in enumerate(self.free):
+            lo, med, hi = (float(v) for v in np.quantile(samples[:, j], [0.025, 0.5, 0.975]))
+            out[name] = (med, lo, hi)
+        return out
+
+    def _threshold_bounds(self, decay: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A (G,), B (G,))``: the rule ``d' >= threshold`` explains every day iff ``A < threshold <= B``.
+
+        ``A`` is the largest ``d'`` of a day a participant stayed, ``B`` the smallest ``d'`` of a day one left
+        (infinite if nobody left)."""
+        lo, hi = np.empty(decay.size), np.empty(decay.size)
+        step = max(1, MAX_CELLS // max(1, self.stay.size))
+        for start in range(0, decay.size, step):
+            d = np.clip(disengagement_after(self.action, self.context, decay[start:start + step],
+                                            increment[start:start + step]), 1e-9, 1.0)
+            lo[start:start + step] = np.where(self.stay[None], d, -np.inf).max(axis=(1, 2))
+            hi[start:start + step] = np.where(self.leave[None], d, np.inf).min(axis=(1, 2))
+        return lo, hi
+
+    def _feasible_set(self, rng: np.random.Generator, coarse: int = 41, fine: int = 41) -> np.ndarray | None:
+        """Draws from the flat posterior on the set of values that explain every leaving day exactly.
+
+        A deterministic world's leaving days are explained exactly by a set of parameter values, not by
+        one: the threshold's feasible interval is computed exactly for each (decay, increment) of a
+        grid (:meth:`_threshold_bounds`), coarse over the valid ranges, then fine over the box around
+        the coarse feasible points (a finer coarse grid if it finds none). ``None`` if no grid point
+        explains every day (the log is not from this rule, or the set is thinner than the finest grid).
+        """
+        names2 = [n for n in DROPOUT[:2] if n in self.free]
+        thr_free = "disengagement_threshold" in self.free
+        thr_low, thr_high = BY_NAME["disengagement_threshold"].low, BY_NAME["disengagement_threshold"].high
+        fixed_thr = self.fixed.get("disengagement_threshold", 1.0)
+
+        def evaluate(box: dict[str, tuple[float, float]], k: int):
+            axes = {n: np.linspace(*box[n], k) for n in names2}
+            a, b, _ = self._values(axes)
+            A, B = (m.ravel() for m in np.meshgrid(a, b, indexing="ij"))
+            lo, hi = self._threshold_bounds(A, B)
+            hi = np.minimum(hi, thr_high)
+            lo = np.maximum(lo, thr_low - 1e-12)
+            ok = lo < hi if thr_free else (lo < fixed_thr) & (fixed_thr <= hi)
+            steps = {n: (axes[n][1] - axes[n][0]) if k > 1 else 0.0 for n in names2}
+            return A, B, lo, hi, ok, steps
+
+        full = {n: (BY_NAME[n].low, BY_NAME[n].high) for n in names2}
+        for k in (coarse, 3 * coarse):
+            A, B, lo, hi, ok, steps = evaluate(full, k if names2 else 1)
+            if ok.any() or not names2:
+                break
+        if not ok.any():
+            return None
+        if names2:  # refine in the box around the feasible points
+            cols = {"disengagement_decay": A, "disengagement_increment": B}
+            box = {n: (max(BY_NAME[n].low, float(cols[n][ok].min()) - steps[n]),
+                       min(BY_NAME[n].high, float(cols[n][ok].max()) + steps[n])) for n in names2}
+            refined = evaluate(box, fine)
+            if refined[4].any():
+                A, B, lo, hi, ok, steps = refined
+        idx = np.flatnonzero(ok)
+        weight = (hi[idx] - lo[idx]) if thr_free else np.ones(idx.size)
+        weight = np.maximum(weight, 1e-12)
+        pick = idx[rng.choice(idx.size, size=POSTERIOR_SAMPLES, p=weight / weight.sum())]
+        columns = {"disengagement_decay": A[pick], "disengagement_increment": B[pick]}
+        if thr_free:
+            columns["disengagement_threshold"] = lo[pick] + (hi[pick] - lo[pick]) * (1.0 - rng.random(pick.size))
+        samples = np.column_stack([columns[n] for n in self.free])
+        # the estimate: the explaining point nearest the draws' median; the interval: the set's extent
+        spans = np.array([BY_NAME[n].high - BY_NAME[n].low for n in self.free])
+        median = np.median(samples, axis=0)
+        point = samples[int(np.argmin((((samples - median) / spans) ** 2).sum(axis=1)))]
+        bounds = {}
+        for j, name in enumerate(self.free):
+            if name == "disengagement_threshold":
+                low, high = float(lo[idx].min()), float(hi[idx].max())
+            else:  # the feasible grid points' extent, widened by the grid's resolution
+                half = steps[name]
+                values = (A if name == "disengagement_decay" else B)[idx]
+                low = max(BY_NAME[name].low, float(values.min()) - half)
+                high = min(BY_NAME[name].high, float(values.max()) + half)
+            bounds[name] = (float(point[j]), low, high)
+        self.exact_set = bounds
+        return samples
 
     def _filtered_posterior(self, rng: np.random.Generator) -> np.ndarray:
         """Draws from the forward filter's posterior: its maximum, then importance resampling around it.
@@ -312,37 +526,57 @@ class _Leaving:
             a, b, c = (v.get(n, self.fixed.get(n, 0.0)) for n in DROPOUT)
             return leave_loglik_filtered(day_class, self.stay, self.leave, a, b, c, self.dynamics)
 
-        starts = [np.array([BY_NAME[n].value(self.dynamics) for n in names]), 0.5 * (lows + highs)]
-        start = max(starts, key=loglik)  # Nelder-Mead from the likelier of the config's values and the middle
-        best = optimize.minimize(lambda x: -loglik(x), start, method="Nelder-Mead", bounds=list(zip(lows, highs)),
-                                 options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 300})
-        x0 = np.clip(best.x, lows, highs)
+        # The likelihood is a set of narrow ridges (one per number of wrong messages it takes to leave), so the
+        # search starts from candidates that cover them: the best points of the noise-free rule on a grid
+        # (fewest leaving days it gets wrong) and random points; Nelder-Mead from the best two.
+        candidates = np.concatenate([self._rule_candidates(RULE_CANDIDATES),
+                                     lows + rng.random((RANDOM_CANDIDATES, len(names))) * (highs - lows)])
+        values = np.array([loglik(x) for x in candidates])
+        found = [optimize.minimize(lambda x: -loglik(x), candidates[k], method="Nelder-Mead",
+                                   bounds=list(zip(lows, highs)), options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 300})
+                 for k in np.argsort(-values)[:2]]
+        x0 = np.clip(min(found, key=lambda r: r.fun).x, lows, highs)
         step = 1e-3 * (highs - lows)
         centre = np.clip(x0, lows + 2 * step, highs - 2 * step)
         hess = -_hessian(loglik, centre, step)
         vals, vecs = np.linalg.eigh(0.5 * (hess + hess.T))
         floor = 1.0 / (0.25 * (highs - lows).max()) ** 2  # a free direction: spread a quarter of the range
         cov = (vecs / np.maximum(vals, floor)) @ vecs.T * 4.0
-        chol = np.linalg.cholesky(cov + 1e-12 * np.eye(len(names)))
-        proposals: list[np.ndarray] = []
-        dens: list[np.ndarray] = []
-        while sum(len(x) for x in proposals) < PROPOSALS:
-            z = rng.standard_normal((PROPOSALS, len(names)))
-            w = np.sqrt(rng.chisquare(4, PROPOSALS) / 4)[:, None]
-            x = x0 + (z / w) @ chol.T
-            inside = np.all((x >= lows) & (x <= highs), axis=1)
-            u = np.linalg.solve(chol, (x - x0).T).T
-            proposals.append(x[inside][: PROPOSALS])
-            dens.append((-(len(names) + 4) / 2 * np.log1p((u**2).sum(axis=1) / 4))[inside][: PROPOSALS])
-        xs = np.concatenate(proposals)[:PROPOSALS]
-        logq = np.concatenate(dens)[:PROPOSALS]
-        ll = np.array([loglik(x) for x in xs])
-        logw = ll - logq
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
+        # adaptive importance sampling: each round's proposal is a t fitted to the weighted draws so far
+        # (wider by half), every draw weighted against the mixture of all rounds' proposals
+        dim, mean = len(names), x0
+        parts: list[tuple[np.ndarray, np.ndarray, float]] = []
+        xs = np.zeros((0, dim))
+        ll = np.zeros(0)
+        for _ in range(ROUNDS):
+            chol = np.linalg.cholesky(cov + 1e-12 * np.eye(dim))
+            x, share = _t_in_box(mean, chol, PROPOSALS // ROUNDS, lows, highs, rng)
+            parts.append((mean, chol, np.log(max(share, 1e-12))))
+            xs = np.concatenate([xs, x])
+            ll = np.concatenate([ll, [loglik(v) for v in x]])
+            logq = np.logaddexp.reduce([_t_logpdf(xs, m, c) - z for m, c, z in parts], axis=0) - np.log(len(parts))
+            logw = ll - logq
+            w = np.exp(logw - logw.max())
+            w /= w.sum()
+            mean = w @ xs
+            dev = xs - mean
+            cov = 1.5 * (dev * w[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2)
         self.effective_samples = float(1.0 / np.sum(w**2))
         pick = rng.choice(len(xs), size=POSTERIOR_SAMPLES, p=w)
         return xs[pick]
+
+    def _rule_candidates(self, k: int) -> np.ndarray:
+        """The ``k`` points ``(k, len(free))`` where the noise-free rule (with slips) is likeliest, on a grid of
+        13 values of decay and increment and 41 thresholds."""
+        grids = {n: np.linspace(BY_NAME[n].low, BY_NAME[n].high, 41 if n == "disengagement_threshold" else 13)
+                 for n in self.free}
+        a, b, c = self._values(grids)
+        A, B = np.meshgrid(a, b, indexing="ij")
+        ll = self.loglik(A.ravel(), B.ravel(), c).reshape(a.size, b.size, c.size)
+        best = np.unravel_index(np.argsort(-ll, axis=None)[:k], ll.shape)
+        columns = {"disengagement_decay": a[best[0]], "disengagement_increment": b[best[1]],
+                   "disengagement_threshold": c[best[2]]}
+        return np.column_stack([columns[n] for n in self.free])
 
     def _grid_posterior(self, rng: np.random.Generator) -> np.ndarray:
         lows = {n: BY_NAME[n].low for n in self.free}
@@ -391,7 +625,7 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     estimates: dict[str, Estimate] = {}
 
     # step counts
-    sc = _StepCounts(panel, fixed)
+    sc = _StepCounts(panel, fixed, dynamics, seed)
     x, beta = sc.solve()
     mean = sc.mean(x, beta)
     resid = sc.y - mean
@@ -402,9 +636,7 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     n_part = panel.n
     A = J.T @ J
     A_inv = np.linalg.pinv(A, rcond=1e-12)
-    scores = np.zeros((n_part, J.shape[1]))
-    np.add.at(scores, sc.rows, J * resid[:, None])
-    cov = A_inv @ (scores.T @ scores) @ A_inv * (n_part / max(1, n_part - 1))
+    cov = _cluster_cov(J, resid, sc.rows, n_part, A_inv)
     tq = float(stats.t.ppf(0.975, max(1, n_part - 1)))
     dof = max(1, resid.size - len(names))
     residual_sd = float(np.sqrt(np.sum(resid**2) / dof))
@@ -412,7 +644,8 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
         p = BY_NAME[name]
         se = float(np.sqrt(max(cov[j, j], 0.0)))
         raw = float(theta[j])
-        lo, hi = (min(max(v, p.low), p.high) for v in (raw - tq * se, raw + tq * se))
+        half = max(tq * se, ROUND_OFF * (1.0 + abs(raw)))  # an exact fit is exact to the optimiser's tolerance
+        lo, hi = (min(max(v, p.low), p.high) for v in (raw - half, raw + half))
         est = min(max(raw, p.low), p.high)  # the interval is the unconstrained one, cut to the range (never inverted)
         if not informed[j]:
             estimates[name] = Estimate(name, est, p.low, p.high, False,
@@ -457,9 +690,10 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     # leaving
     lv = _Leaving(panel, world, fixed)
     samples = lv.posterior(rng)
+    if lv.note:
+        notes.append(lv.note)
     if samples.size:
-        for j, name in enumerate(lv.free):
-            lo, med, hi = (float(v) for v in np.quantile(samples[:, j], [0.025, 0.5, 0.975]))
+        for name, (med, lo, hi) in lv.summary(samples).items():
             identified = not _wide(name, lo, hi, med)
             estimates[name] = Estimate(name, med, lo, hi, identified,
                                        note="" if identified else "the log's leaving days do not pin it down"
@@ -469,9 +703,22 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     for name in DROPOUT:
         if name in fixed:
             estimates[name] = Estimate(name, float(fixed[name]), float(fixed[name]), float(fixed[name]), True, True)
-    world = with_values(world, {n: estimates[n].estimate for n in DROPOUT if estimates[n].identified})
+    if "context_noise" in fixed:
+        s_c = float(fixed["context_noise"])
+        estimates["context_noise"] = Estimate("context_noise", s_c, s_c, s_c, True, True)
+    else:
+        estimates["context_noise"] = context_noise(panel)
+    if estimates["context_noise"].identified:
+        world = with_values(world, {"context_noise": estimates["context_noise"].estimate})
+    jointly = set(lv.exact_set or ())  # values that explain the leaving days together: the world takes them all
+    world = with_values(world, {n: estimates[n].estimate for n in DROPOUT if estimates[n].identified or n in jointly})
     for name, e in estimates.items():
-        if not e.identified and not e.fixed:
+        if not e.identified and not e.fixed and name in jointly:
+            notes.append(f"{BY_NAME[name].label} ({name}) is not identified by this log (it explains the leaving days "
+                         f"anywhere in [{e.lo95:.3g}, {e.hi95:.3g}]): the fitted world takes {e.estimate:.3g}, one of "
+                         "the values that explain them together with the other leaving parameters; the draws span "
+                         "them all")
+        elif not e.identified and not e.fixed:
             notes.append(f"{BY_NAME[name].label} ({name}) is not identified by this log: the fitted world keeps the "
                          f"config's value {BY_NAME[name].value(dynamics):g}")
     full_mean = np.full(panel.reward.shape, np.nan)
@@ -479,6 +726,60 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     ordered = {p.name: estimates[p.name] for p in PARAMETERS if p.name in estimates}
     return Fit(ordered, world, dynamics, panel, names, theta, cov, noise, tuple(lv.free), samples, full_mean,
                residual_sd, notes, seed)
+
+
+T_DOF = 4  # degrees of freedom of the importance sampler's t proposals
+
+
+def _t_in_box(mean: np.ndarray, chol: np.ndarray, k: int, lows: np.ndarray, highs: np.ndarray,
+              rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """``k`` draws ``(k, d)`` of a multivariate t (mean, Cholesky factor) kept inside the box, and the share inside."""
+    out: list[np.ndarray] = []
+    tried = kept = 0
+    while kept < k and tried < 200 * k:
+        z = rng.standard_normal((k, mean.size)) / np.sqrt(rng.chisquare(T_DOF, k) / T_DOF)[:, None]
+        x = mean + z @ chol.T
+        x = x[np.all((x >= lows) & (x <= highs), axis=1)]
+        tried += k
+        kept += len(x)
+        out.append(x)
+    x = np.concatenate(out)[:k] if out else np.zeros((0, mean.size))
+    if len(x) < k:  # a proposal almost wholly outside: its mean, repeated
+        x = np.concatenate([x, np.repeat(np.clip(mean, lows, highs)[None], k - len(x), axis=0)])
+    return x, kept / max(tried, 1)
+
+
+def _t_logpdf(x: np.ndarray, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
+    """Log-density ``(n,)`` of the multivariate t with ``T_DOF`` degrees of freedom at ``x (n, d)``."""
+    d = mean.size
+    u = np.linalg.solve(chol, (x - mean).T).T
+    return (gammaln((T_DOF + d) / 2) - gammaln(T_DOF / 2) - d / 2 * np.log(T_DOF * np.pi)
+            - np.log(np.abs(np.diag(chol))).sum() - (T_DOF + d) / 2 * np.log1p((u**2).sum(axis=1) / T_DOF))
+
+
+def _cluster_cov(J: np.ndarray, resid: np.ndarray, rows: np.ndarray, n_part: int, A_inv: np.ndarray) -> np.ndarray:
+    """The cluster-robust (participant) sandwich covariance with the jackknife's leverage correction (CR3).
+
+    Each participant's residuals are inflated by ``(I - H_ii)^-1``, ``H_ii = J_i (J'J)^-1 J_i'`` its
+    block of the hat matrix, before they enter the sandwich: the plain sandwich (CR0) is too narrow
+    with a few dozen participants, most where one participant's days weigh much in a parameter.
+    """
+    p = J.shape[1]
+    scores = np.zeros((n_part, p))
+    order = np.argsort(rows, kind="stable")
+    bounds = np.searchsorted(rows[order], np.arange(n_part + 1))
+    for i in range(n_part):
+        idx = order[bounds[i]:bounds[i + 1]]
+        if idx.size == 0:
+            continue
+        Ji = J[idx]
+        H = Ji @ A_inv @ Ji.T
+        try:
+            adjusted = np.linalg.solve(np.eye(idx.size) - H, resid[idx])
+        except np.linalg.LinAlgError:  # a participant that alone determines a direction: no correction
+            adjusted = resid[idx]
+        scores[i] = Ji.T @ adjusted
+    return A_inv @ (scores.T @ scores) @ A_inv * ((n_part - 1) / max(1, n_part))
 
 
 def _hessian(f, z: np.ndarray, h) -> np.ndarray:

@@ -16,12 +16,13 @@ Shapes: ``G`` parameter values, ``N`` participants, ``T`` days.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from scipy.special import betainc
+from scipy.special import betainc, betaincinv
 
 from ..config import MAX_STEPS, DynamicsConfig
 from ..environment import dynamics as dyn
@@ -37,7 +38,7 @@ class Parameter:
     index: int | None
     low: float
     high: float
-    part: str  # "habituation" (nonlinear in the step counts), "reward" (linear), "noise", "dropout"
+    part: str  # "habituation" (nonlinear in the step counts), "reward" (linear), "noise", "dropout", "context"
     label: str
 
     def value(self, dynamics: DynamicsConfig) -> float:
@@ -66,6 +67,7 @@ PARAMETERS: tuple[Parameter, ...] = (
               "disengagement increment"),
     Parameter("disengagement_threshold", "disengagement_threshold", None, 1e-3, 1.0, "dropout",
               "disengagement threshold"),
+    Parameter("context_noise", "context_noise", None, 0.0, 10.0, "context", "sd of the context feature's noise"),
 )
 BY_NAME = {p.name: p for p in PARAMETERS}
 LINEAR = tuple(p.name for p in PARAMETERS if p.part == "reward")
@@ -101,6 +103,76 @@ def habituation_after(action: np.ndarray, decay: np.ndarray, increment: np.ndarr
         h = dyn.next_habituation(h, action[None, :, day] > 0, p)
         out[:, :, day] = h
     return out
+
+
+LATENT_PATHS = 64  # Monte Carlo paths of the latent noise behind the mean habituation of a stochastic world
+_QUANTILE_GRID = 201  # model values v on [0, 1] of the Beta noise's quantile table
+_QUANTILE_LEVELS = 256  # probability levels of that table
+
+
+def latent_noise(dynamics: DynamicsConfig) -> bool:
+    """Whether ``h'`` and ``d'`` carry the stochastic variant's noise (a width of 0 leaves them exact)."""
+    return dynamics.variant == "stochastic" and (dynamics.stochastic_kind == "beta" or dynamics.stochastic_width > 0)
+
+
+@functools.lru_cache(maxsize=8)
+def _beta_quantiles(concentration: float) -> np.ndarray:
+    """``(grid, levels)`` quantiles of ``Beta(k v, k (1-v))`` at the levels' midpoints, for ``v`` on a grid of [0, 1]."""
+    m = np.clip(np.linspace(0.0, 1.0, _QUANTILE_GRID), 1e-6, 1 - 1e-6)[:, None]
+    u = (np.arange(_QUANTILE_LEVELS) + 0.5) / _QUANTILE_LEVELS
+    table = betaincinv(concentration * m, concentration * (1 - m), u[None, :])
+    table.flags.writeable = False  # shared by the cache
+    return table
+
+
+def perturb_with(v: np.ndarray, u: np.ndarray, dynamics: DynamicsConfig, table: np.ndarray | None = None) -> np.ndarray:
+    """:func:`~bots_engine.environment.dynamics.perturb_unit` driven by given uniforms ``u`` (common random numbers).
+
+    Uniform kind: exactly ``clip(v U(1-a, 1+a))``; Beta kind: the quantile of level ``u`` from a
+    table (:func:`_beta_quantiles`), linear in ``v`` between its rows.
+    """
+    v = np.minimum(np.maximum(v, 0.0), 1.0)
+    if dynamics.stochastic_kind == "uniform":
+        w = dynamics.stochastic_width
+        return np.minimum(v * (1.0 - w + 2.0 * w * u), 1.0)
+    q = (_beta_quantiles(dynamics.stochastic_concentration) if table is None else table).ravel()
+    pos = v * (_QUANTILE_GRID - 1)
+    i0 = np.minimum(pos.astype(np.int64), _QUANTILE_GRID - 2)
+    frac = pos - i0
+    at = i0 * _QUANTILE_LEVELS + np.minimum((u * _QUANTILE_LEVELS).astype(np.int64), _QUANTILE_LEVELS - 1)
+    lo = q[at]
+    return lo + (q[at + _QUANTILE_LEVELS] - lo) * frac
+
+
+def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.ndarray,
+                           dynamics: DynamicsConfig, paths: int = LATENT_PATHS, seed: int = 0,
+                           variance: bool = False) -> Any:
+    """``E[h']`` of every day ``(G, N, T)`` over the latent noise on ``h``, given the actions ``(N, T)``.
+
+    In a world without that noise it is :func:`habituation_after`. In the stochastic variant the
+    deterministic recursion is not the mean: the noise is clipped to [0, 1] and ``h + e_h`` capped
+    at 1, so near the cap the mean falls below it (by up to 0.07 in the shipped worlds). The mean is
+    taken over ``paths`` simulated noise paths per participant, the same uniforms for every
+    parameter value (common random numbers), so it is a smooth-enough function of the parameters
+    for the optimiser and fixed by ``seed``. With ``variance``: ``(mean, variance)`` over the paths.
+    """
+    if not latent_noise(dynamics):
+        h = habituation_after(action, decay, increment)
+        return (h, np.zeros_like(h)) if variance else h
+    decay, increment = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in (decay, increment))
+    p: Any = SimpleNamespace(habituation_decay=decay, habituation_increment=increment)
+    g, (n, t) = decay.shape[0], action.shape
+    u = np.random.default_rng(seed).random((t, paths, n))
+    table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
+    h = np.full((g, paths, n), dyn.INITIAL_HABITUATION)
+    out = np.empty((g, n, t))
+    var = np.empty((g, n, t)) if variance else None
+    for day in range(t):
+        h = perturb_with(dyn.next_habituation(h, action[None, None, :, day] > 0, p), u[day][None], dynamics, table)
+        out[:, :, day] = h.mean(axis=1)
+        if var is not None:
+            var[:, :, day] = h.var(axis=1, ddof=1)
+    return (out, var) if variance else out
 
 
 def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,
@@ -240,27 +312,42 @@ def leave_kernels(decay: float, increment: float, threshold: float, dynamics: Dy
                   bins: int = HMM_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(centres (K,), stay (3, K, K), leave (3, K))`` for the day's classes no message / correct / wrong.
 
-    ``stay[c, k, j]``: from ``d`` in bin ``k``, the chance that ``d'`` lands in bin ``j`` below the
-    threshold; ``leave[c, k]``: that it reaches the threshold.
+    The bins cover ``[0, threshold)``, where a participant still in the study has its ``d`` (a bin cut
+    by the threshold would put the mass just below it at its centre, as likely to leave as not).
+    ``stay[c, k, j]``: from ``d`` at the centre of bin ``k``, the chance that ``d'`` lands in bin ``j``;
+    ``leave[c, k]``: that it reaches the threshold.
     """
-    edges = np.linspace(0.0, 1.0, bins + 1)
+    edges = np.linspace(0.0, min(threshold, 1.0), bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     p: Any = SimpleNamespace(disengagement_decay=decay, disengagement_increment=increment)
     stay = np.empty((3, bins, bins))
     leave = np.empty((3, bins))
     for c, (message, correct) in enumerate(((False, False), (True, True), (True, False))):
         v = dyn.next_disengagement(centres, np.full(bins, message), np.full(bins, correct), p)
-        cut = np.minimum(edges, threshold)
-        cdf = perturbation_cdf(v[:, None], cut[None, :], dynamics)
-        below = perturbation_cdf(v, np.full(bins, threshold), dynamics) if threshold < 1.0 else np.ones(bins)
-        # d' = threshold exactly (the clip at 1 puts mass there) leaves: P(d' >= D) = 1 - P(d' < D)
+        cdf = perturbation_cdf(v[:, None], edges[None, :], dynamics)
+        cdf[:, 0] = 0.0  # the first bin holds d' = 0 too
         stay[c] = np.diff(cdf, axis=1)
-        if threshold >= 1.0:
+        if threshold >= 1.0:  # the clip at 1 puts mass at d' = 1 exactly, which leaves
             at_one = 1.0 - perturbation_cdf(v, np.full(bins, 1.0 - 1e-12), dynamics)
             stay[c, :, -1] -= at_one
             below = 1.0 - at_one
+        else:
+            below = perturbation_cdf(v, np.full(bins, threshold), dynamics)
         leave[c] = np.clip(1.0 - below, 0.0, 1.0)
     return centres, np.clip(stay, 0.0, 1.0), leave
+
+
+def initial_belief(centres: np.ndarray) -> np.ndarray:
+    """The day-0 ``d`` as weights on the bin centres ``(K,)``: split between the two around it, keeping its mean."""
+    out = np.zeros(centres.size)
+    d0 = dyn.INITIAL_DISENGAGEMENT
+    j = int(np.searchsorted(centres, d0))
+    if j <= 0 or j >= centres.size:
+        out[min(max(j, 0), centres.size - 1)] = 1.0
+        return out
+    frac = (d0 - centres[j - 1]) / (centres[j] - centres[j - 1])
+    out[j - 1], out[j] = 1.0 - frac, frac
+    return out
 
 
 def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_mask: np.ndarray, decay: float,
@@ -272,8 +359,7 @@ def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_ma
     """
     centres, stay, leave = leave_kernels(decay, increment, threshold, dynamics, bins)
     n, t = day_class.shape
-    alpha = np.zeros((n, bins))
-    alpha[:, int(np.searchsorted(np.linspace(0, 1, bins + 1), dyn.INITIAL_DISENGAGEMENT, side="right")) - 1] = 1.0
+    alpha = np.tile(initial_belief(centres), (n, 1))
     total = 0.0
     for day in range(t):
         s, lv = stay_mask[:, day], leave_mask[:, day]

@@ -3,9 +3,10 @@
 :func:`simulate_mrt` runs ``N`` participants of the JITAI simulator (``environment.jitai``) for
 ``T`` days with every action drawn with the MRT's probabilities, and returns the decision log as a
 :class:`~.data.PanelLog` (or, by :meth:`SimulatedLog.to_csv`, as the CSV a study app would upload: the true
-context ``C``, habituation ``H`` and disengagement ``D`` before the day's action, the action, its
-probability, the step count, and ``disengaged = 1`` on the day a participant left, after which it
-has no rows). The benchmarks, the tests and the MRT-size calculation fit such logs.
+context ``C``, the sensed context ``P`` (probability of context 1) and ``L`` (inferred), habituation
+``H`` and disengagement ``D`` before the day's action, the action, its probability, the step count,
+and ``disengaged = 1`` on the day a participant left, after which it has no rows). The benchmarks,
+the tests and the MRT-size calculation fit such logs.
 """
 
 from __future__ import annotations
@@ -31,12 +32,12 @@ class SimulatedLog:
 
     def to_csv(self, with_latent: bool = True) -> bytes:
         """The log as CSV bytes (the ``H`` and ``D`` columns only when ``with_latent``)."""
-        names = ["participant", "day", "C"] + (["H", "D"] if with_latent else []) + [
+        names = ["participant", "day", "C", "P", "L"] + (["H", "D"] if with_latent else []) + [
             "action", "probability", "reward", "disengaged"]
         out = io.StringIO()
         out.write(",".join(names) + "\n")
         data = [self.rows[n] for n in names]
-        real = {"H", "D", "probability", "reward"}
+        real = {"P", "H", "D", "probability", "reward"}
         for i in range(len(self.rows["participant"])):
             out.write(",".join(repr(float(v[i])) if n in real else str(int(v[i])) for n, v in zip(names, data)) + "\n")
         return out.getvalue().encode("utf-8")
@@ -48,8 +49,8 @@ def simulate_mrt(dynamics: DynamicsConfig, participants: int, days: int, seed: i
     rng = np.random.default_rng(seed)
     probs = np.full(NUM_ACTIONS, 1.0 / NUM_ACTIONS) if probabilities is None else np.asarray(probabilities, float)
     cohort = JitaiCohort(dynamics, participants, days, rng)
-    rows: dict[str, list] = {k: [] for k in ("participant", "day", "C", "H", "D", "action", "probability", "reward",
-                                             "disengaged")}
+    rows: dict[str, list] = {k: [] for k in ("participant", "day", "C", "P", "L", "H", "D", "action", "probability",
+                                             "reward", "disengaged")}
     ids = np.arange(participants)
     latent = {"H": np.full((participants, days), np.nan), "D": np.full((participants, days), np.nan)}
     for day in range(days):
@@ -57,17 +58,20 @@ def simulate_mrt(dynamics: DynamicsConfig, participants: int, days: int, seed: i
         if not active.any():
             break
         h, d, c = cohort.habituation.copy(), cohort.disengagement.copy(), cohort.context.copy()
+        p1, inferred = cohort.prob1.copy(), cohort.inferred.copy()
         actions = rng.choice(NUM_ACTIONS, size=participants, p=probs)
         result = cohort.step(actions)
         latent["H"][active, day] = h[active]
         latent["D"][active, day] = d[active]
-        for key, values in (("participant", ids), ("day", np.full(participants, day)), ("C", c), ("H", h), ("D", d),
+        for key, values in (("participant", ids), ("day", np.full(participants, day)), ("C", c), ("P", p1),
+                            ("L", inferred), ("H", h), ("D", d),
                             ("action", actions), ("probability", probs[actions]), ("reward", result.reward),
                             ("disengaged", result.disengaged.astype(int))):
             rows[key].append(values[active])
     cols = {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}
     panel = panel_from_rows(cols["participant"], cols["day"], cols["C"], cols["action"], cols["reward"],
                             cols["disengaged"].astype(bool), cols["probability"], days,
-                            {"simulated": True, "seed": int(seed), "participants": int(participants), "days": int(days)})
+                            {"simulated": True, "seed": int(seed), "participants": int(participants), "days": int(days)},
+                            cols["P"], cols["L"])
     return SimulatedLog(panel, cols, latent)
 

@@ -35,7 +35,8 @@ X_AXES = {
     "day_of_week": ("day modulo 7", "mean step count"),
     "engaged": ("day of the episode", "share still in the study"),
     "returns": ("decile of the participants", "return"),
-    "spread": ("", "sd of participants' mean residuals"),
+    "spread": ("days", "sd of participants' mean residuals"),
+    "residual_sd": ("action", "sd of the residuals"),
 }
 
 
@@ -46,7 +47,9 @@ def check_x(name: str, n: int) -> list:
     if name == "returns":
         return [f"{q:.0%}" for q in np.linspace(0.05, 0.95, 10)][:n]
     if name == "spread":
-        return ["participants"]
+        return ["message days", "correctly tailored"][:n]
+    if name == "residual_sd":
+        return [f"a{a}" for a in range(4)][:n]
     return list(range(n))
 
 
@@ -71,12 +74,14 @@ def report_html(fit: Fit, checks: dict[str, Check], title: str) -> str:
         Section("The data", f"{data_label(panel.source)}: {panel.n} participants, {panel.num_rows} logged days, "
                 f"{int((panel.left >= 0).sum())} left the study. The fit conditions on the logged actions; habituation "
                 "and disengagement are reconstructed from them, never read from the log."),
-        Section("Estimates", "Maximum likelihood with 95% intervals (step counts: cluster-robust Wald; leaving: the "
-                "flat-prior posterior). 'identified: no' means the data cannot pin the parameter down; the fitted world "
-                "then keeps the config's value." + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
+        Section("Estimates", "95% intervals (step counts: least squares on the mean over the latent noise, "
+                "cluster-robust Wald with the jackknife correction; leaving: the flat-prior posterior, or in a "
+                "deterministic world the exact set of values that explain every leaving day; context noise: the "
+                "likelihood ratio). 'identified: no' means the data cannot pin the parameter down; the fitted world "
+                "then keeps the config's value (leaving parameters of an exact set: one of the explaining values)." + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
                 tables=[table]),
         Section("Checks", f"Verdict: {verdict(checks)}. The log's summaries against {REPLICATES} replays of the logged "
-                "design in worlds drawn from the fit; a p-value below 0.05/6 flags a misfit.",
+                "design in worlds drawn from the fit; a p-value below 0.05/7 (Bonferroni over the checks) flags a misfit.",
                 tables=[pd.DataFrame([{"check": c.label, "p-value": f"{c.p_value:.3f}",
                                        "misfit": "yes" if c.flag else "no"} for c in checks.values()])],
                 figures=[charts.fit_check(c.label, check_x(c.name, len(c.observed)), c.observed.tolist(), c.expected.tolist(),
