@@ -42,10 +42,11 @@ PLAN, RUN = "Plan a study", "Run a real study"
 RUN_JOB, COMPARE_JOB, TOY_JOB, SWEEP_JOB = (JobSlot("run", "design"), JobSlot("compare", "compare"),
                                             JobSlot("toy", "toy"), JobSlot("sweep", "sweep"))
 CALIBRATE_JOB, REPLAN_JOB = JobSlot("fit", "calibrate"), JobSlot("replan", "replan")
+MRT_SIZE_JOB = JobSlot("mrtsize", "mrt-size")
 
 PAGES: tuple[PageRecord, ...] = (
-    PageRecord("design.py", "Design & simulate", ":material/tune:", "design", PLAN, ("cfg.", "design."), (RUN_JOB,),
-               default=True),
+    PageRecord("design.py", "Design & simulate", ":material/tune:", "design", PLAN, ("cfg.", "design.", "mrt."),
+               (RUN_JOB, MRT_SIZE_JOB), default=True),
     PageRecord("compare.py", "Compare", ":material/compare_arrows:", "compare", PLAN, ("cmp.", "toy."),
                (COMPARE_JOB, TOY_JOB)),
     PageRecord("calibrate.py", "Calibrate to data", ":material/query_stats:", "calibrate", PLAN, ("cal.",),

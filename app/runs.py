@@ -18,7 +18,7 @@ import numpy as np
 from app.jobs import Job
 from bots_engine.config import DynamicsConfig, StudyConfig
 from bots_engine.environment.oracle import optimal_return
-from bots_engine.simulation import SteppedStudy, run_study
+from bots_engine.simulation import SteppedStudy, run_repetitions, run_study
 from bots_engine.simulation.cache import CacheEntryWarning, cached_summary, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.results import finish_study
@@ -295,6 +295,49 @@ class SweepJob(Job):
 
         run_sweep(self.sweep, self.folder, client=self.client, on_start=started, on_progress=progress,
                   stop=lambda: self.stop_requested)
+        self.done = self.total
+
+
+@dataclass
+class MrtSizeJob(Job):
+    """How big must the MRT be (Design page): per candidate size, MRTs simulated in the design's world, each fitted
+    and analysed by WCLS (:func:`bots_engine.calibration.mrt_size.size_curve`); with ``returns`` > 0 also the
+    study's return per size (that many simulated studies each)."""
+
+    published = ("result",)
+
+    kind: str = "mrt-size"
+    config: StudyConfig | None = None
+    sizes: tuple = (10, 20, 40, 80)
+    reps: int = 10
+    returns: int = 0
+    seed: int = 0
+    result: dict | None = None
+
+    def work(self) -> None:
+        from bots_engine.calibration.mrt_size import size_curve
+
+        config = self.config or StudyConfig()
+        self.total = 1000
+        share = 1000 if not self.returns else 600
+
+        def progress(f: float) -> None:
+            self.done = int(share * f)
+            self.detail = f"simulating and fitting MRTs of {', '.join(map(str, self.sizes))} participants"
+            self.checkpoint()
+
+        out = size_curve(config, list(self.sizes), reps=self.reps, seed=self.seed, on_progress=progress)
+        returns = []
+        for k, n in enumerate(self.sizes if self.returns else ()):
+            self.detail = f"simulating the study with an MRT of {n}"
+            self.checkpoint()
+            res = run_repetitions(config.with_overrides(schedule={"mrt_size": int(n)}), self.returns, workers=1)
+            v = np.array([float(r.metrics["study_average_return"]) for r in res])
+            returns.append({"participants": int(n), "study_average_return": float(v.mean()),
+                            "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None})
+            self.done = share + int((1000 - share) * (k + 1) / len(self.sizes))
+        self.result = {k: v for k, v in out.items() if k != "sizes"} | {
+            "sizes": [r.to_dict() for r in out["sizes"]], "returns": returns, "reps": self.reps}
         self.done = self.total
 
 

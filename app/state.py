@@ -29,7 +29,7 @@ LINK_PROBLEM_KEY = "_link_problem"  # why the URL's design could not be opened (
 # the ids of the jobs this session follows, in the session and in the URL (?run=..., ?compare=...): app/pages.py
 RUN_KEY, COMPARE_KEY, TOY_KEY, SWEEP_KEY = (pages.RUN_JOB.key, pages.COMPARE_JOB.key, pages.TOY_JOB.key,
                                             pages.SWEEP_JOB.key)
-CALIBRATE_KEY, REPLAN_KEY = pages.CALIBRATE_JOB.key, pages.REPLAN_JOB.key
+CALIBRATE_KEY, REPLAN_KEY, MRT_SIZE_KEY = pages.CALIBRATE_JOB.key, pages.REPLAN_JOB.key, pages.MRT_SIZE_JOB.key
 SWEEPS_ENV = "BOTS_SWEEPS_DIR"
 FORM_STORE = "_widget_values"
 WIDGET_PREFIXES = pages.widget_prefixes()  # value widgets only (not buttons, uploads, charts), from the page records

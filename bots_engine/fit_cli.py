@@ -121,18 +121,16 @@ def cmd_study_fit(args: argparse.Namespace) -> int:
     return _run(panel, config, args, [])
 
 
-MAX_SIZES, MAX_SIZE, MAX_REPS = 20, 100_000, 10_000
+MAX_REPS = 10_000
 
 
 def _sizes(text: str) -> list[int]:
+    from .calibration.mrt_size import parse_sizes
+
     try:
-        sizes = sorted({int(x) for x in text.split(",") if x.strip()})
-    except ValueError:
-        raise FitArgumentError([f"--sizes {text!r}: give participant counts separated by commas, e.g. 10,20,40,80"]) \
-            from None
-    if not sizes or len(sizes) > MAX_SIZES or sizes[0] < 4 or sizes[-1] > MAX_SIZE:
-        raise FitArgumentError([f"--sizes {text!r}: 1 to {MAX_SIZES} sizes, each 4 to {MAX_SIZE} participants"])
-    return sizes
+        return parse_sizes(text)
+    except ValueError as exc:
+        raise FitArgumentError([f"--sizes {text!r}: {exc}"]) from None
 
 
 def cmd_mrt_size(args: argparse.Namespace) -> int:

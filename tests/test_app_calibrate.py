@@ -30,8 +30,8 @@ def test_the_calibrate_page_fits_a_study_and_sends_its_world_on(monkeypatch, tmp
     heads = " ".join(texts(at.subheader))
     assert "Verdict: the model" in heads, heads
     table = at.dataframe[0].value
-    assert {"parameter", "estimate", "95% interval", "identified"} <= set(table.columns) and len(table) == 11
-    assert len([c for c in at.get("plotly_chart")]) == 6
+    assert {"parameter", "estimate", "95% interval", "identified"} <= set(table.columns) and len(table) == 12
+    assert len([c for c in at.get("plotly_chart")]) == 7
     # the inputs survive a page switch
     at.switch_page("views/method.py").run()
     at.switch_page("views/calibrate.py").run()
@@ -78,3 +78,25 @@ def test_a_real_study_is_replanned_between_rounds(monkeypatch, tmp_path):
     table = next(d.value for d in at.dataframe if "gain over TS(Update)" in d.value.columns)
     assert len(table) == 4 and table["remaining participants' mean return"].notna().all()
     assert db.read_bytes() == before  # nothing was written to the study
+
+
+def test_the_design_page_says_how_big_the_mrt_must_be(monkeypatch, tmp_path):
+    at = new_app(monkeypatch, tmp_path, page="views/design.py")
+    at.text_input(key="mrt.sizes").set_value("6,x").run()
+    assert any("MRT sizes: give participant counts" in e for e in texts(at.error)), texts(at.error)
+    assert at.button(key="btn.mrt_size").disabled
+    at.text_input(key="mrt.sizes").set_value("12,6").run()
+    at.number_input(key="mrt.reps").set_value(2).run()
+    at.number_input(key="mrt.target_power").set_value(0.05).run()
+    at.number_input(key="mrt.target_identified").set_value(0.05).run()
+    at.button(key="btn.mrt_size").click().run()
+    assert not at.exception, at.exception
+    finish_jobs(at)
+    table = next(d.value for d in at.dataframe if "power (simulated)" in d.value.columns)
+    assert table["participants"].tolist() == [6, 12] and table["power (simulated)"].between(0, 1).all()
+    assert any("The smallest size meeting power 5%" in s for s in texts(at.success)), texts(at.success)
+    assert any(c.key == "chart.design.mrt_size" for c in at.get("plotly_chart"))
+    # the inputs survive a page switch
+    at.switch_page("views/method.py").run()
+    at.switch_page("views/design.py").run()
+    assert at.text_input(key="mrt.sizes").value == "12,6" and at.number_input(key="mrt.reps").value == 2

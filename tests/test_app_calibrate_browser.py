@@ -1,10 +1,11 @@
 """The Calibrate page and the re-plan of a real study in a real browser (headless Chromium, Playwright).
 
 What only a browser shows: a fit started from the Calibrate page runs in the background and its result
-(the verdict, the estimates table, the six check charts) appears without an exception or error element;
+(the verdict, the estimates table, the seven check charts) appears without an exception or error element;
 a reload finds the result again (the job id is in the URL as ``?fit=...``); the fit's draws reach the
-Scenarios page's multiselect; and on "Run a study" the re-plan of the remaining rounds draws its table.
-It saves full-page screenshots of the Calibrate result and the re-plan table to ``tests/artifacts/``.
+Scenarios page's multiselect; on "Run a study" the re-plan of the remaining rounds draws its table; and on
+Design & simulate "How big must the MRT be?" draws its curves and table, which a reload finds again.
+It saves full-page screenshots of the Calibrate result, the re-plan table and the MRT sizes to ``tests/artifacts/``.
 
 The study is a tiny one (MRT of 12, one Sobol round of 4, two BO rounds of 4, 20-day episodes) whose MRT
 is recorded with simulated participants through the CLI before the server starts.
@@ -83,7 +84,7 @@ def _table(page, frame):
 
 
 def _calibrate_result(page, timeout_ms: int = 30_000) -> None:
-    """The fit's result is drawn: the verdict, the estimates table of 11 parameters, six check charts laid out."""
+    """The fit's result is drawn: the verdict, the estimates table of 12 parameters, seven check charts laid out."""
     page.get_by_role("heading", name=re.compile(r"^Verdict: the model")).first.wait_for(timeout=timeout_ms)
     page.get_by_role("heading", name=re.compile(r"^Checks: the log against")).first.wait_for(timeout=timeout_ms)
     page.get_by_text("pilot.db: 12 participants").first.wait_for(timeout=timeout_ms)
@@ -92,9 +93,9 @@ def _calibrate_result(page, timeout_ms: int = 30_000) -> None:
     sync_api.expect(frame).to_have_count(1, timeout=timeout_ms)  # the estimates: the page's only table
     table = _table(page, frame.first)
     assert {"parameter", "estimate", "95% interval", "identified"} <= set(table.columns), list(table.columns)
-    assert len(table) == 11, table
+    assert len(table) == 12, table
     charts = page.locator('[class*="st-key-chart-cal-"] [data-testid="stPlotlyChart"]')
-    sync_api.expect(charts).to_have_count(6, timeout=timeout_ms)
+    sync_api.expect(charts).to_have_count(7, timeout=timeout_ms)
     wait_charts_drawn(page)
     _no_errors(page)
 
@@ -179,6 +180,36 @@ def test_calibrate_then_replan_in_browser(server):
             assert len(table) == 2 and table["remaining participants' mean return"].notna().all(), table
             frame.scroll_into_view_if_needed()
             _screenshot(page, "11-replan")
+            _no_errors(page)
+
+            # 5. Design & simulate: how big must the MRT be, in the background; a reload finds the result
+            _go(page, "Design & simulate", "Design & simulate a study")
+            page.get_by_text("How big must the MRT be?", exact=True).first.click()  # the expander
+            field = _widget(page, "mrt.sizes").locator("input").first
+            field.wait_for(timeout=30_000)
+            field.fill("6,10")
+            field.press("Enter")
+            _idle(page)
+            _set_number(page, "mrt.reps", "2")
+            _set_number(page, "mrt.target_power", "0.05")
+            _set_number(page, "mrt.target_identified", "0.05")
+            t2 = time.perf_counter()
+            page.get_by_role("button", name="Compute sizes", exact=True).click()
+            done = page.get_by_text(re.compile(r"^(The smallest size meeting|None of these sizes)")).first
+            done.wait_for(timeout=240_000)
+            timings["mrt_size_ui_s"] = round(time.perf_counter() - t2, 2)
+            chart = page.locator('.st-key-chart-design-mrt_size [data-testid="stPlotlyChart"]')
+            sync_api.expect(chart).to_have_count(1, timeout=30_000)
+            wait_charts_drawn(page)
+            _no_errors(page)
+            assert "mrtsize=" in page.url, page.url
+            chart.scroll_into_view_if_needed()
+            _screenshot(page, "12-mrt-size")
+            page.reload()
+            page.get_by_role("heading", name="Design & simulate a study").wait_for(timeout=60_000)
+            page.get_by_text(re.compile(r"^(The smallest size meeting|None of these sizes)")).first.wait_for(
+                timeout=60_000)
+            sync_api.expect(chart).to_have_count(1, timeout=30_000)
             _no_errors(page)
         finally:
             browser.close()

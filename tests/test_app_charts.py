@@ -185,3 +185,19 @@ def test_a_fit_check_draws_the_log_against_the_replays():
     cells = C.fit_check("spread", ["participants"], [7.0], [3.0], [2.0], [4.0], "", "sd", 0.001, True)
     assert cells.data[0].error_y.array == (1.0,) and cells.data[0].error_y.arrayminus == (1.0,)
     assert "misfit" in cells.layout.title.text and cells.data[-1].y == (7.0,)
+
+
+def test_the_mrt_size_curves_show_power_beside_the_formula_and_the_targets():
+    from bots_engine.export import charts as C
+
+    rows = [{"participants": n, "power": p, "power_se": 0.02, "formula_power": f,
+             "identified_share": {"generic_reward": i, "habituation_decay": i - 0.1}}
+            for n, p, f, i in ((10, 0.3, 0.32, 0.6), (20, 0.6, 0.58, 0.9), (40, 0.9, 0.91, 1.0))]
+    fig = C.mrt_size_curves(rows, target_power=0.8, target_identified=0.9)
+    names = [t.name for t in fig.data]
+    assert names == ["simulated (WCLS), ±2 MC se", "closed-form formula", "least share identified", "target power",
+                     "target share"]
+    assert fig.data[0].error_y.array == (0.04, 0.04, 0.04)
+    assert [round(v, 6) for v in fig.data[2].y] == [0.5, 0.8, 0.9]
+    without = C.mrt_size_curves([{**r, "formula_power": None} for r in rows])
+    assert [t.name for t in without.data] == ["simulated (WCLS), ±2 MC se", "least share identified"]

@@ -7,6 +7,8 @@ the design itself lives in the URL too (``?design=``), so a reload or a shared l
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import streamlit as st
@@ -272,3 +274,104 @@ if run is not None and not running:
             st.caption("Deep-RL baselines: the 'recommended' return is the frozen final agent on fresh participants.")
     else:
         st.info("No round finished before the run ended.")
+
+
+# ----------------------------------------------------------------------------- how big must the MRT be
+MRT_SIZES_DEFAULT = "10,20,40,80"
+
+
+def _mrt_sizes() -> tuple[list[int], str | None]:
+    """The sizes typed in the panel, or why they cannot be used (the CLI's rule)."""
+    from bots_engine.calibration.mrt_size import parse_sizes
+
+    try:
+        return parse_sizes(str(st.session_state.get("mrt.sizes", MRT_SIZES_DEFAULT))), None
+    except ValueError as exc:
+        return [], f"MRT sizes: {exc}"
+
+
+def _mrt_start() -> None:
+    sizes, problem = _mrt_sizes()
+    if problem is None:
+        state.start_job(state.MRT_SIZE_KEY, runs.MrtSizeJob(
+            config=state.design_config(), sizes=tuple(sizes), reps=int(st.session_state.get("mrt.reps", 10)),
+            returns=int(st.session_state.get("mrt.returns", 0)), seed=int(st.session_state.get("mrt.seed", 0))))
+
+
+def _mrt_size_panel() -> None:
+    """Per MRT size: the fit's precision, the power of the MRT's primary analysis, optionally the study's return."""
+    from bots_engine.calibration.mrt_size import SizeRow, smallest_size
+
+    st.subheader("How big must the MRT be?")
+    st.caption("MRTs of each size are simulated in this design's world (its dynamics and episode length, its MRT "
+               "action probabilities), each fitted as on the Calibrate page and analysed as an MRT usually is: the "
+               "proximal effect of a message by weighted and centred least squares. Beside the simulated power, the "
+               "closed-form MRT sample-size formula where its assumptions hold (no habituation, no disengagement).")
+    state.init_defaults({"mrt.sizes": MRT_SIZES_DEFAULT, "mrt.reps": 10, "mrt.returns": 0, "mrt.seed": 0,
+                         "mrt.target_power": 0.8, "mrt.target_identified": 0.9})
+    c1, c2, c3, c4, c5, c6 = st.columns([2, 1, 1, 1, 1, 1])
+    c1.text_input("MRT sizes", key="mrt.sizes", help="participant counts separated by commas, e.g. 10,20,40,80")
+    c2.number_input("MRTs per size", key="mrt.reps", min_value=2, max_value=200, step=1)
+    c3.number_input("Studies per size", key="mrt.returns", min_value=0, max_value=20, step=1,
+                    help="also simulate the whole study with an MRT of each size, this many times (0: skip; slow)")
+    c4.number_input("Seed", key="mrt.seed", min_value=0, max_value=2**31 - 1, step=1)
+    c5.number_input("Target power", key="mrt.target_power", min_value=0.05, max_value=1.0, step=0.05)
+    c6.number_input("Target identified", key="mrt.target_identified", min_value=0.05, max_value=1.0, step=0.05,
+                    help="the least share of MRTs in which every parameter is identified")
+    sizes, problem = _mrt_sizes()
+    if problem:
+        st.error(state.md(problem))
+    job = state.job_of(state.MRT_SIZE_KEY, "mrt-size")
+    busy = job is not None and job.running
+    b1, b2, _ = st.columns([1, 1, 4])
+    b1.button("Compute sizes", key="btn.mrt_size", on_click=_mrt_start, disabled=busy or bool(problem))
+    b2.button("Stop", key="btn.mrt_stop", on_click=state.stop_job, args=(state.MRT_SIZE_KEY, "mrt-size"),
+              disabled=not busy or not state.may_stop(job))
+    if busy:
+        panels.job_progress(state.MRT_SIZE_KEY, "mrt-size", lambda j: j.detail or "starting")
+        return
+    if job is None:
+        return
+    if job.status == "failed":
+        st.error(f"The MRT-size calculation failed: {state.md(job.message)}")
+        return
+    if job.status == "stopped" or job.result is None:
+        st.warning("The MRT-size calculation was stopped before it finished.")
+        return
+    res = job.result
+    rows = res["sizes"]
+    tp, ti = float(st.session_state["mrt.target_power"]), float(st.session_state["mrt.target_identified"])
+    best = smallest_size([SizeRow(r["participants"], r["reps"], r["median_interval_width"], r["median_abs_error"],
+                                  r["identified_share"], r["power"], r["power_se"], r["formula_power"],
+                                  r["seconds_per_fit"]) for r in rows], tp, ti)
+    effect = (f"Proximal effect of a message {res['effect']:.3g} steps (residual sd {res['residual_sd']:.3g}, "
+              f"standardised {res['standardised_effect']:.3g}), {res['reps']} MRTs per size.")
+    formula = ("" if res["formula_applies"] else " The closed-form formula does not apply here: "
+               + "; ".join(res["formula_not_applicable_because"]) + ".")
+    (st.success if best is not None else st.warning)(
+        (f"The smallest size meeting power {tp:.0%} and every parameter identified in {ti:.0%} of MRTs: {best} "
+         "participants." if best is not None else
+         f"None of these sizes meets power {tp:.0%} and every parameter identified in {ti:.0%} of MRTs.")
+        + " " + effect + formula)
+    st.plotly_chart(charts.mrt_size_curves(rows, tp, ti), key="chart.design.mrt_size")
+    table = pd.DataFrame([{
+        "participants": r["participants"], "power (simulated)": r["power"], "± MC se": r["power_se"],
+        "power (formula)": r["formula_power"],
+        "least share identified": min(r["identified_share"].values()) if r["identified_share"] else None,
+        "least identified parameter": min(r["identified_share"], key=r["identified_share"].get)
+        if r["identified_share"] else None,
+        "tailored gain: median 95% width": r["median_interval_width"].get("tailored_reward"),
+        "habituation increment: median 95% width": r["median_interval_width"].get("habituation_increment"),
+        "seconds per fit": r["seconds_per_fit"]} for r in rows])
+    st.dataframe(table, hide_index=True, key="df.design.mrt_size")
+    if res.get("returns"):
+        st.plotly_chart(charts.axis_curves([{"series": "this design", "x": r["participants"],
+                                             "mean": r["study_average_return"], "se": r["se"] or 0.0}
+                                            for r in res["returns"]], "MRT participants",
+                                           "Study-average return by MRT size"), key="chart.design.mrt_returns")
+    st.download_button("MRT sizes (JSON)", json.dumps(res, indent=1, default=str), file_name="mrt-size.json",
+                       key="dl.design.mrt_size")
+
+
+with st.expander("How big must the MRT be?", expanded=state.job_of(state.MRT_SIZE_KEY, "mrt-size") is not None):
+    _mrt_size_panel()

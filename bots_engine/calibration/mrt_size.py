@@ -181,6 +181,20 @@ def size_curve(config: StudyConfig, sizes: list[int], reps: int = 20, seed: int 
             "message_probability": p, "formula_applies": applies, "formula_not_applicable_because": why}
 
 
+MAX_SIZES, MAX_SIZE = 20, 100_000  # the most candidate sizes, and the largest MRT, one calculation takes
+
+
+def parse_sizes(text: str) -> list[int]:
+    """``"10,20,40"`` as sorted distinct sizes; ``ValueError`` saying the allowed form and range."""
+    try:
+        sizes = sorted({int(x) for x in str(text).split(",") if x.strip()})
+    except ValueError:
+        raise ValueError("give participant counts separated by commas, e.g. 10,20,40,80") from None
+    if not sizes or len(sizes) > MAX_SIZES or sizes[0] < 4 or sizes[-1] > MAX_SIZE:
+        raise ValueError(f"1 to {MAX_SIZES} sizes, each 4 to {MAX_SIZE} participants")
+    return sizes
+
+
 def smallest_size(rows: list[SizeRow], power: float | None = None, identified: float | None = None) -> int | None:
     """The smallest size whose simulated power reaches ``power`` and whose every parameter is identified in at
     least ``identified`` of the MRTs (targets left None are not required); None when no size meets them."""

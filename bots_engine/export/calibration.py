@@ -78,7 +78,8 @@ def report_html(fit: Fit, checks: dict[str, Check], title: str) -> str:
                 "cluster-robust Wald with the jackknife correction; leaving: the flat-prior posterior, or in a "
                 "deterministic world the exact set of values that explain every leaving day; context noise: the "
                 "likelihood ratio). 'identified: no' means the data cannot pin the parameter down; the fitted world "
-                "then keeps the config's value (leaving parameters of an exact set: one of the explaining values)." + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
+                "then keeps the config's value (leaving parameters of an exact set: one of the explaining values)."
+                + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
                 tables=[table]),
         Section("Checks", f"Verdict: {verdict(checks)}. The log's summaries against {REPLICATES} replays of the logged "
                 "design in worlds drawn from the fit; a p-value below 0.05/7 (Bonferroni over the checks) flags a misfit.",

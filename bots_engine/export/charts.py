@@ -500,3 +500,34 @@ def fit_check(label: str, x: Sequence, observed: Sequence[float], expected: Sequ
     fig.update_xaxes(title=x_title)
     fig.update_yaxes(title=y_title)
     return fig
+
+
+def mrt_size_curves(rows: Sequence[Mapping], target_power: float | None = None,
+                    target_identified: float | None = None, title: str = "") -> go.Figure:
+    """How big must the MRT be: per size, the simulated power of the proximal-effect test (with 2 MC standard
+    errors) beside the closed-form formula's where it applies, and the least share of MRTs identifying a parameter.
+
+    ``rows``: :meth:`bots_engine.calibration.mrt_size.SizeRow.to_dict` records.
+    """
+    fig = make_subplots(rows=1, cols=2, subplot_titles=("Power of the proximal-effect test",
+                                                        "Fit: least share of MRTs identifying a parameter"))
+    n = [r["participants"] for r in rows]
+    power = [r["power"] for r in rows]
+    se = [2 * r["power_se"] for r in rows]
+    fig.add_trace(go.Scatter(x=n, y=power, mode="lines+markers", name="simulated (WCLS), ±2 MC se",
+                             line=dict(color=PALETTE[0]), error_y=dict(type="data", array=se)), row=1, col=1)
+    formula = [r.get("formula_power") for r in rows]
+    if any(v is not None for v in formula):
+        fig.add_trace(go.Scatter(x=n, y=formula, mode="lines+markers", name="closed-form formula",
+                                 line=dict(color=PALETTE[1], dash="dot")), row=1, col=1)
+    least = [min(r["identified_share"].values()) if r.get("identified_share") else None for r in rows]
+    fig.add_trace(go.Scatter(x=n, y=least, mode="lines+markers", name="least share identified",
+                             line=dict(color=PALETTE[2])), row=1, col=2)
+    if target_power is not None:
+        _hline(fig, min(n), max(n), target_power, "target power", "#888", row=1, col=1)
+    if target_identified is not None:
+        _hline(fig, min(n), max(n), target_identified, "target share", "#888", row=1, col=2)
+    fig.update_yaxes(range=[0, 1.05])
+    fig.update_xaxes(title="MRT participants")
+    _layout(fig, title, legend="bottom", height=480)
+    return fig.update_layout(legend=dict(y=-0.22))  # below the x-axis titles
