@@ -87,6 +87,7 @@ WEEKEND_BUMP = 25.0
 GAIN_SPREAD = 0.3
 SET_IDENTIFIED = ("disengagement_decay", "disengagement_increment", "disengagement_threshold")
 CONTEXT_NOISE_LEVELS = (0.3, 0.6, 1.5)
+PERFECT_INFERENCE = 0.1  # a context noise up to this is inferred perfectly (environment.dynamics)
 
 # held-out worlds: fixed once, before any result was seen; never used to tune the fit
 HELD_OUT: dict[str, dict] = {
@@ -255,7 +256,8 @@ def parameter_table(results: list[dict], dynamics: DynamicsConfig) -> dict:
         entry["median_interval_width"] = _r(float(np.median(hi - lo)), 6) if hi.size else None
         entry["inverted_intervals"] = int((hi < lo).sum())  # hi95 < lo95: an engine bug, counted
         entry["estimate_outside_interval"] = int(((est < lo) | (est > hi)).sum())
-        entry["degenerate"] = bool(hi.size and np.median(hi - lo) <= tol)  # an exact fit: zero-width intervals
+        # an exact fit: intervals of the optimiser's round-off (the fit's least half-width is 1e-6 (1 + |estimate|))
+        entry["degenerate"] = bool(hi.size and np.median(hi - lo) <= 1e-5 * (1.0 + abs(true)))
         table[p.name] = entry
     return table
 
@@ -319,9 +321,11 @@ def goals(report: dict) -> list[dict]:
                             "size": GOAL_SIZE, "value": v, "met": v is not None and v <= limit})
             exact_world = world(scen).variant == "deterministic"
             for name, e in params.items():
-                if e.get("n_identified") and exact_world and name in SET_IDENTIFIED:
-                    # a deterministic world's leaving days are explained by a set of values: its bounds are
-                    # certain, so the goal is that the set holds the truth in every fit
+                perfect_context = name == "context_noise" and e["true"] <= PERFECT_INFERENCE
+                if e.get("n_identified") and ((exact_world and name in SET_IDENTIFIED) or perfect_context):
+                    # a deterministic world's leaving days are explained by a set of values, and perfect inference
+                    # of the context by any noise up to 0.1: the set's bounds are certain, so the goal is that the
+                    # set holds the truth in every fit
                     c = e["coverage_identified_tol1e-6"]
                     out.append({"goal": f"the identified set of {name} holds the truth in every fit", "phase": phase,
                                 "world": scen, "size": GOAL_SIZE, "value": c, "n_identified": e["n_identified"],

@@ -5,22 +5,25 @@ round - MRT, Sobol or BO) chose them from what the log holds, so their probabili
 and the logged probability is not needed. Two parts, fitted apart because they share no parameter:
 
 * **Step counts** (habituation decay and increment; baseline per context; generic, correctly and
-  wrongly tailored gains). Given the habituation parameters, the latent ``h'`` follows from the
-  actions (:mod:`.model`) and a step count is linear in the other five, so the fit is nonlinear
-  least squares by variable projection: a grid over the two habituation parameters, each point's
-  five gains by least squares, then Nelder-Mead from the five best points. Intervals are Wald intervals
-  with the cluster-robust (participant) sandwich covariance and ``t`` quantiles on ``N - 1``
+  wrongly tailored gains). Given the habituation parameters, the mean of the latent ``h'`` follows
+  from the actions (:mod:`.model`: the noise-free recursion in the deterministic variant, a Monte
+  Carlo mean over the latent noise in the stochastic one) and a step count's mean is linear in the
+  other five, so the fit is nonlinear least squares by variable projection: a grid over the two
+  habituation parameters, each point's five gains by least squares, then Nelder-Mead from the five
+  best points. Intervals are Wald intervals with the cluster-robust (participant) sandwich
+  covariance, corrected for leverage as the jackknife is (CR3), and ``t`` quantiles on ``N - 1``
   degrees of freedom - robust to the within-participant correlation that the stochastic variant's
   latent noise leaves in the residuals. The noise sd of the stochastic variant is the residual
   variance less what the latent noise alone leaves, found by replaying the log in the fitted
   world without step noise (indirect inference); its interval comes from replays at the estimate.
 * **Leaving** (disengagement decay, increment and threshold): each participant's day of leaving
-  (or its last day, if it stayed). Deterministic variant: the rule of :func:`.model.leave_hazard`
-  (it slips with probability 1e-4) on a grid over the three parameters refined around its mode, so
-  the posterior is flat over the parameters that explain every leaving day. Stochastic variant: the
-  forward filter of :func:`.model.leave_loglik_filtered`, its maximum, then importance resampling.
-  Flat priors on the valid ranges; the posterior's 2.5, 50 and 97.5% quantiles are the interval and
-  the estimate.
+  (or its last day, if it stayed). Deterministic variant: the set of values the rule ``d' >= D``
+  explains every leaving day with (the threshold's interval exactly, for each decay and increment
+  of a grid); the interval is the set's extent and the draws are uniform on it. Stochastic variant:
+  the forward filter of :func:`.model.leave_loglik_filtered`, its maximum searched from the rule's
+  best grid points and random points, then adaptive importance sampling. Flat priors on the valid
+  ranges; the posterior's 2.5, 50 and 97.5% quantiles are the interval and the estimate.
+* **Context noise**, where the log has the sensed context ``P`` or ``L``: :func:`context_noise`.
 
 A parameter is **identified** when its 95% interval is narrower than half its valid range (for the
 [0, 1] parameters) or than twice its estimate, at least 10 steps (for step counts), and the data
@@ -669,9 +672,8 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
             estimates["step_noise_sd"] = Estimate("step_noise_sd", s, s, s, True, True)
             noise = (s, 0.0)
         else:
-            s, se = _noise_sd(panel, sc, world, mean, residual_sd, rng)
+            s, se, lo, hi = _noise_sd(panel, sc, world, mean, residual_sd, rng)
             noise = (s, se)
-            lo, hi = max(0.0, s - 1.96 * se), s + 1.96 * se
             estimates["step_noise_sd"] = Estimate("step_noise_sd", s, lo, hi, not _wide("step_noise_sd", lo, hi, s))
         world = with_values(world, {"step_noise_sd": noise[0]})
     elif residual_sd > 1e-6 * scale:
@@ -824,8 +826,14 @@ def _trade_offs(estimates: dict[str, Estimate], names: tuple[str, ...], cov: np.
 
 
 def _noise_sd(panel: PanelLog, sc: _StepCounts, world: DynamicsConfig, mean: np.ndarray, residual_sd: float,
-              rng: np.random.Generator, quiet: int = 8, loud: int = 16) -> tuple[float, float]:
-    """The step-noise sd: the residual variance less the latent noise's share (replays without step noise)."""
+              rng: np.random.Generator, quiet: int = 16, loud: int = 16) -> tuple[float, float, float, float]:
+    """The step-noise sd ``(estimate, se, lo95, hi95)``: the residual variance less the latent noise's share.
+
+    The latent share is the residual variance of ``quiet`` replays without step noise. The interval is
+    on the variance scale, ``v = residual var - latent share``, with the variance of ``v`` from
+    ``loud`` replays with the estimated noise (how much the data's residual variance varies) plus the
+    Monte Carlo variance of the latent share; its square root is the interval of the sd (cut at 0).
+    """
     both = sc.mask
 
     def residual_var(worlds: list[DynamicsConfig]) -> np.ndarray:
@@ -836,9 +844,12 @@ def _noise_sd(panel: PanelLog, sc: _StepCounts, world: DynamicsConfig, mean: np.
         dev = np.where(same, rep.reward - fitted[None], 0.0)
         return (dev**2).sum(axis=(1, 2)) / np.maximum(1, same.sum(axis=(1, 2)))
 
-    silent = with_values(world, {"step_noise_sd": 0.0})
-    latent = float(np.mean(residual_var([silent] * quiet)))
-    s = float(np.sqrt(max(0.0, residual_sd**2 - latent)))
+    silent = residual_var([with_values(world, {"step_noise_sd": 0.0})] * quiet)
+    latent = float(np.mean(silent))
+    v = residual_sd**2 - latent
+    s = float(np.sqrt(max(0.0, v)))
     again = residual_var([with_values(world, {"step_noise_sd": s})] * loud)
-    spread = np.sqrt(np.clip(again - latent, 0.0, None))
-    return s, float(np.std(spread, ddof=1)) if loud > 1 else 0.0
+    se_v = float(np.sqrt(np.var(again, ddof=1) + np.var(silent, ddof=1) / quiet))
+    lo, hi = (float(np.sqrt(max(0.0, x))) for x in (v - 1.96 * se_v, v + 1.96 * se_v))
+    se = se_v / (2.0 * s) if s > 0 else float(np.sqrt(se_v))
+    return s, se, min(lo, s), max(hi, s)
