@@ -366,15 +366,16 @@ def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_ma
         if not (s.any() or lv.any()):
             continue
         cls = day_class[:, day]
-        nxt = np.empty_like(alpha)
-        for c in range(3):
-            rows = cls == c
-            if rows.any():
-                nxt[rows] = alpha[rows] @ stay[c]
         if lv.any():
             total += float(np.log(np.maximum(np.einsum("nk,nk->n", alpha[lv], leave[cls[lv]]), 1e-300)).sum())
-        if s.any():
-            mass = nxt[s].sum(axis=1)
+        if s.any():  # only the participants still in the study move on (one who left is done with)
+            idx = np.flatnonzero(s)
+            nxt = np.empty((idx.size, bins))
+            for c in range(3):
+                rows = cls[idx] == c
+                if rows.any():
+                    nxt[rows] = alpha[idx[rows]] @ stay[c]
+            mass = nxt.sum(axis=1)
             total += float(np.log(np.maximum(mass, 1e-300)).sum())
-            alpha[s] = nxt[s] / np.maximum(mass, 1e-300)[:, None]
+            alpha[idx] = nxt / np.maximum(mass, 1e-300)[:, None]
     return total
