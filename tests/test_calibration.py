@@ -323,3 +323,14 @@ def test_intervals_are_never_inverted_and_round_off_is_no_misfit():
     exact = simulate_mrt(DETERMINISTIC.dynamics, 100, 50, seed=10030000)
     checks = posterior_predictive(fit_log(exact.panel, DETERMINISTIC.dynamics, seed=0))
     assert not checks["spread"].flag, checks["spread"].p_value
+
+
+def test_an_interval_beyond_a_bound_is_not_cut_to_a_point():
+    """A baseline of 0.1 steps under skewed step noise can be estimated below 0 with its whole interval there: the
+    interval is the values within its width of the bound, never [0, 0] (a point with a false certainty)."""
+    world = DynamicsConfig.model_validate({**STOCHASTIC.dynamics.model_dump(), "context_noise": 0.5})
+    fit = fit_log(simulate_mrt(world, 30, 50, seed=3).panel, STOCHASTIC.dynamics, seed=0)
+    assert fit.estimates["baseline_steps[1]"].estimate == 0.0  # the case: estimated below 0, its interval too
+    for e in fit.estimates.values():
+        if not e.fixed and e.identified and e.name != "context_noise":
+            assert e.hi95 > e.lo95, e

@@ -649,6 +649,11 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
         raw = float(theta[j])
         half = max(tq * se, ROUND_OFF * (1.0 + abs(raw)))  # an exact fit is exact to the optimiser's tolerance
         lo, hi = (min(max(v, p.low), p.high) for v in (raw - half, raw + half))
+        # an interval wholly beyond a bound would be cut to a point: the values within its width of the bound
+        if raw + half < p.low:
+            hi = min(p.high, p.low + 2.0 * half)
+        elif raw - half > p.high:
+            lo = max(p.low, p.high - 2.0 * half)
         est = min(max(raw, p.low), p.high)  # the interval is the unconstrained one, cut to the range (never inverted)
         if not informed[j]:
             estimates[name] = Estimate(name, est, p.low, p.high, False,
