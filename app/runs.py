@@ -18,7 +18,7 @@ import numpy as np
 from app.jobs import Job
 from bots_engine.config import DynamicsConfig, StudyConfig
 from bots_engine.environment.oracle import optimal_return
-from bots_engine.simulation import SteppedStudy, run_repetitions, run_study
+from bots_engine.simulation import SteppedStudy, returns_by_mrt_size, run_study
 from bots_engine.simulation.cache import CacheEntryWarning, cached_summary, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.results import finish_study
@@ -327,15 +327,17 @@ class MrtSizeJob(Job):
             self.checkpoint()
 
         out = size_curve(config, list(self.sizes), reps=self.reps, seed=self.seed, on_progress=progress)
-        returns = []
-        for k, n in enumerate(self.sizes if self.returns else ()):
-            self.detail = f"simulating the study with an MRT of {n}"
+        returns: list[dict] = []
+        if self.returns:
+            self.detail = f"simulating the study with an MRT of each size, {self.returns} times"
             self.checkpoint()
-            res = run_repetitions(config.with_overrides(schedule={"mrt_size": int(n)}), self.returns, workers=1)
-            v = np.array([float(r.metrics["study_average_return"]) for r in res])
-            returns.append({"participants": int(n), "study_average_return": float(v.mean()),
-                            "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None})
-            self.done = share + int((1000 - share) * (k + 1) / len(self.sizes))
+
+            def finished(record: dict) -> None:
+                returns.append(record)
+                self.done = share + int((1000 - share) * len(returns) / len(self.sizes))
+                self.checkpoint()
+
+            returns_by_mrt_size(config, list(self.sizes), self.returns, workers=1, on_size=finished)
         self.result = {k: v for k, v in out.items() if k != "sizes"} | {
             "sizes": [r.to_dict() for r in out["sizes"]], "returns": returns, "reps": self.reps}
         self.done = self.total

@@ -21,8 +21,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from .calibration.checks import posterior_predictive, verdict
 from .calibration.data import LogInputError, panel_from_store, read_log
 from .calibration.fit import fit_log
@@ -165,14 +163,14 @@ def cmd_mrt_size(args: argparse.Namespace) -> int:
               f"{r.width.get('habituation_increment', float('nan')):>15.3g}  {low:.0%} (least)")
     returns = []
     if args.returns:
-        from .simulation import run_repetitions
+        from .simulation import returns_by_mrt_size
 
-        for n in sizes:
-            res = run_repetitions(config.with_overrides(schedule={"mrt_size": n}), args.returns, workers=args.workers)
-            v = np.array([float(r.metrics["study_average_return"]) for r in res])
-            se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
-            returns.append({"participants": n, "study_average_return": float(v.mean()), "se": se})
-            print(f"  MRT {n}: study-average return {v.mean():.1f} ± {se:.1f} ({v.size} studies)")
+        def said(r: dict) -> None:
+            se = "" if r["se"] is None else f" ± {r['se']:.1f}"
+            print(f"  MRT {r['participants']}: study-average return {r['study_average_return']:.1f}{se} "
+                  f"({args.returns} studies)")
+
+        returns = returns_by_mrt_size(config, sizes, args.returns, workers=args.workers, on_size=said)
     best = smallest_size(rows, args.target_power, args.target_identified)
     if args.target_power is not None or args.target_identified is not None:
         print("smallest size meeting the targets: " + (str(best) if best is not None else "none of these sizes"))

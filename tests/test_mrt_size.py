@@ -14,6 +14,7 @@ from bots_engine.calibration.mrt_size import (
     formula_applies,
     formula_power,
     message_probability,
+    SizeRow,
     size_curve,
     smallest_size,
     wcls,
@@ -53,6 +54,7 @@ def test_the_size_curve_and_the_smallest_size_meeting_targets():
     assert rows[1].width["generic_reward"] < rows[0].width["generic_reward"]  # more participants, narrower
     assert smallest_size(rows, power=0.0) == 8
     assert smallest_size(rows, power=1.01) is None
+    assert [SizeRow.from_dict(r.to_dict()) for r in rows] == rows  # a job's JSON result reads back as the rows
     default = size_curve(StudyConfig(), [10], reps=2, seed=0, fit=False)
     assert default["sizes"][0].formula is None and not default["formula_applies"]
 
@@ -63,6 +65,15 @@ def test_the_cli_reports_sizes_and_refuses_bad_arguments(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert [s["participants"] for s in doc["sizes"]] == [8, 16] and "smallest_meeting_targets" in doc
     assert "not applicable" in capsys.readouterr().out
+    # the study's return by MRT size (two tiny studies of each size)
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('[schedule]\nmrt_size = 6\nsobol_size = 2\nbatch_sizes = [2]\nepisode_length = 10\n')
+    assert main(["mrt-size", str(tiny), "--sizes", "6,8", "--reps", "2", "--returns", "2", "--workers", "1",
+                 "--json", str(out)]) == 0
+    returns = json.loads(out.read_text())["returns"]
+    assert [r["participants"] for r in returns] == [6, 8]
+    assert all(np.isfinite(r["study_average_return"]) and r["se"] is not None for r in returns)
+    assert "MRT 8: study-average return" in capsys.readouterr().out
     for bad, words in ((["--sizes", "ten"], "--sizes"), (["--sizes", "2"], "4 to"), (["--reps", "1"], "--reps"),
                        (["--target-power", "2"], "--target-power")):
         assert main(["mrt-size", *bad]) == 2

@@ -341,9 +341,7 @@ def _mrt_size_panel() -> None:
     res = job.result
     rows = res["sizes"]
     tp, ti = float(st.session_state["mrt.target_power"]), float(st.session_state["mrt.target_identified"])
-    best = smallest_size([SizeRow(r["participants"], r["reps"], r["median_interval_width"], r["median_abs_error"],
-                                  r["identified_share"], r["power"], r["power_se"], r["formula_power"],
-                                  r["seconds_per_fit"]) for r in rows], tp, ti)
+    best = smallest_size([SizeRow.from_dict(r) for r in rows], tp, ti)
     effect = (f"Proximal effect of a message {res['effect']:.3g} steps (residual sd {res['residual_sd']:.3g}, "
               f"standardised {res['standardised_effect']:.3g}), {res['reps']} MRTs per size.")
     formula = ("" if res["formula_applies"] else " The closed-form formula does not apply here: "

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..environment.dynamics import is_correct
 from .data import PanelLog
 from .fit import Fit
 from .model import replay
@@ -97,7 +98,7 @@ def summaries(reward: np.ndarray, left: np.ndarray, action: np.ndarray, context:
     out["returns"] = np.quantile(returns, np.linspace(0.05, 0.95, 10))
     both = obs & ~np.isnan(fitted_mean)
     spread = []
-    for days in (both & (action >= 1), both & (action >= 2) & (action == context + 2)):
+    for days in (both & (action >= 1), both & (action >= 2) & is_correct(action, context)):
         k = days.sum(axis=1)
         resid = np.where(days, reward - np.nan_to_num(fitted_mean), 0.0).sum(axis=1) / np.maximum(k, 1)
         spread.append(np.std(resid[k >= 5]) if (k >= 5).sum() >= 3 else np.nan)

@@ -41,7 +41,7 @@ from scipy import optimize, stats
 from scipy.special import gammaln
 
 from ..config import DynamicsConfig
-from ..environment.dynamics import PERFECT_INFERENCE_SIGMA
+from ..environment.dynamics import PERFECT_INFERENCE_SIGMA, is_correct
 from .data import PanelLog, check_enough
 from .model import (
     BY_NAME,
@@ -54,6 +54,7 @@ from .model import (
     habituation_after,
     habituation_mean_after,
     latent_noise,
+    latent_uniforms,
     leave_hazard,
     leave_loglik_filtered,
     replay,
@@ -144,7 +145,9 @@ class _StepCounts:
     """The step-count part of the fit over the observed days of a panel."""
 
     def __init__(self, panel: PanelLog, fixed: dict[str, float], dynamics: DynamicsConfig, seed: int = 0):
-        self.dynamics, self.seed = dynamics, seed
+        self.dynamics = dynamics
+        # the latent noise's uniforms, drawn once: every evaluation of the mean habituation reuses them
+        self.uniforms = latent_uniforms(panel.days, panel.n, seed=seed) if latent_noise(dynamics) else None
         self.mask = panel.observed
         self.rows = np.nonzero(self.mask)[0]  # participant of each observed day
         self.y = panel.reward[self.mask]
@@ -167,7 +170,7 @@ class _StepCounts:
         noise (:func:`.model.habituation_mean_after`), or with the noise-free recursion if not ``exact``."""
         decay, inc = self.h_values(x)
         if exact:
-            h = habituation_mean_after(self.action, decay, inc, self.dynamics, seed=self.seed)[:, self.mask]
+            h = habituation_mean_after(self.action, decay, inc, self.dynamics, self.uniforms)[:, self.mask]
         else:
             h = habituation_after(self.action, decay, inc)[:, self.mask]
         return reward_columns(h, self.a_obs, self.c_obs)  # (G, n, 5)
@@ -511,17 +514,18 @@ class _Leaving:
         return samples
 
     def _filtered_posterior(self, rng: np.random.Generator) -> np.ndarray:
-        """Draws from the forward filter's posterior: its maximum, then importance resampling around it.
+        """Draws from the forward filter's posterior: its maximum, then adaptive importance sampling.
 
-        Proposals: a Student-t (4 degrees of freedom) around the maximum with twice the spread of the
-        normal approximation there (the curvature, floored where the data leave a direction free),
-        kept inside the valid ranges; weights: likelihood over proposal density.
+        The first proposal is a Student-t (4 degrees of freedom) around the maximum with twice the
+        spread of the normal approximation there (the curvature, floored where the data leave a
+        direction free); each later round's is fitted to the weighted draws so far. All are kept
+        inside the valid ranges; weights: likelihood over the density of the mixture of the rounds.
         """
         names = self.free
         lows = np.array([BY_NAME[n].low for n in names])
         highs = np.array([BY_NAME[n].high for n in names])
         message = self.action > 0
-        correct = (self.action == 1) | (self.action == self.context + 2)
+        correct = is_correct(self.action, self.context)
         day_class = np.where(message, np.where(correct, 1, 2), 0)
 
         def loglik(x: np.ndarray) -> float:

@@ -144,35 +144,35 @@ def perturb_with(v: np.ndarray, u: np.ndarray, dynamics: DynamicsConfig, table: 
     return lo + (q[at + _QUANTILE_LEVELS] - lo) * frac
 
 
+def latent_uniforms(days: int, participants: int, paths: int = LATENT_PATHS, seed: int = 0) -> np.ndarray:
+    """``(T, paths, N)`` uniforms that drive the latent noise of :func:`habituation_mean_after` (drawn once per fit)."""
+    return np.random.default_rng(seed).random((days, paths, participants))
+
+
 def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.ndarray,
-                           dynamics: DynamicsConfig, paths: int = LATENT_PATHS, seed: int = 0,
-                           variance: bool = False) -> Any:
+                           dynamics: DynamicsConfig, uniforms: np.ndarray | None = None) -> np.ndarray:
     """``E[h']`` of every day ``(G, N, T)`` over the latent noise on ``h``, given the actions ``(N, T)``.
 
     In a world without that noise it is :func:`habituation_after`. In the stochastic variant the
     deterministic recursion is not the mean: the noise is clipped to [0, 1] and ``h + e_h`` capped
     at 1, so near the cap the mean falls below it (by up to 0.07 in the shipped worlds). The mean is
-    taken over ``paths`` simulated noise paths per participant, the same uniforms for every
-    parameter value (common random numbers), so it is a smooth-enough function of the parameters
-    for the optimiser and fixed by ``seed``. With ``variance``: ``(mean, variance)`` over the paths.
+    taken over simulated noise paths driven by ``uniforms`` (:func:`latent_uniforms`; drawn with
+    seed 0 if not given), the same for every parameter value (common random numbers), so it is a
+    smooth-enough function of the parameters for the optimiser.
     """
     if not latent_noise(dynamics):
-        h = habituation_after(action, decay, increment)
-        return (h, np.zeros_like(h)) if variance else h
+        return habituation_after(action, decay, increment)
+    n, t = action.shape
+    u = latent_uniforms(t, n) if uniforms is None else uniforms
     decay, increment = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in (decay, increment))
     p: Any = SimpleNamespace(habituation_decay=decay, habituation_increment=increment)
-    g, (n, t) = decay.shape[0], action.shape
-    u = np.random.default_rng(seed).random((t, paths, n))
     table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
-    h = np.full((g, paths, n), dyn.INITIAL_HABITUATION)
-    out = np.empty((g, n, t))
-    var = np.empty((g, n, t)) if variance else None
+    h = np.full((decay.shape[0], u.shape[1], n), dyn.INITIAL_HABITUATION)
+    out = np.empty((decay.shape[0], n, t))
     for day in range(t):
         h = perturb_with(dyn.next_habituation(h, action[None, None, :, day] > 0, p), u[day][None], dynamics, table)
         out[:, :, day] = h.mean(axis=1)
-        if var is not None:
-            var[:, :, day] = h.var(axis=1, ddof=1)
-    return (out, var) if variance else out
+    return out
 
 
 def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,

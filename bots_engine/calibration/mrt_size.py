@@ -137,6 +137,14 @@ class SizeRow:
                 "power_se": self.power_se, "formula_power": self.formula, "seconds_per_fit": self.seconds_per_fit,
                 **self.extra}
 
+    @classmethod
+    def from_dict(cls, record: dict) -> SizeRow:
+        """The row :meth:`to_dict` wrote (a job's result, a JSON file)."""
+        r = dict(record)
+        return cls(r.pop("participants"), r.pop("reps"), r.pop("median_interval_width"), r.pop("median_abs_error"),
+                   r.pop("identified_share"), r.pop("power"), r.pop("power_se"), r.pop("formula_power"),
+                   r.pop("seconds_per_fit"), r)
+
 
 def size_curve(config: StudyConfig, sizes: list[int], reps: int = 20, seed: int = 0, fit: bool = True,
                on_progress=None) -> dict:

@@ -82,7 +82,8 @@ def report_html(fit: Fit, checks: dict[str, Check], title: str) -> str:
                 + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
                 tables=[table]),
         Section("Checks", f"Verdict: {verdict(checks)}. The log's summaries against {REPLICATES} replays of the logged "
-                "design in worlds drawn from the fit; a p-value below 0.05/7 (Bonferroni over the checks) flags a misfit.",
+                f"design in worlds drawn from the fit; a p-value below 0.05/{len(checks)} (Bonferroni over the checks) "
+                "flags a misfit.",
                 tables=[pd.DataFrame([{"check": c.label, "p-value": f"{c.p_value:.3f}",
                                        "misfit": "yes" if c.flag else "no"} for c in checks.values()])],
                 figures=[charts.fit_check(c.label, check_x(c.name, len(c.observed)), c.observed.tolist(), c.expected.tolist(),

@@ -6,7 +6,7 @@ This layer sits above both the BOTS/TS study (``bots_engine.study``) and the dee
 (``bots_engine.baselines``), and picks between them by the method's family.
 """
 
-from .parallel import run_repetitions
+from .parallel import returns_by_mrt_size, run_repetitions
 from .stepper import SteppedStudy, iterate_study, run_study
 
-__all__ = ["SteppedStudy", "iterate_study", "run_repetitions", "run_study"]
+__all__ = ["SteppedStudy", "iterate_study", "returns_by_mrt_size", "run_repetitions", "run_study"]

@@ -69,3 +69,22 @@ def run_repetitions(config: StudyConfig, repetitions: int | None = None, workers
     n = config.repetitions if repetitions is None else int(repetitions)
     payload = config.to_json()
     return map_in_processes(_run_one, [(payload, r) for r in range(n)], workers, on_done)
+
+
+def returns_by_mrt_size(config: StudyConfig, sizes: list[int], repetitions: int, workers: int | None = None,
+                        on_size=None) -> list[dict]:
+    """The study-average return of ``config`` with an MRT of each size (the ``schedule.mrt_size`` vary-curve).
+
+    One record per size: ``participants``, ``study_average_return`` (the mean over ``repetitions``) and
+    ``se`` (None for a single repetition); ``on_size(record)`` is called as each size finishes.
+    """
+    from ..study.summary import MeanSE
+
+    out = []
+    for n in sizes:
+        res = run_repetitions(config.with_overrides(schedule={"mrt_size": int(n)}), repetitions, workers=workers)
+        m = MeanSE.of([float(r.metrics["study_average_return"]) for r in res])
+        out.append({"participants": int(n), "study_average_return": m.mean, "se": m.se if m.n > 1 else None})
+        if on_size is not None:
+            on_size(out[-1])
+    return out
