@@ -412,7 +412,7 @@ class ReplanJob(Job):
     """Re-plan a real study between rounds (Run a study page): fit its recorded rounds, then simulate each candidate
     remaining schedule and method in the fitted world and its draws. Writes nothing to the study."""
 
-    published = ("results", "left")
+    published = ("results", "left", "next_round")
 
     kind: str = "replan"
     db: str = ""
@@ -422,6 +422,7 @@ class ReplanJob(Job):
     seed: int = 0
     results: list = field(default_factory=list)
     left: int = 0
+    next_round: int = -1  # the round the candidates start at (adopting needs the study still there)
 
     def work(self) -> None:
         from bots_engine.calibration.data import panel_from_store
@@ -433,6 +434,7 @@ class ReplanJob(Job):
         for c in candidates:
             candidate_config(point, c)
         self.left = point.participants_left
+        self.next_round = point.next_round
         self.detail = "fitting the recorded rounds"
         panel, config = panel_from_store(self.db)
         fit = fit_log(panel, config.dynamics, seed=self.seed)

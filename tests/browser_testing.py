@@ -217,8 +217,17 @@ def pick(page, key: str, option: str) -> None:
     shows = ("([sel, want]) => { const w = document.querySelector(sel); if (!w) return false;"
              " return w.innerText.includes(want) || [...w.querySelectorAll('input')].some(i => i.value === want); }")
     for attempt in range(4):
-        widget(page, key).get_by_role("combobox").first.click()
-        page.get_by_role("option", name=option).first.click()
+        opener = widget(page, key).get_by_role("button", name="Open", exact=True)
+        # a click into a select box's text field does not always open its list (it may only focus it); its
+        # "Open" chevron always does
+        (opener.first if opener.count() else widget(page, key).get_by_role("combobox").first).click()
+        try:
+            page.get_by_role("option", name=option).first.click(timeout=15_000)
+        except PlaywrightTimeout:
+            page.keyboard.press("Escape")
+            if attempt == 3:
+                raise
+            continue
         try:
             page.wait_for_function(shows, arg=[selector, option], timeout=15_000)
             break

@@ -78,6 +78,30 @@ def test_a_real_study_is_replanned_between_rounds(monkeypatch, tmp_path):
     table = next(d.value for d in at.dataframe if "gain over TS(Update)" in d.value.columns)
     assert len(table) == 4 and table["remaining participants' mean return"].notna().all()
     assert db.read_bytes() == before  # nothing was written to the study
+    # adopting one: refused without a reason (nothing written), then an audited amendment
+    pick = "BOTS-Budget, rounds of 8, 4"
+    assert pick in at.selectbox(key="study.adopt_pick").options
+    at.selectbox(key="study.adopt_pick").set_value(pick).run()
+    at.text_input(key="study.adopt_by").set_value("A. Statistician").run()
+    at.button(key="btn.study_adopt").click().run()
+    assert any("Not adopted" in e and "reason: say why the plan changes" in e for e in texts(at.error)), texts(at.error)
+    assert db.read_bytes() == before
+    at.text_area(key="study.adopt_reason").set_value("The MRT shows faster disengagement: a larger Sobol round.").run()
+    at.button(key="btn.study_adopt").click().run()
+    assert not at.exception, at.exception
+    assert any("Adopted from round 1: the remaining rounds 4, 4, 4 become 8, 4" in s for s in texts(at.success)), \
+        texts(at.success)
+    assert any("Amendment 1, from round 1" in c and "A. Statistician" in c for c in texts(at.caption))
+    from bots_engine import storage
+
+    st = storage.status(db)
+    assert st["verified"] and [a["from_round"] for a in st["amendments"]] == [1] and st["rounds_total"] == 3
+    assert st["participants_budget"] == 24
+    # adopting the plan in force again is refused, nothing written
+    after = db.read_bytes()
+    at.button(key="btn.study_adopt").click().run()
+    assert any("this is the plan already in force" in e for e in texts(at.error)), texts(at.error)
+    assert db.read_bytes() == after
 
 
 def test_the_design_page_says_how_big_the_mrt_must_be(monkeypatch, tmp_path):

@@ -181,6 +181,35 @@ def test_calibrate_then_replan_in_browser(server):
             frame.scroll_into_view_if_needed()
             _screenshot(page, "11-replan")
             _no_errors(page)
+            assert server["db"].read_bytes() == before  # comparing only read the study file
+
+            # 4b. adopt a candidate: an audited amendment, shown after a reload
+            _pick(page, "study.adopt_pick", "TuRBO(qEI), rounds of 4, 4, 4")
+            reason = _widget(page, "study.adopt_reason").locator("textarea").first
+            reason.fill("The MRT shows the planned method is outdone by TuRBO in the fitted world.")
+            reason.press("Control+Enter")  # a text area commits on Ctrl+Enter (or on leaving it)
+            _idle(page)
+            by = _widget(page, "study.adopt_by").locator("input").first
+            by.fill("Browser Tester")
+            by.press("Enter")
+            _idle(page)
+            page.get_by_role("button", name="Adopt this schedule", exact=True).click()
+            page.get_by_text(re.compile(r"^Adopted from round 1: the method BOTS-Budget becomes TuRBO\(qEI\)")
+                             ).first.wait_for(timeout=60_000)
+            _idle(page)
+            _no_errors(page)
+            page.reload()
+            page.get_by_role("heading", name="Study: pilot").first.wait_for(timeout=60_000)
+            page.get_by_text(re.compile(r"^Amendment 1, from round 1 .* by Browser Tester")).first.wait_for(
+                timeout=60_000)
+            _idle(page)
+            _no_errors(page)
+            _screenshot(page, "11b-adopted")
+            from bots_engine import storage
+
+            st = storage.status(server["db"])
+            assert st["verified"] and st["method"] == "turbo-qei" and len(st["amendments"]) == 1, st
+            before = server["db"].read_bytes()
 
             # 5. Design & simulate: how big must the MRT be, in the background; a reload finds the result
             _go(page, "Design & simulate", "Design & simulate a study")
@@ -213,7 +242,7 @@ def test_calibrate_then_replan_in_browser(server):
             _no_errors(page)
         finally:
             browser.close()
-    assert server["db"].read_bytes() == before  # the study file was only read
+    assert server["db"].read_bytes() == before  # after the adoption, the study file was only read
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "calibrate_browser_timings.json").write_text(json.dumps(timings, indent=2))
     print("\ncalibrate browser timings:", timings)

@@ -11,10 +11,10 @@ import json
 import numpy as np
 
 from bots_engine.calibration.mrt_size import (
+    SizeRow,
     formula_applies,
     formula_power,
     message_probability,
-    SizeRow,
     size_curve,
     smallest_size,
     wcls,

@@ -13,7 +13,7 @@ from storage_testing import file_fingerprint as _fingerprint
 
 from bots_engine import storage
 from bots_engine.cli import main
-from bots_engine.storage.store import StoreError, StudyStore
+from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore
 
 # ----------------------------------------------------------------------------- damaged and altered stores
 SUBCOMMANDS = [["status"], ["export", "--out", "{tmp}/export"], ["next", "--out", "{tmp}/next"], ["simulate-round"],
@@ -112,6 +112,7 @@ def test_a_trigger_cannot_make_record_report_success(study, tmp_path):
 def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path, capsys):
     """A store written before the audit chain: readable, reported unverified, refused for writing until `migrate`."""
     with sqlite3.connect(study) as c:
+        c.execute("DROP TABLE amendments")
         for col in ("source_id", "content_hash", "source_hash", "chain_hash"):
             c.execute(f"ALTER TABLE events DROP COLUMN {col}")
         c.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
@@ -123,7 +124,7 @@ def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path
         storage.next_round(study, tmp_path / "r")
     assert _fingerprint(study) == before
     assert main(["study", "migrate", "--db", str(study)]) == 0
-    assert "migrated from store schema version 1 to 2" in capsys.readouterr().out
+    assert f"migrated from store schema version 1 to {SCHEMA_VERSION}" in capsys.readouterr().out
     storage.next_round(study, tmp_path / "r")
     st = storage.status(study)
     assert st["verified"], st["audit"]

@@ -58,8 +58,9 @@ def _sql(db: Path, *statements: str) -> None:
 def _as_schema_1(db: Path, header: bool = True) -> None:
     """What a study file written before the audit chain looks like: no chain columns, schema version 1
     (``header``: in the SQLite header too, as bots-engine wrote it; without it, only the meta table is edited)."""
-    _sql(db, *(f"ALTER TABLE events DROP COLUMN {col}" for col in ("source_id", "content_hash", "source_hash",
-                                                                     "chain_hash")),
+    _sql(db, "DROP TABLE amendments",
+         *(f"ALTER TABLE events DROP COLUMN {col}" for col in ("source_id", "content_hash", "source_hash",
+                                                              "chain_hash")),
          "UPDATE meta SET value = '1' WHERE key = 'schema_version'", *(["PRAGMA user_version = 1"] if header else []))
 
 
@@ -115,12 +116,13 @@ def test_migrate_upgrades_an_old_file_in_one_checked_step_recorded_in_the_audit_
     code, out, err = _run(capsys, "study", "migrate", "--db", str(study))
     assert code == 0, err
     assert f"{study}: migrated from store schema version 1 to {SCHEMA_VERSION}" in out and "verified" in out
-    assert _tables(study) == data_before  # only the events (hashed, one appended) and meta change
+    assert _tables(study) == {**data_before, "amendments": []}  # only the events (hashed, one appended), meta and
+    # the new, empty amendments table change
     with StudyStore.open(study, readonly=True) as store:
         assert store.version == SCHEMA_VERSION
         assert store.query("PRAGMA user_version") == [(SCHEMA_VERSION,)]
         kind, message = store.query("SELECT kind, message FROM events ORDER BY event_id DESC LIMIT 1")[0]
-    assert kind == "migrate" and "from schema version 1 to 2" in message
+    assert kind == "migrate" and f"from schema version 1 to {SCHEMA_VERSION}" in message
     assert storage.verify(study)["ok"]
     storage.next_round(study, tmp_path / "r")  # and the study goes on
     assert storage.simulate_round(study).status == "recorded"
@@ -170,7 +172,7 @@ def test_a_dropped_chain_with_the_version_set_back_is_refused_not_migrated(study
     code, _, err = _run(capsys, "study", "simulate-round", "--db", str(study))
     assert code == 2 and "bots study migrate" in err and _sha(study) == before  # never a silent migration
     code, _, err = _run(capsys, "study", "migrate", "--db", str(study))
-    assert code == 2 and "not migrated" in err and "SQLite header says schema version 2" in err
+    assert code == 2 and "not migrated" in err and f"SQLite header says schema version {SCHEMA_VERSION}" in err
     assert _sha(study) == before
 
 
@@ -300,6 +302,6 @@ def test_export_manifest_of_a_migrated_study_names_the_migration(study, tmp_path
     storage.migrate(study)
     storage.export(study, tmp_path / "exp")
     events = (tmp_path / "exp" / "bundle" / "events.csv").read_text()
-    assert "migrate" in events and "from schema version 1 to 2" in events
+    assert "migrate" in events and f"from schema version 1 to {SCHEMA_VERSION}" in events
     manifest = json.loads((tmp_path / "exp" / "bundle" / "manifest.json").read_text())
     assert manifest  # the export of a migrated study works and carries its audit check

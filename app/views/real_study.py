@@ -265,8 +265,50 @@ def _replan_section(db: Path, info: dict) -> None:
                      column_config={"remaining participants' mean return": st.column_config.NumberColumn(format="%.1f"),
                                     "gain over TS(Update)": st.column_config.NumberColumn(format="%+.1f")})
         st.caption(f"Each candidate in {job.results[0]['worlds']} worlds (the fitted world and draws from the fit's "
-                   "uncertainty), common random numbers; adopting a new schedule is not yet possible from here - "
-                   "the study keeps its planned schedule.")
+                   "uncertainty), common random numbers. The study keeps its planned schedule unless you adopt one.")
+        _adopt_form(db, job, point.next_round)
+
+
+def _adopt(db: Path, job) -> None:
+    from bots_engine.storage.amendment import adopt
+
+    label = st.session_state.get("study.adopt_pick")
+    pick = next((r for r in job.results if r["label"] == label), None)
+    if pick is None:
+        _say("error", "Pick one of the compared candidates to adopt.")
+        return
+    evidence = {"replan": {"candidates": job.results, "worlds": job.results[0]["worlds"], "seed": job.seed,
+                           "picked": label}}
+    try:
+        a = workers.run_sync(adopt, db, pick["schedule"], pick["method"], st.session_state.get("study.adopt_reason", ""),
+                             st.session_state.get("study.adopt_by", ""), evidence)
+    except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
+        _say("error", f"Not adopted: {state.one_line(exc)}")
+        return
+    _say("ok", f"Adopted from round {a.from_round}: {a.change}. The audit trail records it (amendment "
+               f"{a.amendment_id}, by {a.adopted_by}).")
+
+
+def _adopt_form(db: Path, job, next_round: int) -> None:
+    """Adopt one compared candidate as the plan of the remaining rounds (an audited amendment of the study)."""
+    if job.next_round != next_round:
+        st.caption("The study has moved on since this comparison: compare again to adopt a schedule.")
+        return
+    st.markdown("**Adopt a candidate as the plan for the remaining rounds**")
+    labels = [r["label"] for r in sorted(job.results, key=lambda r: -r["remaining_return"]["mean"])]
+    if st.session_state.get("study.adopt_pick") not in labels:
+        st.session_state["study.adopt_pick"] = labels[0]
+    st.selectbox("Candidate", labels, key="study.adopt_pick",
+                 help="the compared candidates, the highest mean remaining return first")
+    st.text_area("Reason", key="study.adopt_reason", max_chars=2000,
+                 placeholder="e.g. the MRT showed faster disengagement than planned; fewer, larger rounds give the "
+                             "remaining participants more benefit in the fitted world and its draws",
+                 help="why the plan changes, in words the protocol amendment can quote; stored in the audit trail")
+    st.text_input("Adopted by", key="study.adopt_by", max_chars=200, help="who adopts the change (recorded with it)")
+    st.button("Adopt this schedule", key="btn.study_adopt", on_click=_adopt,
+              args=(db, job),
+              help="the remaining rounds follow it from the next round on; the rounds recorded stay as they happened; "
+                   "recorded in the audit trail with the comparison it was judged on")
 
 
 # ----------------------------------------------------------------------------- page
@@ -351,6 +393,10 @@ if db is not None and db.is_file():
                                     "log file": st.column_config.TextColumn(width="medium"),
                                     "proposed": st.column_config.TextColumn(width="medium"),
                                     "recorded": st.column_config.TextColumn(width="medium")})
+
+    for a in info["amendments"]:
+        st.caption(f"Amendment {a['id']}, from round {a['from_round']} (adopted {state.md(a['adopted'])} by "
+                   f"{state.md(a['adopted_by'])}): {state.md(a['change'])} - {state.md(a['reason'])}")
 
     st.subheader("This round")
     if info["complete"]:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import ConfigError, DynamicsConfig, StudyConfig
 from ..methods import get_method
+from ..storage.amendment import remaining_config
 from ..storage.store import StoreError, StudyStore
 from ..study.core import Study
 from ..study.simulated import simulated_rounds
@@ -70,30 +71,9 @@ def study_point(db_path: str | Path) -> StudyPoint:
 
 
 def candidate_config(point: StudyPoint, cand: Candidate) -> StudyConfig:
-    """The study's config with ``cand``'s remaining schedule and method; ConfigError naming what does not fit."""
-    problems = []
-    if sum(cand.schedule) != point.participants_left:
-        problems.append(f"schedule {list(cand.schedule)}: uses {sum(cand.schedule)} participants; the study has "
-                        f"{point.participants_left} left")
-    if not cand.schedule:
-        problems.append("schedule: at least one round must remain")
-    spec = get_method(cand.method)
-    if spec.family == "rl":
-        problems.append(f"method {cand.method}: a deep-RL baseline has no ask/tell form for a real study")
-    if spec.searches_space != get_method(point.config.optimiser.method).searches_space and point.next_round > 1:
-        problems.append(f"method {cand.method}: cannot take over from {point.config.optimiser.method} mid-study (one "
-                        "searches the parameter space, the other does not)")
-    if problems:
-        raise ConfigError(problems)
-    s = point.config.schedule
-    done = list(s.round_sizes[:point.next_round])
-    sizes = done + list(cand.schedule)
-    if len(sizes) < 3:
-        raise ConfigError([f"schedule {list(cand.schedule)}: a study has an MRT, a Sobol round and at least one BO "
-                           "round"])
-    return point.config.with_overrides(schedule={"mrt_size": sizes[0], "sobol_size": sizes[1],
-                                                 "batch_sizes": tuple(sizes[2:]), "budget": None},
-                                       optimiser={"method": cand.method})
+    """The study's config with ``cand``'s remaining schedule and method; ConfigError naming what does not fit
+    (the rules of an adopted amendment, :func:`..storage.amendment.remaining_config`)."""
+    return remaining_config(point.config, point.next_round, cand.schedule, cand.method)
 
 
 def continue_in(point: StudyPoint, config: StudyConfig, world: DynamicsConfig, repetition: int) -> float:

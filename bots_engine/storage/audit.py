@@ -50,8 +50,12 @@ COLUMNS: dict[str, dict[str, str]] = {
     "snapshots": {"round_index": "INTEGER", "state_json": "TEXT", "created": "TEXT"},
     "events": {"event_id": "INTEGER", "time": "TEXT", "kind": "TEXT", "round_index": "INTEGER", "message": "TEXT",
                "source_id": "INTEGER", "content_hash": "TEXT", "source_hash": "TEXT", "chain_hash": "TEXT"},
+    "amendments": {"amendment_id": "INTEGER", "from_round": "INTEGER", "config_json": "TEXT", "config_toml": "TEXT",
+                   "change": "TEXT", "reason": "TEXT", "evidence_json": "TEXT", "adopted_by": "TEXT",
+                   "created": "TEXT"},
 }
 CHAIN_COLUMNS = ("source_id", "content_hash", "source_hash", "chain_hash")  # added by schema version 2
+AMENDMENTS_TABLE = "amendments"  # added by schema version 3 (an adopted change of the remaining schedule or method)
 INDEXES = {"observations_round"}
 # numeric columns whose values must be numbers (SQLite would store text in them without complaint)
 NUMERIC = {t: [c for c, ty in cols.items() if ty in ("INTEGER", "REAL")] for t, cols in COLUMNS.items()}
@@ -101,6 +105,14 @@ def record_content(c: sqlite3.Connection, round_index: int, source_id: int) -> s
     return _sha("record", json.dumps(list(src) if src else None), obs_hash, ret_hash, state[0] if state else "")
 
 
+def amendment_content(c: sqlite3.Connection, amendment_id: int) -> str:
+    if not _has_table(c, AMENDMENTS_TABLE):  # a schema-3 event in a file whose amendments were removed
+        return _sha("adopt", "null")
+    row = c.execute("SELECT amendment_id, from_round, config_json, config_toml, change, reason, evidence_json, "
+                    "adopted_by, created FROM amendments WHERE amendment_id = ?", (amendment_id,)).fetchone()
+    return _sha("adopt", json.dumps(list(row) if row else None))
+
+
 def source_hash(c: sqlite3.Connection, source_id: int) -> str:
     row = c.execute("SELECT content FROM sources WHERE source_id = ?", (source_id,)).fetchone()
     return hashlib.sha256(bytes(row[0])).hexdigest() if row else ""
@@ -121,6 +133,8 @@ def event_content(c: sqlite3.Connection, kind: str, round_index: int | None, sou
     if kind in ("record", "replace"):  # these kinds are logged with a round and a source
         return (record_content(c, int(cast(int, round_index)), int(cast(int, source_id))),
                 source_hash(c, int(cast(int, source_id))))
+    if kind == "adopt":  # logged with the round it applies from; its source_id is the amendment's id
+        return amendment_content(c, int(cast(int, source_id))), None
     return _sha(kind, "" if round_index is None else str(round_index)), None  # e.g. "migrate": no data of its own
 
 
@@ -173,6 +187,8 @@ def schema_problems(c: sqlite3.Connection, columns: dict[str, dict[str, str]], i
 def check_schema(c: sqlite3.Connection, version: int) -> list[str]:
     """Problems with the tables, columns, types, indexes, triggers and views (empty when the schema is the store's)."""
     want = {table: dict(cols) for table, cols in COLUMNS.items()}
+    if version < 3:
+        want.pop(AMENDMENTS_TABLE)
     if version < 2:
         want["events"] = {k: v for k, v in want["events"].items() if k not in CHAIN_COLUMNS}
     return schema_problems(c, want, INDEXES)
@@ -212,7 +228,7 @@ class VerifyReport:
         return "NOT verified: " + self.problems[0]
 
 
-KINDS = ("create", "propose", "record", "replace", "migrate")
+KINDS = ("create", "propose", "record", "replace", "adopt", "migrate")
 
 
 def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
@@ -363,7 +379,51 @@ def structure(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
             problems.append(f"round {rnd}: {back} return(s) stored for its {size} participant(s)")
     problems += _uncovered_rows(c)
     problems += _states(c, rounds)
+    problems += _amendments(c, events)
     return problems + check_types(c)
+
+
+def _has_table(c: sqlite3.Connection, name: str) -> bool:
+    return c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?", (name,)).fetchone() is not None
+
+
+def _amendments(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
+    """Every amendment adopted by exactly one ``adopt`` event, at a point between rounds, and the reverse.
+
+    An amendment applies from round ``k``: its event comes after rounds ``0..k-1`` were recorded and
+    before round ``k`` (or any later round) was proposed, and ``k`` is the event's round.
+    """
+    problems: list[str] = []
+    adopts = [e for e in events if e[2] == "adopt"]
+    if not _has_table(c, AMENDMENTS_TABLE):
+        if adopts:
+            problems.append(f"event {adopts[0][0]} adopts a schedule change, which only a store of schema version 3 or "
+                            "later holds: the amendments table was removed behind the store's back")
+        return problems
+    rows = {aid: rnd for aid, rnd in c.execute("SELECT amendment_id, from_round FROM amendments")}
+    claimed: dict[int, int] = {}
+    for event_id, _, _, rnd, _, aid, *_ in adopts:
+        if aid is None or aid not in rows:
+            problems.append(f"event {event_id} adopted amendment {aid}, which is no longer in the store")
+            continue
+        if aid in claimed:
+            problems.append(f"amendment {aid} is claimed by two events ({claimed[aid]} and {event_id})")
+            continue
+        claimed[aid] = event_id
+        if rows[aid] != rnd:
+            problems.append(f"amendment {aid} applies from round {rows[aid]} but event {event_id} adopted it from round "
+                            f"{rnd}")
+            continue
+        before = [e for e in events if e[0] < event_id]
+        recorded = {e[3] for e in before if e[2] in ("record", "replace")}
+        proposed = {e[3] for e in before if e[2] == "propose"}
+        if any(r not in recorded for r in range(rnd)) or any(r >= rnd for r in proposed):
+            problems.append(f"event {event_id} adopted a change from round {rnd} other than between rounds "
+                            f"{rnd - 1} and {rnd}")
+    for aid in sorted(set(rows) - set(claimed)):
+        problems.append(f"amendment {aid} (from round {rows[aid]}) was adopted by no event: it was added, or its event "
+                        "removed, behind the store's back")
+    return problems
 
 
 def _uncovered_rows(c: sqlite3.Connection) -> list[str]:
@@ -421,13 +481,12 @@ def _states(c: sqlite3.Connection, rounds: list[tuple]) -> list[str]:
     return problems
 
 
-def migrate_to_chain(c: sqlite3.Connection, now: str, from_version: int = 1, to_version: int = 2,
-                     by: str = "") -> None:
+def migrate_to_chain(c: sqlite3.Connection) -> None:
     """Schema 1 -> 2: add the chain columns and hash every existing event from the data as they are now.
 
     The chain then vouches for the store from this moment on: events written before the upgrade are
     hashed as found (``bots study migrate`` checks those data against the stored logs first), and a
-    ``migrate`` event, the last, says so in the log.
+    ``migrate`` event (:func:`migrate_event`), the last, says so in the log.
     """
     for col, ty in (("source_id", "INTEGER"), ("content_hash", "TEXT"), ("source_hash", "TEXT"), ("chain_hash", "TEXT")):
         c.execute(f"ALTER TABLE events ADD COLUMN {col} {ty}")
@@ -445,6 +504,12 @@ def migrate_to_chain(c: sqlite3.Connection, now: str, from_version: int = 1, to_
         c.execute("UPDATE events SET source_id = ?, content_hash = ?, source_hash = ?, chain_hash = ? WHERE event_id = ?",
                   (sid, kind_content, src, chain, event_id))
         previous = chain
+
+
+def migrate_event(c: sqlite3.Connection, now: str, from_version: int, to_version: int, by: str = "") -> None:
+    """The ``migrate`` event that ends an upgrade (what the chain then vouches for is said in its message)."""
+    what = ("the audit chain starts here (earlier events hashed as found, after their data were checked)"
+            if from_version < 2 else "the audit chain goes on (its every link was checked first)")
     append_event(c, now, "migrate", None, f"store migrated from schema version {from_version} to {to_version}"
-                                          f"{f' by bots-engine {by}' if by else ''}: the audit chain starts here "
-                                          "(earlier events hashed as found, after their data were checked)")
+                                          f"{f' by bots-engine {by}' if by else ''}: {what}; the amendments table "
+                                          "(adopted changes of the remaining schedule or method) was added")

@@ -1,17 +1,19 @@
 """The export of a real study: every table of its store as CSV and a bundle that reproduces it.
 
 ``export(db, out)`` writes ``rounds.csv``, ``assignments.csv``, ``observations.csv`` and
-``returns.csv``, the bundle (config, manifest with package versions, every proposal, the latest
-study state) and every ingested decision log as received. Nothing is written outside ``out``.
+``returns.csv``, the bundle (config in force, manifest with package versions, every proposal, the
+latest study state; for an amended study also the config it was created with and every amendment)
+and every ingested decision log as received. Nothing is written outside ``out``.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import cast
 
 from ..common import utc_now
-from ..config import feature_names
+from ..config import StudyConfig, feature_names
 from ..optimisation.space import make_space
 from ..provenance import versions
 from . import audit as audit_module
@@ -115,6 +117,12 @@ def _bundle_texts(store: StudyStore, info: StudyRow, report: audit_module.Verify
                                      "source_hash", "chain_hash"], events))]
     if info.source_toml is not None:
         texts.append((("bundle", "config.source.toml"), info.source_toml))
+    if info.amendments:  # config.toml is the configuration in force; the one the study was created with, and each change
+        texts.append((("bundle", "config.created.toml"), cast(StudyConfig, info.created_config).to_toml()))
+        texts.append((("bundle", "amendments.json"), json.dumps([
+            {"id": a.amendment_id, "from_round": a.from_round, "change": a.change, "reason": a.reason,
+             "adopted_by": a.adopted_by, "adopted": a.created, "evidence": a.evidence, "config": a.config.to_dict()}
+            for a in info.amendments], indent=2)))
     for r in store.rounds():
         texts.append((("bundle", "proposals", f"round_{r.round_index}.json"), store.proposal_json(r.round_index)))
     state = store.latest_state()

@@ -8,6 +8,7 @@
     bots study export --db FILE --out DIR
     bots study verify --db FILE                 # the audit trail, checked in full; exit 1 at the first broken link
     bots study migrate --db FILE                # upgrade an older study file (checked first; an audit event)
+    bots study adopt --db FILE --schedule 20,20 [--method M] --reason TEXT [--by NAME] [--evidence replan.json]
 
 Every subcommand handles its own errors: a store problem, an invalid configuration or a rejected
 decision log prints a clear message (a rejected log: a ``line / column / reason`` table of the
@@ -121,6 +122,9 @@ def cmd_status(args: argparse.Namespace) -> int:
     for r in st["rounds"]:
         print(f"  round {r['round']:>3} {r['phase']:<5} {r['size']:>4} participants  {r['status']:<8} "
               f"mean return {format_number(r['mean_return'])}")
+    for a in st["amendments"]:
+        print(f"amendment {a['id']} from round {a['from_round']} ({a['adopted']}, by {a['adopted_by']}): {a['change']} "
+              f"- {a['reason']}")
     best = st["best"]
     if best is not None:
         values = ", ".join(f"{k} = {v:.4g}" for k, v in best["values"].items())
@@ -149,6 +153,43 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     return 0 if result["migrated"] or result["verified"] else 1
 
 
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        sizes = []
+    if not sizes:
+        raise ConfigError([f"--schedule {text!r}: give the remaining rounds' sizes, comma-separated, e.g. 20,20"])
+    return sizes
+
+
+def cmd_adopt(args: argparse.Namespace) -> int:
+    import getpass
+    from pathlib import Path
+
+    from .amendment import adopt
+
+    evidence = None
+    if args.evidence:
+        try:
+            evidence = json.loads(Path(args.evidence).read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError([f"--evidence {args.evidence}: not a JSON file ({exc}); give the file `bots study replan "
+                               "--json FILE` wrote"]) from None
+        if not isinstance(evidence, dict):
+            raise ConfigError([f"--evidence {args.evidence}: a JSON object is needed (what `bots study replan --json` "
+                               "writes)"])
+    try:
+        by = args.by or getpass.getuser()
+    except (KeyError, OSError):
+        by = ""
+    a = adopt(args.db, _sizes(args.schedule), args.method, args.reason, by, evidence)
+    print(f"{args.db}: amendment {a.amendment_id} adopted from round {a.from_round}: {a.change} (by {a.adopted_by}); "
+          f"schedule now {a.config.schedule.label}, method {a.config.optimiser.method}")
+    print(f"next: propose round {a.from_round} with `bots study next --db {args.db} --out DIR`")
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
@@ -159,7 +200,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """Register ``bots study {new,next,record,status,simulate-round,export,verify,migrate}`` on the ``bots`` subparsers."""
+    """Register ``bots study {new,next,record,status,simulate-round,export,verify,adopt,migrate}`` on the subparsers."""
     st = subparsers.add_parser("study", help="run a real study round by round from a study store (SQLite file)",
                                description="Run a real study round by round; all state lives in the --db file.")
     sub = st.add_subparsers(dest="study_command", required=True, metavar="COMMAND")
@@ -186,6 +227,15 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     p = command("export", cmd_export, "write all data and a reproducibility bundle")
     p.add_argument("--out", required=True, metavar="DIR")
     command("verify", cmd_verify, "check the audit trail in full: every event's hash chain and content")
+    p = command("adopt", cmd_adopt, "adopt a new remaining schedule (and method) between rounds - after `bots study "
+                                    "replan`; recorded rounds stay as they happened; an audit event")
+    p.add_argument("--schedule", required=True, metavar="SIZES",
+                   help="the sizes of the rounds still to come, e.g. 20,20 (they use exactly the participants left)")
+    p.add_argument("--method", help="the method from the next round on (default: the study's)")
+    p.add_argument("--reason", required=True, help="why the plan changes, in words the protocol amendment can quote")
+    p.add_argument("--by", help="who adopts it (default: this computer's user name)")
+    p.add_argument("--evidence", metavar="FILE", help="the comparison it was judged on (`bots study replan --json`), "
+                                                       "stored with the amendment")
     command("migrate", cmd_migrate, "upgrade a study file written by an older bots-engine to the current store schema "
                                     "(checked first, refused if its data do not hold together; recorded as an audit "
                                     "event); no other command upgrades a file")

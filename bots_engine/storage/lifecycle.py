@@ -95,21 +95,26 @@ def _open(db_path: str | Path, readonly: bool = False) -> StudyStore:
 
 
 def _study_at(store: StudyStore, info: StudyRow, round_index: int) -> Study:
-    """The study as it stood before round ``round_index``: resumed from the snapshot after ``round_index - 1``."""
+    """The study as it stood before round ``round_index``: resumed from the snapshot after ``round_index - 1``,
+    under the configuration round ``round_index`` runs under (an adopted amendment's from its round on)."""
+    config = info.config_at(round_index)
     if round_index == 0:
-        return Study(info.config, info.repetition)
+        return Study(config, info.repetition)
     state = store.state_after(round_index - 1)
     if state is None:
         raise StoreError(f"{store.path}: corrupt study store (no state snapshot after round {round_index - 1})")
-    study = _resume(store, state)
+    study = _resume(store, state, config)
     if study.round_index != round_index:
         raise StoreError(f"{store.path}: corrupt study store (snapshot after round {round_index - 1} is at round "
                          f"{study.round_index})")
     return study
 
 
-def _resume(store: StudyStore, state: dict) -> Study:
-    """``Study.from_state_dict``, a stored config this bots-engine no longer accepts becoming a StoreError."""
+def _resume(store: StudyStore, state: dict, config: StudyConfig | None = None) -> Study:
+    """``Study.from_state_dict`` (under ``config`` when given: an amendment adopted after the snapshot), a stored
+    config this bots-engine no longer accepts becoming a StoreError."""
+    if config is not None:
+        state = {**state, "config": config.to_dict()}
     try:
         return Study.from_state_dict(state)
     except ConfigError as exc:
@@ -405,7 +410,9 @@ def status(db_path: str | Path) -> dict:
     ``interval``: the honest 95% interval of the mean return there, ``Study.recommendation_interval``;
     None before any BO data), ``best_observed`` (highest single return), ``next_step`` (words),
     ``verified`` (the audit trail checked in full: True / False), ``audit`` (what the check found, in
-    words) and ``recovered`` (opening it rolled back an interrupted write).
+    words), ``recovered`` (opening it rolled back an interrupted write) and ``amendments`` (the adopted
+    changes of the remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the
+    ones in force).
     """
     with _open(db_path, readonly=True) as store:
         info = store.study()
@@ -417,7 +424,7 @@ def status(db_path: str | Path) -> dict:
             state = store.latest_state()
             pending = store.pending_round()
             best_observed = _best_observed(store)
-            study = _resume(store, state) if state is not None else Study(info.config, info.repetition)
+            study = _resume(store, state, info.config) if state is not None else Study(info.config, info.repetition)
     cfg = info.config
     return {
         "name": info.name, "db": str(db_path), "seed": info.seed, "method": cfg.optimiser.method,
@@ -430,7 +437,15 @@ def status(db_path: str | Path) -> dict:
                       f"version {version}, before the audit trail; no command writes to it until then)"
                       if version < SCHEMA_VERSION else _next_step(db_path, study, pending)),
         "verified": audit.ok, "audit": audit.summary, "recovered": recovered,
+        "amendments": [amendment_summary(a) for a in info.amendments],
     }
+
+
+def amendment_summary(a) -> dict:
+    """An adopted amendment in ``status``'s words: id, from round, what changed, why, who, when."""
+    return {"id": a.amendment_id, "from_round": a.from_round, "change": a.change, "reason": a.reason,
+            "adopted_by": a.adopted_by, "adopted": a.created, "schedule": a.config.schedule.label,
+            "method": a.config.optimiser.method}
 
 
 def verify(db_path: str | Path) -> dict:

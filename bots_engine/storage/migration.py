@@ -7,7 +7,9 @@ written. Otherwise :meth:`.store.StudyStore.migrate_schema` upgrades the file in
 and appends a ``migrate`` event (from version, to version) to the new audit chain, which must then
 verify in full. An up-to-date file is left as it is, byte for byte, and the message says so.
 
-What a schema-1 file (written before the audit chain) can be checked against, without an outside
+A schema-2 file has the audit chain: it must verify in full (every link, every content hash and
+the structure), and it may hold no ``adopt`` event (only schema 3 stores amendments); the upgrade
+adds the ``amendments`` table. What a schema-1 file (written before the audit chain) can be checked against, without an outside
 anchor, is its own redundancy - every derived row must be what its source gives:
 
 * the file's SQLite header (``PRAGMA user_version``) must say the same version as its ``meta``
@@ -65,8 +67,10 @@ def migrate(db_path: str | Path) -> dict:
         frm, to = store.migrate_schema(consistency_problems)
         report = store.integrity
     return {"migrated": True, "from": frm, "to": to, "audit": report.summary, "verified": report.ok,
-            "message": f"{db_path}: migrated from store schema version {frm} to {to}; the audit chain starts at its "
-                       f"`migrate` event ({report.summary})"}
+            "message": f"{db_path}: migrated from store schema version {frm} to {to}; "
+                       + ("the audit chain starts at its `migrate` event" if frm < 2 else
+                          "its audit chain was checked in full and goes on with a `migrate` event")
+                       + f" ({report.summary})"}
 
 
 def consistency_problems(store: StudyStore) -> list[str]:
@@ -80,6 +84,14 @@ def consistency_problems(store: StudyStore) -> list[str]:
         problems.append(f"the file's SQLite header says schema version {header} but its meta table says "
                         f"{store.version}: the schema version was edited (a schema-{SCHEMA_VERSION} study whose audit "
                         "chain was removed looks like this)")
+    if store.version >= 2:  # the audit chain vouches for the data: it must hold in full
+        if "adopt" in kinds:
+            problems.append(f"it has an `adopt` event, which only a schema-{SCHEMA_VERSION} store has: its amendments "
+                            "table was removed and its schema version set back")
+        if problems:
+            return problems
+        with store.reading("its audit chain"):
+            return audit.verify(c, full=True).problems
     if "migrate" in kinds:
         problems.append("it has a `migrate` event, which only an upgraded store has: its audit chain was removed "
                         "after an upgrade")

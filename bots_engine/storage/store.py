@@ -8,18 +8,19 @@ study exactly), plus an append-only event log.
 
 Rules:
 
-* **Schema** ``SCHEMA_VERSION = 2``, kept in the ``meta`` table (``schema_version``,
-  ``application``) and in ``PRAGMA user_version``; ``PRAGMA application_id`` is
-  :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, a
+* **Schema** ``SCHEMA_VERSION = 3`` (2 added the audit chain, 3 the ``amendments`` table), kept
+  in the ``meta`` table (``schema_version``, ``application``) and in ``PRAGMA user_version``;
+  ``PRAGMA application_id`` is :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, a
   store written with a newer schema, or one whose tables, columns, column types, indexes, triggers
   or views are not exactly the store's (:func:`.audit.check_schema`) raises :class:`StoreError`
   naming the file and the problem - never a traceback.
 * **Migration is a command of its own.** No ordinary write upgrades a file: a store at an older
-  schema version (schema 1, before the audit chain) is read - ``status`` says it is not verified
-  and why - but every write is refused with a message saying to run ``bots study migrate --db
-  FILE``. That command (:meth:`StudyStore.migrate_schema`, :func:`.migration.migrate`) checks the file
-  first and refuses one whose data do not hold together, then upgrades it in one transaction and
-  appends a ``migrate`` event (from version, to version) to the audit chain.
+  schema version (schema 1, before the audit chain; schema 2, before amendments) is read -
+  ``status`` says whether its chain verifies, or for schema 1 that it cannot - but every write
+  is refused with a message saying to run ``bots study migrate --db FILE``. That command
+  (:meth:`StudyStore.migrate_schema`, :func:`.migration.migrate`) checks the file first and
+  refuses one whose data do not hold together, then upgrades it in one transaction and appends
+  a ``migrate`` event (from version, to version) to the audit chain.
 * **Audit trail.** Every event carries a hash of what it wrote and a hash chained to the event
   before it (:mod:`.audit`). Opening a store checks the chain's links; a store whose chain is
   broken can still be read (``status`` says it is not verified) but is never written to.
@@ -48,7 +49,15 @@ Rules:
   action, parameter values, prior id), ``sources`` (ingested log file: name, sha256, bytes,
   ``active`` = 0 once replaced), ``observations`` (decision-log row: slot, day, features JSON,
   action, probability, reward, disengaged flag, source, CSV line), ``returns`` (participant: return,
-  days logged), ``snapshots`` (round: study state after its ``tell``), ``events`` (audit log).
+  days logged), ``snapshots`` (round: study state after its ``tell``), ``events`` (audit log),
+  ``amendments`` (an adopted change of the remaining rounds: the configuration from a round on, what
+  changed and why, the evidence, who adopted it).
+* **Amendments.** Between rounds the designer may adopt a new remaining schedule or method (after
+  re-planning on the data so far). Nothing is rewritten: the ``study`` row keeps the configuration
+  the study was created with, an ``amendments`` row holds the new one from the next round on, and
+  an ``adopt`` event (its ``source_id`` is the amendment's id) puts it in the audit chain.
+  :meth:`StudyStore.study` gives the configuration in force (``config``) and the one each round ran
+  under (:meth:`StudyRow.config_at`).
 """
 
 from __future__ import annotations
@@ -71,10 +80,14 @@ from ..study.core import RoundProposal
 from . import audit
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 APPLICATION = "bots-study-store"
 APPLICATION_ID = 0x424F5453  # "BOTS"
 STATUS_PROPOSED, STATUS_RECORDED = "proposed", "recorded"
+
+_AMENDMENTS = """CREATE TABLE amendments (
+    amendment_id INTEGER PRIMARY KEY, from_round INTEGER NOT NULL, config_json TEXT NOT NULL, config_toml TEXT NOT NULL,
+    change TEXT NOT NULL, reason TEXT NOT NULL, evidence_json TEXT, adopted_by TEXT NOT NULL, created TEXT NOT NULL)"""
 
 _SCHEMA = f"""
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -113,6 +126,7 @@ CREATE TABLE snapshots (
 CREATE TABLE events (
     event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL,
     source_id INTEGER, content_hash TEXT, source_hash TEXT, chain_hash TEXT);
+{_AMENDMENTS}
 """
 
 
@@ -121,8 +135,32 @@ class StoreError(Exception):
 
 
 @dataclass(frozen=True)
+class Amendment:
+    """One adopted change of the study's remaining rounds (``amendments`` row, schema 3).
+
+    ``config`` is the study's whole configuration from round ``from_round`` on; ``change`` says in
+    words what changed, ``reason`` why (the designer's words), ``evidence`` what it was judged on
+    (e.g. the re-plan's comparison), ``adopted_by`` who adopted it.
+    """
+
+    amendment_id: int
+    from_round: int
+    config: StudyConfig
+    config_toml: str
+    change: str
+    reason: str
+    evidence: dict | None
+    adopted_by: str
+    created: str
+
+
+@dataclass(frozen=True)
 class StudyRow:
-    """The ``study`` table's one row."""
+    """The ``study`` table's one row, with the amendments adopted since.
+
+    ``config`` is the configuration in force now - the last amendment's, else the one the study
+    was created with (``created_config``); :meth:`config_at` gives the one a given round ran under.
+    """
 
     name: str
     seed: int
@@ -132,6 +170,15 @@ class StudyRow:
     source_toml: str | None
     created: str
     package_version: str
+    created_config: StudyConfig | None = None
+    amendments: tuple[Amendment, ...] = ()
+
+    def config_at(self, round_index: int) -> StudyConfig:
+        """The configuration round ``round_index`` is (or was) proposed under."""
+        for a in reversed(self.amendments):
+            if a.from_round <= round_index:
+                return a.config
+        return self.created_config or self.config
 
 
 @dataclass(frozen=True)
@@ -380,7 +427,7 @@ class StudyStore:
         if problems:
             raise StoreError(f"{self.path}: not a study store bots-engine can trust: " + "; ".join(problems))
         self.version = version
-        if version < SCHEMA_VERSION:
+        if version < 2:
             self.integrity = audit.VerifyReport(False, 0, "chain", [
                 f"written with store schema {version}, before the audit trail: it is read but not written to until it "
                 f"is checked and upgraded with `bots study migrate --db {self.path}`"])
@@ -390,7 +437,7 @@ class StudyStore:
 
     def verify(self, full: bool = True) -> audit.VerifyReport:
         """Check the whole audit trail (``full``: every content hash too); see :func:`.audit.verify`."""
-        if self.version < SCHEMA_VERSION:
+        if self.version < 2:  # no chain to check
             return self.integrity
         with self.reading("its audit chain"):
             return audit.verify(self.conn, full=full)
@@ -475,7 +522,8 @@ class StudyStore:
             raise StoreError(self._old_schema_refusal())
 
     def _old_schema_refusal(self) -> str:
-        return (f"{self.path}: written with store schema version {self.version}, before the audit trail; this "
+        before = ("before the audit trail" if self.version < 2 else "before adopted schedule changes were stored")
+        return (f"{self.path}: written with store schema version {self.version}, {before}; this "
                 f"bots-engine writes schema {SCHEMA_VERSION} and never upgrades a study as a side effect of another "
                 f"command - nothing was written. Upgrade it with `bots study migrate --db {self.path}` (it checks the "
                 "file first and records the upgrade in the audit trail), then run this command again")
@@ -497,7 +545,11 @@ class StudyStore:
                 more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
                 raise StoreError(f"{self.path}: not migrated - the file does not hold together: {problems[0]}{more}; "
                                  "nothing was written. Restore it from a backup made before it was changed")
-            audit.migrate_to_chain(c, utc_now(), start, SCHEMA_VERSION, package_version())
+            if start < 2:
+                audit.migrate_to_chain(c)
+            if start < 3:
+                c.execute(_AMENDMENTS)
+            audit.migrate_event(c, utc_now(), start, SCHEMA_VERSION, package_version())
             c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
             c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('migrated_by', ?)", (package_version(),))
             c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
@@ -554,7 +606,29 @@ class StudyStore:
             except ConfigError as exc:
                 raise StoreError(f"{self.path}: the stored configuration does not validate with this bots-engine "
                                  f"{package_version()}: " + "; ".join(exc.problems)) from None
-            return StudyRow(str(row[0]), int(row[1]), int(row[2]), config, row[4], row[5], row[6], row[7])
+            amendments = self.amendments()
+            now = amendments[-1] if amendments else None
+            return StudyRow(str(row[0]), int(row[1]), int(row[2]), now.config if now else config,
+                            now.config_toml if now else row[4], row[5], row[6], row[7], config, tuple(amendments))
+
+    def amendments(self) -> list[Amendment]:
+        """The adopted changes of the remaining rounds, oldest first (none before schema 3)."""
+        if self.version < 3:
+            return []
+        with self.reading("the amendments table"):
+            rows = self.conn.execute("SELECT amendment_id, from_round, config_json, config_toml, change, reason, "
+                                     "evidence_json, adopted_by, created FROM amendments ORDER BY amendment_id"
+                                     ).fetchall()
+            out = []
+            for r in rows:
+                try:
+                    cfg = StudyConfig.from_json(r[2])
+                except ConfigError as exc:
+                    raise StoreError(f"{self.path}: amendment {r[0]}'s configuration does not validate with this "
+                                     f"bots-engine {package_version()}: " + "; ".join(exc.problems)) from None
+                out.append(Amendment(int(r[0]), int(r[1]), cfg, str(r[3]), str(r[4]), str(r[5]),
+                                     None if r[6] is None else json.loads(r[6]), str(r[7]), str(r[8])))
+            return out
 
     def rounds(self) -> list[RoundRow]:
         """All proposed rounds, by round index."""
@@ -688,6 +762,31 @@ class StudyStore:
             self._event(c, "replace" if replace else "record", rec.round_index,
                         f"round {rec.round_index} {verb} from {rec.file_name!r} (sha256 {rec.sha256}, "
                         f"{len(rec.observations)} rows, {len(rec.returns)} participants)", sid)
+
+    def add_amendment(self, config: StudyConfig, from_round: int, change: str, reason: str, evidence: dict | None,
+                      adopted_by: str) -> Amendment:
+        """Adopt ``config`` for rounds ``from_round`` on; one transaction with its ``adopt`` event.
+
+        Only between rounds: every round before ``from_round`` recorded and none at or after it
+        proposed (checked under the write lock, so a round proposed meanwhile refuses it). The
+        rules on *what* may change are the caller's (:func:`.lifecycle.adopt`).
+        """
+        with self.transaction() as c:
+            stored = c.execute("SELECT round_index, status FROM rounds ORDER BY round_index").fetchall()
+            done = [r for r, st in stored if st == STATUS_RECORDED]
+            if [r for r, _ in stored] != list(range(from_round)) or done != list(range(from_round)):
+                raise StoreError(f"{self.path}: a change can be adopted only between rounds, from the next round to be "
+                                 f"proposed; the store has {len(done)} recorded round(s) and {len(stored)} proposed "
+                                 f"(asked: from round {from_round}) - nothing was written")
+            now = utc_now()
+            cur = c.execute("INSERT INTO amendments (from_round, config_json, config_toml, change, reason, "
+                            "evidence_json, adopted_by, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                            (int(from_round), config.to_json(), config.to_toml(), change, reason,
+                             None if evidence is None else dumps(evidence), adopted_by, now))
+            aid = cast(int, cur.lastrowid)
+            self._event(c, "adopt", int(from_round), f"from round {from_round}: {change} - adopted by {adopted_by}: "
+                                                     f"{reason}", aid)
+        return next(a for a in self.amendments() if a.amendment_id == aid)
 
     def _check_status(self, c: sqlite3.Connection, round_index: int, expected: str) -> None:
         row = c.execute("SELECT status FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
