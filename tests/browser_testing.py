@@ -201,7 +201,8 @@ def widget(page, key: str):
 def go(page, title: str, heading: str) -> None:
     """Open the page ``title`` from the sidebar and wait until its ``heading`` shows and its run has settled."""
     page.locator('[data-testid="stSidebarNav"] a', has_text=title).first.click()
-    page.get_by_role("heading", name=heading).first.wait_for(timeout=30_000)
+    # generous: while the rest of the suite loads both cores a page's first run can take tens of seconds
+    page.get_by_role("heading", name=heading).first.wait_for(timeout=90_000)
     idle(page)
 
 

@@ -45,6 +45,29 @@ def file_fingerprint(db: Path) -> str:
     return hashlib.sha256(db.read_bytes()).hexdigest()
 
 
+def run_sql(db: Path, *statements: str) -> None:
+    """Edit a store behind bots-engine's back (what an attacker or a stray tool would do)."""
+    import sqlite3
+
+    with sqlite3.connect(db) as c:
+        for sql in statements:
+            c.execute(sql)
+
+
+def rehearsed_study(folder: Path, rounds: int = 2) -> Path:
+    """The tiny study of ``conftest.TINY`` in ``folder/base.db`` with its first ``rounds`` rounds rehearsed."""
+    from conftest import TINY
+
+    from bots_engine.config import StudyConfig
+
+    db = folder / "base.db"
+    storage.create_study(StudyConfig.from_dict(TINY), db)
+    for _ in range(rounds):
+        storage.next_round(db, folder / "round")
+        assert storage.simulate_round(db).status == "recorded"
+    return db
+
+
 def record_rows(db, rows, **kw):
     return storage.record(db, log_csv(rows), source_name="log.csv", **kw)
 

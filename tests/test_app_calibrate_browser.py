@@ -78,8 +78,12 @@ def _table(page, frame):
 
     frame.evaluate("e => e.scrollIntoView({block: 'center'})")  # the toolbar floats above the table's top edge
     frame.hover()  # the toolbar shows on hover
+    button = frame.get_by_role("button", name="Download as CSV")
+    button.wait_for(state="attached", timeout=30_000)
     with page.expect_download(timeout=30_000) as download:
-        frame.get_by_role("button", name="Download as CSV").click()
+        # a pointer click must travel from the table to the toolbar above it, and under load the toolbar may hide on
+        # the way (the click then lands on the block behind it): the button's own click event does not move the mouse
+        button.dispatch_event("click")
     return pd.read_csv(download.value.path(), encoding="utf-8-sig")
 
 

@@ -7,13 +7,14 @@ of it behind the store's back is found; a schema-2 file is upgraded by ``migrate
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
-import sqlite3
 from pathlib import Path
 
 import pytest
+from storage_testing import file_fingerprint as _sha
+from storage_testing import rehearsed_study
+from storage_testing import run_sql as _sql
 
 from bots_engine import storage
 from bots_engine.cli import main
@@ -22,24 +23,10 @@ from bots_engine.storage.amendment import adopt
 from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore
 
 
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """The tiny study (MRT 4, Sobol 4, BO 3 + 3; turbo-qei) with rounds 0 and 1 recorded by rehearsal."""
-    from conftest import TINY
-
-    from bots_engine.config import StudyConfig
-
-    folder = tmp_path_factory.mktemp("amend")
-    db = folder / "base.db"
-    storage.create_study(StudyConfig.from_dict(TINY), db)
-    for _ in range(2):
-        storage.next_round(db, folder / "round")
-        assert storage.simulate_round(db).status == "recorded"
-    return db
+    return rehearsed_study(tmp_path_factory.mktemp("amend"))
 
 
 @pytest.fixture
@@ -47,12 +34,6 @@ def study(base, tmp_path) -> Path:
     db = tmp_path / "s.db"
     shutil.copyfile(base, db)
     return db
-
-
-def _sql(db: Path, *statements: str) -> None:
-    with sqlite3.connect(db) as c:
-        for sql in statements:
-            c.execute(sql)
 
 
 def _run(capsys, *args: str) -> tuple[int, str, str]:
@@ -254,4 +235,6 @@ def test_bots_study_adopt_from_the_command_line(study, tmp_path, capsys):
                           (["--schedule", "5", "--reason", "x"], "uses 5 participants; the study has 6 left")]:
         code, _, err = _run(capsys, "study", "adopt", "--db", str(study), *args)
         assert code == 2 and message in err and "Traceback" not in err, (args, err)
+        if "participants" in message:
+            assert "error: not adopted (nothing was written to the study)" in err, err
     assert _sha(study) == before

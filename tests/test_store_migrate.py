@@ -16,30 +16,19 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from storage_testing import file_fingerprint as _sha
+from storage_testing import rehearsed_study
+from storage_testing import run_sql as _sql
 
 from bots_engine import storage
 from bots_engine.cli import main
 from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore
 
 
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
     """A tiny study (see conftest) with rounds 0 (MRT) and 1 (Sobol) recorded by rehearsal; copy it before use."""
-    from conftest import TINY
-
-    from bots_engine.config import StudyConfig
-
-    folder = tmp_path_factory.mktemp("base")
-    db = folder / "base.db"
-    storage.create_study(StudyConfig.from_dict(TINY), db)
-    for _ in range(2):
-        storage.next_round(db, folder / "round")
-        assert storage.simulate_round(db).status == "recorded"
-    return db
+    return rehearsed_study(tmp_path_factory.mktemp("base"))
 
 
 @pytest.fixture
@@ -47,12 +36,6 @@ def study(recorded, tmp_path) -> Path:
     db = tmp_path / "s.db"
     shutil.copyfile(recorded, db)
     return db
-
-
-def _sql(db: Path, *statements: str) -> None:
-    with sqlite3.connect(db) as c:
-        for sql in statements:
-            c.execute(sql)
 
 
 def _as_schema_1(db: Path, header: bool = True) -> None:

@@ -16,8 +16,9 @@ only way the plan of a running study changes, and it changes only what is still 
   (e.g. the re-plan's comparison) stored with it.
 
 :func:`adopt` checks all of it and writes one ``amendments`` row with its ``adopt`` audit event
-(:meth:`.store.StudyStore.add_amendment`); any refusal is a :class:`ConfigError` naming the field
-and what is allowed, or a :class:`StoreError`, and nothing is written.
+(:meth:`.store.StudyStore.add_amendment`); any refusal is an :class:`AdoptionRefused` (a
+:class:`ConfigError`) naming the field and what is allowed, or a :class:`StoreError`, and nothing is
+written.
 """
 
 from __future__ import annotations
@@ -31,6 +32,16 @@ from .store import STATUS_RECORDED, Amendment, StoreError, StudyStore
 
 MAX_REASON = 2000
 MAX_ROUNDS_LEFT = 200
+
+
+class AdoptionRefused(ConfigError):
+    """A change :func:`adopt` refuses: ``problems`` name the field and what is allowed; nothing was written."""
+
+    heading = "not adopted (nothing was written to the study)"
+
+    def __init__(self, problems: list[str]):
+        super().__init__(problems)
+        ValueError.__init__(self, "not adopted:\n  - " + "\n  - ".join(self.problems))
 
 
 def remaining_config(config: StudyConfig, next_round: int, schedule: Sequence[int], method: str) -> StudyConfig:
@@ -98,7 +109,7 @@ def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reas
     if not adopted_by or len(adopted_by) > 200:
         problems.append("adopted_by: who adopts the change (1 to 200 characters)")
     if problems:
-        raise ConfigError(problems)
+        raise AdoptionRefused(problems)
     with StudyStore.open(db_path) as store:
         store.require_current_schema()
         info = store.study()
@@ -109,10 +120,13 @@ def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reas
         nxt = len(rounds)
         if nxt >= info.config.schedule.num_rounds:
             raise StoreError(f"{store.path}: the study is complete; there are no rounds left to re-plan")
-        new = remaining_config(info.config, nxt, schedule, method or info.config.optimiser.method)
+        try:
+            new = remaining_config(info.config, nxt, schedule, method or info.config.optimiser.method)
+        except ConfigError as exc:
+            raise AdoptionRefused(exc.problems) from None
         change = describe_change(info.config, new, nxt)
         if not change:
-            raise ConfigError([f"schedule {list(schedule)}: this is the plan already in force (rounds "
+            raise AdoptionRefused([f"schedule {list(schedule)}: this is the plan already in force (rounds "
                                f"{', '.join(map(str, info.config.schedule.round_sizes[nxt:]))} with "
                                f"{info.config.optimiser.method}); nothing to adopt"])
         return store.add_amendment(new, nxt, change, reason, evidence, adopted_by)
