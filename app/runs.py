@@ -418,6 +418,7 @@ class ReplanJob(Job):
     db: str = ""
     schedules: tuple = ()
     methods: tuple = ()
+    spaces: tuple = ()  # empty: the study's
     worlds: int = 10
     seed: int = 0
     results: list = field(default_factory=list)
@@ -429,7 +430,7 @@ class ReplanJob(Job):
         from bots_engine.calibration.fit import fit_log
         from bots_engine.calibration.replan import candidate_config, parse_candidates, replan, study_point
 
-        candidates = parse_candidates(list(self.schedules), list(self.methods))
+        candidates = parse_candidates(list(self.schedules), list(self.methods), list(self.spaces))
         point = study_point(self.db)
         for c in candidates:
             candidate_config(point, c)

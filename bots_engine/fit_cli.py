@@ -3,7 +3,8 @@
     bots fit LOG.csv [--config CONFIG.toml] [--scenario NAME|FILE] --out DIR [--fix FIELD=VALUE ...]
              [--draws 20] [--seed 0]
     bots study fit --db STUDY --out DIR [--rounds 0,1] [--fix FIELD=VALUE ...] [--draws 20] [--seed 0]
-    bots study replan --db STUDY --schedules 10,10,10 15,15 [--methods bots-budget,turbo-qei] [--worlds 10]
+    bots study replan --db STUDY --schedules 10,10,10 15,15 [--methods bots-budget,turbo-qei] [--spaces beta,beta+sigma]
+                      [--worlds 10]
     bots mrt-size [CONFIG.toml] [--scenario NAME|FILE] [--sizes 10,20,40,80] [--reps 20] [--target-power 0.8]
                   [--target-identified 0.9] [--returns REPS] [--json FILE]
 
@@ -191,7 +192,8 @@ def cmd_replan(args: argparse.Namespace) -> int:
     if not 1 <= args.worlds <= 200:
         raise FitArgumentError([f"--worlds: {args.worlds} is outside 1 to 200"])
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    candidates = parse_candidates(args.schedules, methods)
+    spaces = [x.strip() for x in (args.spaces or "").split(",") if x.strip()]
+    candidates = parse_candidates(args.schedules, methods, spaces)
     try:
         point = study_point(args.db)
         panel, config = panel_from_store(args.db)
@@ -258,6 +260,8 @@ def add_fit_commands(sub: argparse._SubParsersAction, study: argparse._SubParser
     r.add_argument("--schedules", nargs="+", required=True, metavar="SIZES",
                    help="remaining schedules, each the sizes of the rounds still to come, e.g. 10,10,10 15,15")
     r.add_argument("--methods", default="bots-budget", help="methods to compare, comma-separated (default bots-budget)")
+    r.add_argument("--spaces", help="parameter spaces to compare, comma-separated, e.g. beta,beta+sigma (default: the "
+                                    "study's; another space only right after the MRT)")
     r.add_argument("--worlds", type=int, default=10, help="the fitted world and worlds-1 draws (default 10)")
     r.add_argument("--fix", action="append", metavar="FIELD=VALUE", help="hold a parameter of the fit at a value")
     r.add_argument("--seed", type=int, default=0)

@@ -104,6 +104,29 @@ def test_a_real_study_is_replanned_between_rounds(monkeypatch, tmp_path):
     assert db.read_bytes() == after
 
 
+def test_right_after_the_mrt_the_replan_compares_parameter_spaces_and_one_is_adopted(monkeypatch, tmp_path):
+    db = mrt_study(tmp_path / "studies")
+    at = new_app(monkeypatch, tmp_path, page="views/real_study.py")
+    assert at.multiselect(key="study.replan_spaces").value == ["beta"]
+    at.multiselect(key="study.replan_methods").set_value(["bots-budget"]).run()
+    at.multiselect(key="study.replan_spaces").set_value(["beta", "beta+sigma"]).run()
+    at.number_input(key="study.replan_worlds").set_value(1).run()
+    at.button(key="btn.study_replan").click().run()
+    finish_jobs(at)
+    table = next(d.value for d in at.dataframe if "gain over TS(Update)" in d.value.columns)
+    assert sorted(table["candidate"]) == ["BOTS-Budget, rounds of 4, 4, 4, space beta",
+                                          "BOTS-Budget, rounds of 4, 4, 4, space beta+sigma"]
+    at.selectbox(key="study.adopt_pick").set_value("BOTS-Budget, rounds of 4, 4, 4, space beta+sigma").run()
+    at.text_area(key="study.adopt_reason").set_value("A shared sigma is worth searching.").run()
+    at.text_input(key="study.adopt_by").set_value("me").run()
+    at.button(key="btn.study_adopt").click().run()
+    assert not at.exception, at.exception
+    assert any("the parameter space beta becomes beta+sigma" in s for s in texts(at.success)), texts(at.success)
+    from bots_engine import storage
+
+    assert storage.status(db)["space"] == "beta+sigma"
+
+
 def test_the_design_page_says_how_big_the_mrt_must_be(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, page="views/design.py")
     at.text_input(key="mrt.sizes").set_value("6,x").run()

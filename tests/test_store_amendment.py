@@ -11,6 +11,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from storage_testing import file_fingerprint as _sha
 from storage_testing import rehearsed_study
@@ -86,6 +87,12 @@ def test_an_adopted_schedule_and_method_run_the_remaining_rounds_and_are_in_the_
     assert "adopt" in (out / "bundle" / "events.csv").read_text()
 
 
+def test_the_evidence_is_stored_as_strict_json(study):
+    a = adopt(study, [6], None, "why", "me", {"se": float("nan"), "bands": [1.0, float("inf")]})
+    assert a.evidence == {"se": None, "bands": [1.0, None]}
+    assert storage.verify(study)["ok"]
+
+
 def test_the_last_round_can_still_be_replaced_after_an_amendment(study):
     adopt(study, [2, 4], None, "smaller first BO round", "me")
     with StudyStore.open(study, readonly=True) as store:
@@ -107,14 +114,44 @@ def test_the_last_round_can_still_be_replaced_after_an_amendment(study):
     ({"reason": "  "}, ConfigError, "reason: say why the plan changes"),
     ({"adopted_by": ""}, ConfigError, "adopted_by: who adopts the change"),
     ({"schedule": [3, 3], "method": None}, ConfigError, "this is the plan already in force"),
+    ({"space": "beta+sigma"}, ConfigError, "the parameter space can change only right after the MRT (from round 1); "
+                                           "rounds 1..1 already have points in the beta space"),
+    ({"space": "gamma"}, ConfigError, "space 'gamma': one of beta, beta+sigma, beta+sigma_a"),
 ])
 def test_a_change_the_rules_refuse_names_the_field_and_writes_nothing(study, kwargs, error, message):
-    args = {"schedule": [6], "method": None, "reason": "why", "adopted_by": "me", **kwargs}
+    args = {"schedule": [6], "method": None, "reason": "why", "adopted_by": "me", "space": None, **kwargs}
     before = _sha(study)
     with pytest.raises(error) as exc:
-        adopt(study, args["schedule"], args["method"], args["reason"], args["adopted_by"])
+        adopt(study, args["schedule"], args["method"], args["reason"], args["adopted_by"], space=args["space"])
     assert message in "; ".join(exc.value.problems), exc.value.problems
     assert _sha(study) == before
+
+
+def test_the_parameter_space_can_change_right_after_the_mrt(tmp_path):
+    db = rehearsed_study(tmp_path, rounds=1)  # only the MRT recorded: no round has points in the space yet
+    a = adopt(db, [4, 3, 3], None, "search a shared sigma too", "me", space="beta+sigma")
+    assert a.change == "the parameter space beta becomes beta+sigma"
+    storage.next_round(db, tmp_path / "r")
+    with StudyStore.open(db, readonly=True) as store:
+        values = json.loads(store.query("SELECT values_json FROM assignments WHERE round_index = 1 LIMIT 1")[0][0])
+    assert set(values) == {"beta_1", "beta_2", "beta_3", "sigma"}
+    storage.simulate_round(db)
+    st = storage.status(db)
+    assert st["space"] == "beta+sigma" and st["verified"] and st["amendments"][0]["change"] == a.change
+
+
+def test_a_replan_after_bo_rounds_compares_with_ts_update_from_there_on(study):
+    """TS(Update) is the reference of every candidate, also once the study's BO rounds have run (it cannot take
+    over in the real study, but its simulated continuation is the comparison)."""
+    from bots_engine.calibration.replan import parse_candidates, replan, study_point
+
+    storage.next_round(study, study.parent / "r")
+    storage.simulate_round(study)  # rounds 0-2 recorded: one BO round left
+    point = study_point(study)
+    assert point.next_round == 3 and point.participants_left == 3
+    results = replan(point, parse_candidates(["3"], ["turbo-qei"]), [point.config.dynamics])
+    doc = results[0].to_dict()
+    assert doc["label"] == "TuRBO(qEI), rounds of 3" and np.isfinite(doc["gain_over_ts_update"]["mean"])
 
 
 def test_adopting_is_refused_while_a_round_awaits_its_data_and_once_the_study_is_complete(study, tmp_path):

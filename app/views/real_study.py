@@ -213,10 +213,13 @@ def _next_step(info: dict) -> str:
     return (f"propose round {nxt} with 'Propose round {nxt}' below (or rehearse it with 'Simulate round {nxt}').")
 
 
-def _replan_start(db: Path) -> None:
+def _replan_start(db: Path, own_space: str) -> None:
     schedules = [t.strip() for t in str(st.session_state.get("study.replan_schedules", "")).split(";") if t.strip()]
     methods = list(st.session_state.get("study.replan_methods", [])) or ["bots-budget"]
+    spaces = list(st.session_state.get("study.replan_spaces", []))
+    spaces = [] if spaces == [own_space] else spaces  # only the study's own: candidates need not name it
     state.start_job(state.REPLAN_KEY, runs.ReplanJob(db=str(db), schedules=tuple(schedules), methods=tuple(methods),
+                                                     spaces=tuple(spaces),
                                                      worlds=int(st.session_state.get("study.replan_worlds", 10))))
 
 
@@ -247,9 +250,19 @@ def _replan_section(db: Path, info: dict) -> None:
     c2.multiselect("Methods", [m for m in METHOD_NAMES if get_method(m).real_study], key="study.replan_methods",
                    format_func=lambda m: get_method(m).display)
     c3.number_input("Worlds", key="study.replan_worlds", min_value=1, max_value=200, step=1)
+    if point.next_round <= 1:  # before the Sobol round no round has points in the space: it may still change
+        from bots_engine.storage.amendment import SPACES
+
+        state.init_defaults({"study.replan_spaces": [point.config.policy.space]})
+        st.multiselect("Parameter spaces", list(SPACES), key="study.replan_spaces",
+                       help="the xTS parameters BO searches from the Sobol round on: beta only, beta and one shared "
+                            "sigma, or beta and a sigma per action; the space can change only right after the MRT")
+    else:
+        st.session_state["study.replan_spaces"] = []
     job = state.job_of(state.REPLAN_KEY, "replan")
     running = job is not None and job.running
-    st.button("Compare", key="btn.study_replan", on_click=_replan_start, args=(db,), disabled=running)
+    st.button("Compare", key="btn.study_replan", on_click=_replan_start, args=(db, point.config.policy.space),
+              disabled=running)
     if running:
         panels.job_progress(state.REPLAN_KEY, "replan", lambda j: j.detail or "starting")
     elif job is not None and job.status == "failed":
@@ -281,7 +294,7 @@ def _adopt(db: Path, job) -> None:
                            "picked": label}}
     try:
         a = workers.run_sync(adopt, db, pick["schedule"], pick["method"], st.session_state.get("study.adopt_reason", ""),
-                             st.session_state.get("study.adopt_by", ""), evidence)
+                             st.session_state.get("study.adopt_by", ""), evidence, space=pick.get("space"))
     except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
         _say("error", f"Not adopted: {state.one_line(exc)}")
         return

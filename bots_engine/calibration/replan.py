@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import ConfigError, DynamicsConfig, StudyConfig
 from ..methods import get_method
-from ..storage.amendment import remaining_config
+from ..storage.amendment import SPACES, remaining_config
 from ..storage.store import StoreError, StudyStore
 from ..study.core import Study
 from ..study.simulated import simulated_rounds
@@ -31,14 +31,16 @@ REFERENCE = "ts-update"
 
 @dataclass(frozen=True)
 class Candidate:
-    """A remaining schedule (sizes of the rounds still to come) and a method."""
+    """A remaining schedule (sizes of the rounds still to come), a method and a parameter space (None: the study's)."""
 
     schedule: tuple[int, ...]
     method: str
+    space: str | None = None
 
     @property
     def label(self) -> str:
-        return f"{get_method(self.method).label}, rounds of {', '.join(map(str, self.schedule))}"
+        where = f", space {self.space}" if self.space else ""
+        return f"{get_method(self.method).label}, rounds of {', '.join(map(str, self.schedule))}{where}"
 
 
 @dataclass
@@ -73,7 +75,7 @@ def study_point(db_path: str | Path) -> StudyPoint:
 def candidate_config(point: StudyPoint, cand: Candidate) -> StudyConfig:
     """The study's config with ``cand``'s remaining schedule and method; ConfigError naming what does not fit
     (the rules of an adopted amendment, :func:`..storage.amendment.remaining_config`)."""
-    return remaining_config(point.config, point.next_round, cand.schedule, cand.method)
+    return remaining_config(point.config, point.next_round, cand.schedule, cand.method, cand.space)
 
 
 def continue_in(point: StudyPoint, config: StudyConfig, world: DynamicsConfig, repetition: int) -> float:
@@ -96,10 +98,10 @@ class CandidateResult:
         def band(x: np.ndarray) -> dict:
             lo, hi = np.quantile(x, [0.025, 0.975]) if x.size > 1 else (x[0], x[0])
             return {"mean": float(x.mean()), "lo95": float(lo), "hi95": float(hi),
-                    "se": float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")}
+                    "se": float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else None}  # one world: no se
 
         return {"schedule": list(self.candidate.schedule), "method": self.candidate.method,
-                "label": self.candidate.label, "remaining_return": band(self.returns),
+                "space": self.candidate.space, "label": self.candidate.label, "remaining_return": band(self.returns),
                 "gain_over_ts_update": band(self.gains), "worlds": int(self.returns.size)}
 
 
@@ -113,7 +115,8 @@ def replan(point: StudyPoint, candidates: list[Candidate], worlds: list[Dynamics
     out = []
     for cand, cfg in zip(candidates, configs):
         if cand.schedule not in refs:
-            ref_cfg = candidate_config(point, Candidate(cand.schedule, REFERENCE))
+            # the reference: TS(Update) from here on, whatever ran so far (a simulated comparison, not a plan to adopt)
+            ref_cfg = remaining_config(point.config, point.next_round, cand.schedule, REFERENCE, takeover=False)
             refs[cand.schedule] = []
             for w, world in enumerate(worlds):
                 refs[cand.schedule].append(continue_in(point, ref_cfg, world, w))
@@ -131,10 +134,14 @@ def replan(point: StudyPoint, candidates: list[Candidate], worlds: list[Dynamics
     return out
 
 
-def parse_candidates(schedules: list[str], methods: list[str]) -> list[Candidate]:
-    """``["10,10,10", "15,15"]`` x methods: every remaining schedule with every method."""
+def parse_candidates(schedules: list[str], methods: list[str], spaces: list[str] | None = None) -> list[Candidate]:
+    """``["10,10,10", "15,15"]`` x methods x spaces (None or empty: the study's): every combination."""
     out = []
     problems = []
+    spaces = [s for s in (spaces or []) if s] or [None]
+    bad = [s for s in spaces if s is not None and s not in SPACES]
+    if bad:
+        problems.append(f"--spaces: {', '.join(map(repr, bad))} - each one of {', '.join(SPACES)}")
     for text in schedules:
         try:
             sizes = tuple(int(x) for x in text.split(",") if x.strip())
@@ -150,7 +157,7 @@ def parse_candidates(schedules: list[str], methods: list[str]) -> list[Candidate
             except ValueError as exc:
                 problems.append(f"--methods: {exc}")
                 continue
-            out.append(Candidate(sizes, m))
+            out.extend(Candidate(sizes, m, sp) for sp in spaces)
     if problems:
         raise ConfigError(sorted(set(problems)))
     return out

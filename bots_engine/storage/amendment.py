@@ -8,10 +8,11 @@ only way the plan of a running study changes, and it changes only what is still 
 * **the rounds done stay as they happened** - their sizes, data, GP points, prior and trust region;
 * **the same participants** - the remaining rounds use exactly the participants left (the budget
   a protocol and an ethics approval name does not change by re-planning);
-* **only the schedule and the method** - the JITAI model, the policy's parameter space, the seed and
-  everything else are the study's; a method that does not search the space (TS(Update)) cannot
-  take over from one that does (or the reverse) after the first BO-phase round, and deep-RL
-  baselines have no ask/tell form;
+* **only the schedule, the method and - right after the MRT - the parameter space** - the JITAI
+  model, the seed and everything else are the study's; the space may change only before the
+  Sobol round (from round 1), while no round has points in it; a method that does not search the
+  space (TS(Update)) cannot take over from one that does (or the reverse) after round 1, and
+  deep-RL baselines have no ask/tell form;
 * **said, and attributed** - a reason in the designer's words, who adopted it, and the evidence
   (e.g. the re-plan's comparison) stored with it.
 
@@ -23,14 +24,19 @@ written.
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import get_args
 
-from ..config import ConfigError, StudyConfig
+from ..config import ConfigError, PolicyConfig, StudyConfig
 from ..methods import get_method
 from .store import STATUS_RECORDED, Amendment, StoreError, StudyStore
 
+SPACES: tuple[str, ...] = get_args(PolicyConfig.model_fields["space"].annotation)
 MAX_REASON = 2000
+MAX_EVIDENCE_BYTES = 2_000_000
 MAX_ROUNDS_LEFT = 200
 
 
@@ -44,8 +50,11 @@ class AdoptionRefused(ConfigError):
         ValueError.__init__(self, "not adopted:\n  - " + "\n  - ".join(self.problems))
 
 
-def remaining_config(config: StudyConfig, next_round: int, schedule: Sequence[int], method: str) -> StudyConfig:
-    """``config`` with the rounds from ``next_round`` on of sizes ``schedule``, run by ``method``.
+def remaining_config(config: StudyConfig, next_round: int, schedule: Sequence[int], method: str,
+                     space: str | None = None, takeover: bool = True) -> StudyConfig:
+    """``config`` with the rounds from ``next_round`` on of sizes ``schedule``, run by ``method`` (in ``space``;
+    None keeps the study's). ``takeover=False`` skips the rule on which method may take over from which (for a
+    simulated reference, never for an adopted plan).
 
     :class:`ConfigError` naming what does not fit (see the module docstring for the rules).
     """
@@ -66,9 +75,15 @@ def remaining_config(config: StudyConfig, next_round: int, schedule: Sequence[in
         raise ConfigError(problems + [f"method: {exc}"]) from None
     if not spec.real_study:
         problems.append(f"method {method}: a deep-RL baseline has no ask/tell form for a real study")
-    if spec.searches_space != get_method(config.optimiser.method).searches_space and next_round > 1:
+    if takeover and spec.searches_space != get_method(config.optimiser.method).searches_space and next_round > 1:
         problems.append(f"method {method}: cannot take over from {config.optimiser.method} mid-study (one searches "
                         "the parameter space, the other does not)")
+    if space is not None and space != config.policy.space:
+        if space not in SPACES:
+            problems.append(f"space {space!r}: one of {', '.join(SPACES)}")
+        elif next_round > 1:
+            problems.append(f"space {space}: the parameter space can change only right after the MRT (from round 1); "
+                            f"rounds 1..{next_round - 1} already have points in the {config.policy.space} space")
     if problems:
         raise ConfigError(problems)
     done = list(sizes[:next_round])
@@ -77,7 +92,7 @@ def remaining_config(config: StudyConfig, next_round: int, schedule: Sequence[in
         raise ConfigError([f"schedule {schedule}: a study has an MRT, a Sobol round and at least one BO round"])
     return config.with_overrides(schedule={"mrt_size": new[0], "sobol_size": new[1], "batch_sizes": tuple(new[2:]),
                                            "budget": None},
-                                 optimiser={"method": method})
+                                 optimiser={"method": method}, policy={"space": space or config.policy.space})
 
 
 def describe_change(old: StudyConfig, new: StudyConfig, from_round: int) -> str:
@@ -89,12 +104,25 @@ def describe_change(old: StudyConfig, new: StudyConfig, from_round: int) -> str:
     if old.optimiser.method != new.optimiser.method:
         parts.append(f"the method {get_method(old.optimiser.method).label} becomes "
                      f"{get_method(new.optimiser.method).label}")
+    if old.policy.space != new.policy.space:
+        parts.append(f"the parameter space {old.policy.space} becomes {new.policy.space}")
     return "; ".join(parts)
 
 
+def _plain(x):
+    """JSON data with every non-finite number as null (the store writes strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reason: str, adopted_by: str,
-          evidence: dict | None = None) -> Amendment:
-    """Adopt a new remaining schedule (and method; None keeps the study's) from the next round on.
+          evidence: dict | None = None, space: str | None = None) -> Amendment:
+    """Adopt a new remaining schedule (and method, space; None keeps the study's) from the next round on.
 
     Returns the stored :class:`Amendment`; :class:`ConfigError` for a change the rules refuse,
     :class:`StoreError` when the study is not between rounds (or the store refuses writing).
@@ -108,6 +136,9 @@ def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reas
         problems.append(f"reason: {len(reason)} characters; at most {MAX_REASON}")
     if not adopted_by or len(adopted_by) > 200:
         problems.append("adopted_by: who adopts the change (1 to 200 characters)")
+    evidence = _plain(evidence)
+    if evidence is not None and len(json.dumps(evidence)) > MAX_EVIDENCE_BYTES:
+        problems.append(f"evidence: more than {MAX_EVIDENCE_BYTES:,} bytes of JSON; give the comparison only")
     if problems:
         raise AdoptionRefused(problems)
     with StudyStore.open(db_path) as store:
@@ -121,12 +152,13 @@ def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reas
         if nxt >= info.config.schedule.num_rounds:
             raise StoreError(f"{store.path}: the study is complete; there are no rounds left to re-plan")
         try:
-            new = remaining_config(info.config, nxt, schedule, method or info.config.optimiser.method)
+            new = remaining_config(info.config, nxt, schedule, method or info.config.optimiser.method, space)
         except ConfigError as exc:
             raise AdoptionRefused(exc.problems) from None
         change = describe_change(info.config, new, nxt)
         if not change:
             raise AdoptionRefused([f"schedule {list(schedule)}: this is the plan already in force (rounds "
-                               f"{', '.join(map(str, info.config.schedule.round_sizes[nxt:]))} with "
-                               f"{info.config.optimiser.method}); nothing to adopt"])
+                                   f"{', '.join(map(str, info.config.schedule.round_sizes[nxt:]))} with "
+                                   f"{info.config.optimiser.method}, space {info.config.policy.space}); nothing to "
+                                   "adopt"])
         return store.add_amendment(new, nxt, change, reason, evidence, adopted_by)

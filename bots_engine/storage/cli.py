@@ -8,7 +8,7 @@
     bots study export --db FILE --out DIR
     bots study verify --db FILE                 # the audit trail, checked in full; exit 1 at the first broken link
     bots study migrate --db FILE                # upgrade an older study file (checked first; an audit event)
-    bots study adopt --db FILE --schedule 20,20 [--method M] --reason TEXT [--by NAME] [--evidence replan.json]
+    bots study adopt --db FILE --schedule 20,20 [--method M] [--space S] --reason TEXT [--by NAME] [--evidence F]
 
 Every subcommand handles its own errors: a store problem, an invalid configuration or a rejected
 decision log prints a clear message (a rejected log: a ``line / column / reason`` table of the
@@ -183,9 +183,9 @@ def cmd_adopt(args: argparse.Namespace) -> int:
         by = args.by or getpass.getuser()
     except (KeyError, OSError):
         by = ""
-    a = adopt(args.db, _sizes(args.schedule), args.method, args.reason, by, evidence)
+    a = adopt(args.db, _sizes(args.schedule), args.method, args.reason, by, evidence, space=args.space)
     print(f"{args.db}: amendment {a.amendment_id} adopted from round {a.from_round}: {a.change} (by {a.adopted_by}); "
-          f"schedule now {a.config.schedule.label}, method {a.config.optimiser.method}")
+          f"schedule now {a.config.schedule.label}, method {a.config.optimiser.method}, space {a.config.policy.space}")
     print(f"next: propose round {a.from_round} with `bots study next --db {args.db} --out DIR`")
     return 0
 
@@ -232,6 +232,8 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     p.add_argument("--schedule", required=True, metavar="SIZES",
                    help="the sizes of the rounds still to come, e.g. 20,20 (they use exactly the participants left)")
     p.add_argument("--method", help="the method from the next round on (default: the study's)")
+    p.add_argument("--space", help="the parameter space from the next round on (default: the study's; another only "
+                                   "right after the MRT)")
     p.add_argument("--reason", required=True, help="why the plan changes, in words the protocol amendment can quote")
     p.add_argument("--by", help="who adopts it (default: this computer's user name)")
     p.add_argument("--evidence", metavar="FILE", help="the comparison it was judged on (`bots study replan --json`), "
