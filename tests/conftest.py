@@ -104,3 +104,21 @@ def downloads(monkeypatch):
 
     monkeypatch.setattr(MemoryMediaFileStorage, "load_and_get_id", spy)
     return got
+
+
+@pytest.fixture(scope="module")
+def rehearsed_base(tmp_path_factory):
+    """The tiny study with rounds 0 and 1 recorded by rehearsal, made once per module; copy it (``study_copy``)."""
+    from storage_testing import rehearsed_study
+
+    return rehearsed_study(tmp_path_factory.mktemp("base"))
+
+
+@pytest.fixture
+def study_copy(rehearsed_base, tmp_path):
+    """A fresh copy of ``rehearsed_base`` for one test to change."""
+    import shutil
+
+    db = tmp_path / "s.db"
+    shutil.copyfile(rehearsed_base, db)
+    return db

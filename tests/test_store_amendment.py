@@ -8,7 +8,6 @@ of it behind the store's back is found; a schema-2 file is upgraded by ``migrate
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -24,17 +23,10 @@ from bots_engine.storage.amendment import adopt
 from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore
 
 
-@pytest.fixture(scope="module")
-def base(tmp_path_factory) -> Path:
-    """The tiny study (MRT 4, Sobol 4, BO 3 + 3; turbo-qei) with rounds 0 and 1 recorded by rehearsal."""
-    return rehearsed_study(tmp_path_factory.mktemp("amend"))
-
-
 @pytest.fixture
-def study(base, tmp_path) -> Path:
-    db = tmp_path / "s.db"
-    shutil.copyfile(base, db)
-    return db
+def study(study_copy) -> Path:
+    """The tiny study (MRT 4, Sobol 4, BO 3 + 3, TuRBO(qEI)) with rounds 0 and 1 recorded, copied for the test."""
+    return study_copy
 
 
 def _run(capsys, *args: str) -> tuple[int, str, str]:

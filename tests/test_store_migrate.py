@@ -17,7 +17,6 @@ from pathlib import Path
 
 import pytest
 from storage_testing import file_fingerprint as _sha
-from storage_testing import rehearsed_study
 from storage_testing import run_sql as _sql
 
 from bots_engine import storage
@@ -25,17 +24,15 @@ from bots_engine.cli import main
 from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
-    """A tiny study (see conftest) with rounds 0 (MRT) and 1 (Sobol) recorded by rehearsal; copy it before use."""
-    return rehearsed_study(tmp_path_factory.mktemp("base"))
+@pytest.fixture
+def recorded(rehearsed_base) -> Path:
+    """The tiny study (see conftest) with rounds 0 (MRT) and 1 (Sobol) recorded by rehearsal; copy it before use."""
+    return rehearsed_base
 
 
 @pytest.fixture
-def study(recorded, tmp_path) -> Path:
-    db = tmp_path / "s.db"
-    shutil.copyfile(recorded, db)
-    return db
+def study(study_copy) -> Path:
+    return study_copy
 
 
 def _as_schema_1(db: Path, header: bool = True) -> None:

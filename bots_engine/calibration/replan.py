@@ -136,10 +136,10 @@ def replan(point: StudyPoint, candidates: list[Candidate], worlds: list[Dynamics
 
 def parse_candidates(schedules: list[str], methods: list[str], spaces: list[str] | None = None) -> list[Candidate]:
     """``["10,10,10", "15,15"]`` x methods x spaces (None or empty: the study's): every combination."""
-    out = []
+    out: list[Candidate] = []
     problems = []
-    spaces = [s for s in (spaces or []) if s] or [None]
-    bad = [s for s in spaces if s is not None and s not in SPACES]
+    chosen: list[str | None] = [s for s in (spaces or []) if s] or [None]
+    bad = [s for s in chosen if s is not None and s not in SPACES]
     if bad:
         problems.append(f"--spaces: {', '.join(map(repr, bad))} - each one of {', '.join(SPACES)}")
     for text in schedules:
@@ -157,7 +157,7 @@ def parse_candidates(schedules: list[str], methods: list[str], spaces: list[str]
             except ValueError as exc:
                 problems.append(f"--methods: {exc}")
                 continue
-            out.extend(Candidate(sizes, m, sp) for sp in spaces)
+            out.extend(Candidate(sizes, m, sp) for sp in chosen)
     if problems:
         raise ConfigError(sorted(set(problems)))
     return out
