@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from browser_testing import CHROMIUM, CHROMIUM_ARGS, ROOT, free_port, streamlit_server
+from browser_testing import CHROMIUM, CHROMIUM_ARGS, ROOT, free_port, idle, pick, streamlit_server, watch_runs
 
 if not os.environ.get("CI"):
     pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium")
@@ -98,6 +98,7 @@ def test_the_scenarios_page_cannot_reach_a_scheduler_of_the_visitor(attacker, tm
     with streamlit_server(tmp_path, env={"BOTS_DASK_SCHEDULERS": ""}) as server, sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        watch_runs(page)  # so that each edit below waits for the run it asks for (the suite loads both cores)
         try:
             # the attacker's address in the URL, as a shared link could carry it
             page.goto(f"{server['url']}/scenarios?sweep.address={attacker['address']}&scheduler={attacker['address']}"
@@ -120,23 +121,19 @@ def test_the_scenarios_page_cannot_reach_a_scheduler_of_the_visitor(attacker, tm
                     button = page.locator(f".st-key-{key}").get_by_role("button", name=f"Remove {chip}")
                     button.click()
                     button.wait_for(state="detached", timeout=30_000)
-            chip = page.locator(".st-key-sweep-designs").get_by_role("button", name="Remove tiny-demo.toml")
-            for attempt in range(4):  # a rerun of the page may close the list under the click: open it again
-                page.locator(".st-key-sweep-designs").get_by_role("combobox").first.click()
-                page.get_by_role("option", name="tiny-demo.toml").first.click()
-                page.keyboard.press("Escape")
-                try:
-                    chip.wait_for(timeout=15_000)
-                    break
-                except sync_api.TimeoutError:
-                    if attempt == 3:
-                        raise
+                    idle(page)
+            pick(page, "sweep.designs", "tiny-demo.toml")
+            page.keyboard.press("Escape")
+            page.locator(".st-key-sweep-designs").get_by_role("button", name="Remove tiny-demo.toml").wait_for(
+                timeout=30_000)
             reps = page.get_by_label("Repetitions", exact=True).first
             reps.fill("1")
             reps.press("Enter")
+            idle(page)
             name = page.get_by_label("Sweep name", exact=True).first
             name.fill(attacker["address"])
             name.press("Enter")
+            idle(page)
             page.get_by_text("3 tasks (3 distinct)").first.wait_for(timeout=60_000)
             run.click()
             page.get_by_text("3 of 3 distinct tasks done").first.wait_for(timeout=240_000)
