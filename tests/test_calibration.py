@@ -74,6 +74,21 @@ def test_the_mean_latent_habituation_is_the_stochastic_simulators(kind):
     assert abs(np.mean(simulated[everywhere] - mean[everywhere])) < 0.002
 
 
+@pytest.mark.parametrize("kind", ["uniform", "beta"])
+def test_the_mean_latent_habituation_is_followed_only_while_a_participant_is_logged(kind):
+    """``until``: each participant's days up to its last needed one are the same (to rounding), later ones not
+    computed - a log whose participants leave early costs its logged days."""
+    world = DynamicsConfig.model_validate({**STOCHASTIC.dynamics.model_dump(), "stochastic_kind": kind})
+    rng = np.random.default_rng(4)
+    action = rng.integers(0, 4, size=(40, 30))
+    until = rng.integers(-1, 30, size=40)  # -1: a participant with no day needed
+    args = (action, np.array([0.1, 0.3]), np.array([0.05, 0.2]), world)
+    full, part = habituation_mean_after(*args), habituation_mean_after(*args, until=until)
+    needed = np.arange(30)[None, :] <= until[:, None]
+    np.testing.assert_allclose(part[:, needed], full[:, needed], rtol=1e-14, atol=1e-15)
+    assert np.isnan(part[:, ~needed]).all()
+
+
 def test_deterministic_leaving_is_the_set_of_values_that_explain_it():
     """The leaving days of a deterministic world are explained by a set of (decay, increment, threshold): every
     interval contains the truth, and the fitted world and each draw leave on exactly the logged days."""

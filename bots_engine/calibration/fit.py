@@ -150,6 +150,8 @@ class _StepCounts:
         self.uniforms = latent_uniforms(panel.days, panel.n, seed=seed) if latent_noise(dynamics) else None
         self.mask = panel.observed
         self.rows = np.nonzero(self.mask)[0]  # participant of each observed day
+        days = np.arange(self.mask.shape[1])
+        self.until = np.where(self.mask.any(axis=1), np.where(self.mask, days, -1).max(axis=1), -1)  # last one
         self.y = panel.reward[self.mask]
         self.action, self.context = panel.action, panel.context
         self.a_obs, self.c_obs = panel.action[self.mask], panel.context[self.mask]
@@ -170,7 +172,7 @@ class _StepCounts:
         noise (:func:`.model.habituation_mean_after`), or with the noise-free recursion if not ``exact``."""
         decay, inc = self.h_values(x)
         if exact:
-            h = habituation_mean_after(self.action, decay, inc, self.dynamics, self.uniforms)[:, self.mask]
+            h = habituation_mean_after(self.action, decay, inc, self.dynamics, self.uniforms, self.until)[:, self.mask]
         else:
             h = habituation_after(self.action, decay, inc)[:, self.mask]
         return reward_columns(h, self.a_obs, self.c_obs)  # (G, n, 5)

@@ -150,7 +150,8 @@ def latent_uniforms(days: int, participants: int, paths: int = LATENT_PATHS, see
 
 
 def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.ndarray,
-                           dynamics: DynamicsConfig, uniforms: np.ndarray | None = None) -> np.ndarray:
+                           dynamics: DynamicsConfig, uniforms: np.ndarray | None = None,
+                           until: np.ndarray | None = None) -> np.ndarray:
     """``E[h']`` of every day ``(G, N, T)`` over the latent noise on ``h``, given the actions ``(N, T)``.
 
     In a world without that noise it is :func:`habituation_after`. In the stochastic variant the
@@ -159,6 +160,10 @@ def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.
     taken over simulated noise paths driven by ``uniforms`` (:func:`latent_uniforms`; drawn with
     seed 0 if not given), the same for every parameter value (common random numbers), so it is a
     smooth-enough function of the parameters for the optimiser.
+
+    ``until`` ``(N,)``: the last day each participant's value is needed (e.g. its last logged day);
+    later days are not computed (NaN), so a log whose participants leave early costs its logged
+    days, not participants x days. The days computed are the same to rounding (1e-15).
     """
     if not latent_noise(dynamics):
         return habituation_after(action, decay, increment)
@@ -167,12 +172,23 @@ def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.
     decay, increment = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in (decay, increment))
     p: Any = SimpleNamespace(habituation_decay=decay, habituation_increment=increment)
     table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
+    last = np.full(n, t - 1) if until is None else np.asarray(until)
+    order = np.argsort(-last, kind="stable")  # the participants needed longest first: each day's are a prefix
+    live = (last[order][None, :] >= np.arange(t)[:, None]).sum(axis=1)  # (T,) participants still needed
+    msg = action[order] > 0
     h = np.full((decay.shape[0], u.shape[1], n), dyn.INITIAL_HABITUATION)
-    out = np.empty((decay.shape[0], n, t))
+    out = np.full((decay.shape[0], n, t), np.nan)
     for day in range(t):
-        h = perturb_with(dyn.next_habituation(h, action[None, None, :, day] > 0, p), u[day][None], dynamics, table)
-        out[:, :, day] = h.mean(axis=1)
-    return out
+        k = int(live[day])
+        if k == 0:
+            break
+        hk = perturb_with(dyn.next_habituation(h[:, :, :k], msg[None, None, :k, day], p),
+                          u[day][None][:, :, order[:k]], dynamics, table)
+        h[:, :, :k] = hk
+        out[:, :k, day] = hk.mean(axis=1)  # of a fresh array, as without ``until``: the same sums
+    result = np.empty_like(out)
+    result[:, order] = out
+    return result
 
 
 def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,
