@@ -19,7 +19,7 @@ from ..provenance import versions
 from . import audit as audit_module
 from .codec import dumps
 from .files import inside, write_csv, write_text
-from .lifecycle import assignment_table
+from .lifecycle import amendment_summary, assignment_table
 from .store import SCHEMA_VERSION, StudyRow, StudyStore, safe_file_name
 
 
@@ -120,9 +120,8 @@ def _bundle_texts(store: StudyStore, info: StudyRow, report: audit_module.Verify
     if info.amendments:  # config.toml is the configuration in force; the one the study was created with, and each change
         texts.append((("bundle", "config.created.toml"), cast(StudyConfig, info.created_config).to_toml()))
         texts.append((("bundle", "amendments.json"), json.dumps([
-            {"id": a.amendment_id, "from_round": a.from_round, "change": a.change, "reason": a.reason,
-             "adopted_by": a.adopted_by, "adopted": a.created, "evidence": a.evidence, "config": a.config.to_dict()}
-            for a in info.amendments], indent=2)))
+            {**amendment_summary(a), "evidence": a.evidence, "config": a.config.to_dict()} for a in info.amendments],
+            indent=2)))
     for r in store.rounds():
         texts.append((("bundle", "proposals", f"round_{r.round_index}.json"), store.proposal_json(r.round_index)))
     state = store.latest_state()

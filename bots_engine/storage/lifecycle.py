@@ -57,6 +57,7 @@ from .ingest import (
 from .store import (
     SCHEMA_VERSION,
     STATUS_RECORDED,
+    Amendment,
     RecordedRound,
     RoundRow,
     StoreError,
@@ -441,7 +442,7 @@ def status(db_path: str | Path) -> dict:
     }
 
 
-def amendment_summary(a) -> dict:
+def amendment_summary(a: Amendment) -> dict:
     """An adopted amendment in ``status``'s words: id, from round, what changed, why, who, when."""
     return {"id": a.amendment_id, "from_round": a.from_round, "change": a.change, "reason": a.reason,
             "adopted_by": a.adopted_by, "adopted": a.created, "schedule": a.config.schedule.label,

@@ -9,7 +9,9 @@ verify in full. An up-to-date file is left as it is, byte for byte, and the mess
 
 A schema-2 file has the audit chain: it must verify in full (every link, every content hash and
 the structure), and it may hold no ``adopt`` event (only schema 3 stores amendments); the upgrade
-adds the ``amendments`` table. What a schema-1 file (written before the audit chain) can be checked against, without an outside
+adds the ``amendments`` table.
+
+What a schema-1 file (written before the audit chain) can be checked against, without an outside
 anchor, is its own redundancy - every derived row must be what its source gives:
 
 * the file's SQLite header (``PRAGMA user_version``) must say the same version as its ``meta``

@@ -10,10 +10,10 @@ Rules:
 
 * **Schema** ``SCHEMA_VERSION = 3`` (2 added the audit chain, 3 the ``amendments`` table), kept
   in the ``meta`` table (``schema_version``, ``application``) and in ``PRAGMA user_version``;
-  ``PRAGMA application_id`` is :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite but not a study store, a
-  store written with a newer schema, or one whose tables, columns, column types, indexes, triggers
-  or views are not exactly the store's (:func:`.audit.check_schema`) raises :class:`StoreError`
-  naming the file and the problem - never a traceback.
+  ``PRAGMA application_id`` is :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite
+  but not a study store, a store written with a newer schema, or one whose tables, columns, column
+  types, indexes, triggers or views are not exactly the store's (:func:`.audit.check_schema`)
+  raises :class:`StoreError` naming the file and the problem - never a traceback.
 * **Migration is a command of its own.** No ordinary write upgrades a file: a store at an older
   schema version (schema 1, before the audit chain; schema 2, before amendments) is read -
   ``status`` says whether its chain verifies, or for schema 1 that it cannot - but every write
