@@ -130,6 +130,26 @@ def test_a_stochastic_world_is_recovered_within_its_stated_error(stochastic_fit)
     assert 0.0 <= stochastic_fit.estimates["step_noise_sd"].estimate <= 12.0
 
 
+def test_the_step_noise_is_not_taken_for_latent_noise_in_the_beta_world():
+    """The Beta world's latent noise leaves more residual variance than its step noise (about 100 against 25 steps^2)
+    and a quiet day's Gamma noise around 0.1 steps is mostly 0, rarely in the hundreds: the weighted moment equation
+    still finds the step noise (the residual variance less a replayed latent share put it at 1.6 in a median log)."""
+    world = load_scenario("stochastic-beta").apply(StudyConfig()).dynamics
+    e = fit_log(simulate_mrt(world, 50, 50, seed=12).panel, world, seed=0).estimates["step_noise_sd"]
+    assert e.identified and 3.5 <= e.estimate <= 7.0 and e.lo95 <= world.step_noise_sd <= e.hi95, e
+
+
+def test_without_latent_noise_the_step_noise_is_the_residual_variance():
+    """With no latent noise and step counts far from 0 (a near-normal Gamma, nearly equal weights) the moment
+    equation is the residual sum of squares over its degrees of freedom, to the weights' few per cent."""
+    world = DynamicsConfig.model_validate({**STOCHASTIC.dynamics.model_dump(), "stochastic_width": 0.0,
+                                           "baseline_steps": (50.0, 60.0), "step_noise_sd": 5.0})
+    fit = fit_log(simulate_mrt(world, 20, 50, seed=3).panel, world, seed=0)
+    s = fit.estimates["step_noise_sd"].estimate
+    assert abs(s**2 / fit.residual_sd**2 - 1.0) < 0.03, (s, fit.residual_sd)
+    assert fit.estimates["step_noise_sd"].lo95 < s < fit.estimates["step_noise_sd"].hi95
+
+
 def test_habituation_and_disengagement_columns_are_never_read(stochastic_log):
     with_latent = stochastic_log.to_csv(with_latent=True)
     without = stochastic_log.to_csv(with_latent=False)
@@ -195,7 +215,7 @@ def test_an_in_family_log_fits_and_a_weekly_rhythm_is_a_misfit(stochastic_log, s
 
 def test_gains_that_differ_between_participants_are_a_misfit():
     """Each participant's correctly tailored gain scaled by exp(N(0, 0.3^2)): the spread of the participants' mean
-    residuals on those days is larger than the fitted world makes it."""
+    residuals on those days is larger than the fitted world makes it, and the days without that gain quieter."""
     sim = simulate_mrt(STOCHASTIC.dynamics, 50, 50, seed=31)
     panel = sim.panel
     factor = np.exp(0.3 * np.random.default_rng(5).standard_normal(panel.n))[:, None]
@@ -203,7 +223,10 @@ def test_gains_that_differ_between_participants_are_a_misfit():
     tailored = (panel.action >= 2) & (panel.action == panel.context + 2) & panel.observed
     reward = np.where(tailored, base + (panel.reward - base) * factor, panel.reward)
     checks = posterior_predictive(fit_log(replace(panel, reward=reward), STOCHASTIC.dynamics, seed=0))
-    assert verdict(checks) == "misfit" and checks["spread"].flag, {k: c.p_value for k, c in checks.items()}
+    # the checks aimed at it: the spread itself, or the residual sd by action (the fit takes most of the gains'
+    # spread for step noise, so the generic days come out far quieter than the fitted world makes them)
+    assert verdict(checks) == "misfit" and (checks["spread"].flag or checks["residual_sd"].flag), {
+        k: c.p_value for k, c in checks.items()}
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -18,10 +18,12 @@ set beside the log's:
   fitted world makes them, or days without a message quieter.
 
 Each summary's discrepancy is the sum over its entries of ``(log - replay mean)^2 / replay
-variance``; its p-value is the share of replays whose own discrepancy (against the other replays)
-is at least the log's. The verdict is ``misfit`` when any p-value is below 0.05 / 7 (Bonferroni),
-else ``fits``. Posterior predictive p-values are conservative; the false-alarm rate on logs from
-inside the model family and the detection rate on logs from outside it are measured by
+variance`` (for the two that are standard deviations, of ``log(1 + sd)``: :data:`LOG_SCALE`; an
+entry whose replays are too heavy-tailed to rank against is left out: :data:`HEAVY_TAIL`); its
+p-value is the share of replays whose own discrepancy (against the other replays) is at least the
+log's. The verdict is ``misfit`` when any p-value is below 0.05 / 7 (Bonferroni), else ``fits``.
+Posterior predictive p-values are conservative; the false-alarm rate on logs from inside the model
+family and the detection rate on logs from outside it are measured by
 ``benchmarks/fit_recovery.py``.
 """
 
@@ -47,6 +49,16 @@ FAMILIES: dict[str, str] = {
     "residual_sd": "sd of the residuals by action",
 }
 ALPHA = 0.05
+# The summaries that are standard deviations are compared on the scale log(1 + sd), where their spread across
+# replays is nearly symmetric: a Gamma step noise around a baseline of a few steps makes the quiet days' sd very
+# skewed (most replays near 0, a few large), and on the natural scale those few would swamp the discrepancy and
+# hide, say, message days far quieter than the fitted world makes them. Near 0 the scale is the natural one.
+LOG_SCALE = ("spread", "residual_sd")
+# An entry whose replays are heavy-tailed beyond this excess kurtosis (on its compared scale) is left out of its
+# summary's discrepancy: days whose mean is near 0 steps with a Gamma noise of a few steps are mostly 0 and rarely
+# in the hundreds, and such an entry ranks the log by the few replays that drew a large value rather than by the
+# entries that carry the evidence. The screen reads the replays only, never the log, so the p-value stays valid.
+HEAVY_TAIL = 10.0
 REPLICATES = 300  # the smallest p-value is 1 / 301, below the Bonferroni level 0.05 / 7
 
 
@@ -126,7 +138,7 @@ def posterior_predictive(fit: Fit, replicates: int = REPLICATES, seed: int | Non
     for name, label in FAMILIES.items():
         s_obs = observed[name]
         s_rep = np.stack([s[name] for s in sims])
-        p = _p_value(s_obs, s_rep)
+        p = _p_value(np.log1p(s_obs), np.log1p(s_rep)) if name in LOG_SCALE else _p_value(s_obs, s_rep)
         with np.errstate(invalid="ignore"):
             lo, hi = np.nanquantile(s_rep, [0.025, 0.975], axis=0) if np.isfinite(s_rep).any() else (s_obs, s_obs)
         checks[name] = Check(name, label, s_obs, np.nanmean(s_rep, axis=0), lo, hi, p,
@@ -144,7 +156,15 @@ def _p_value(s_obs: np.ndarray, s_rep: np.ndarray) -> float:
     keep = np.isfinite(s_obs) & np.all(np.isfinite(s_rep), axis=0)
     if not keep.any() or r < 3:
         return 1.0
-    x, xs = s_obs[keep], s_rep[:, keep]
+    xs = s_rep[:, keep]
+    centred = xs - xs.mean(axis=0)
+    m2 = (centred**2).mean(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        excess = np.where(m2 > 0, (centred**4).mean(axis=0) / np.maximum(m2, 1e-300) ** 2 - 3.0, 0.0)
+    steady = excess <= HEAVY_TAIL
+    if not steady.any():
+        return 1.0
+    x, xs = s_obs[keep][steady], xs[:, steady]
     mean, var = xs.mean(axis=0), xs.var(axis=0, ddof=1)
     scale = np.maximum(np.abs(mean), 1.0)
     var = np.maximum(var, (1e-6 * scale) ** 2)

@@ -10,12 +10,18 @@ and the logged probability is not needed. Two parts, fitted apart because they s
   Carlo mean over the latent noise in the stochastic one) and a step count's mean is linear in the
   other five, so the fit is nonlinear least squares by variable projection: a grid over the two
   habituation parameters, each point's five gains by least squares, then Nelder-Mead from the five
-  best points. Intervals are Wald intervals with the cluster-robust (participant) sandwich
+  best points. Where the world has latent noise, a second pass polishes that by generalised least
+  squares in the covariance the first pass implies for each participant's days (:class:`_Working`:
+  the latent noise persists from day to day). Intervals are Wald intervals with the cluster-robust (participant) sandwich
   covariance, corrected for leverage as the jackknife is (CR3), and ``t`` quantiles on ``N - 1``
   degrees of freedom - robust to the within-participant correlation that the stochastic variant's
-  latent noise leaves in the residuals. The noise sd of the stochastic variant is the residual
-  variance less what the latent noise alone leaves, found by replaying the log in the fitted
-  world without step noise (indirect inference); its interval comes from replays at the estimate.
+  latent noise leaves in the residuals. The noise sd of the stochastic variant solves a weighted
+  moment equation: the residuals' expected weighted sum of squares is what the latent noise leaves
+  (its covariance within each participant, from simulated paths of ``h'`` at the estimate, through
+  the fit's residual maker) plus the step-noise variance times a known factor; each day
+  weighs by the inverse variance of its squared residual, so the very skewed quiet days weigh
+  little (:class:`_NoiseEquation`). Its interval: participant-clustered, with the fitted
+  parameters' influence, on the log of the variance.
 * **Leaving** (disengagement decay, increment and threshold): each participant's day of leaving
   (or its last day, if it stayed). Deterministic variant: the set of values the rule ``d' >= D``
   explains every leaving day with (the threshold's interval exactly, for each decay and increment
@@ -37,7 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import linalg, optimize, stats
 from scipy.special import gammaln
 
 from ..config import DynamicsConfig
@@ -53,11 +59,11 @@ from .model import (
     disengagement_after,
     habituation_after,
     habituation_mean_after,
+    habituation_paths,
     latent_noise,
     latent_uniforms,
     leave_hazard,
     leave_loglik_filtered,
-    replay,
     reward_columns,
     with_values,
 )
@@ -160,6 +166,7 @@ class _StepCounts:
         self.free_lin = [i for i, n in enumerate(LINEAR) if n not in fixed]
         self.fixed_lin = [i for i, n in enumerate(LINEAR) if n in fixed]
         self.fixed_lin_values = np.array([fixed[LINEAR[i]] for i in self.fixed_lin])
+        self.working: _Working | None = None  # the weighted pass's working covariance; None: ordinary least squares
 
     def h_values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(decay (G,), increment (G,))`` from free values ``x (G, len(free_h))`` and the fixed ones."""
@@ -178,7 +185,8 @@ class _StepCounts:
         return reward_columns(h, self.a_obs, self.c_obs)  # (G, n, 5)
 
     def profile(self, x: np.ndarray, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """``(rss (G,), gains (G, free linear))`` with the free gains at their least-squares values."""
+        """``(rss (G,), gains (G, free linear))`` with the free gains at their least-squares values (generalised
+        least squares in :attr:`working` once :meth:`reweigh` has set it)."""
         rss, gains = [], []
         paths = LATENT_PATHS if exact and latent_noise(self.dynamics) else 1
         step = max(1, MAX_CELLS // max(1, self.y.size * 5 * paths))
@@ -187,6 +195,8 @@ class _StepCounts:
             target = np.broadcast_to(self.y - (X[..., self.fixed_lin] @ self.fixed_lin_values if self.fixed_lin
                                                else 0.0), X.shape[:2])
             Xf = X[..., self.free_lin]
+            if self.working is not None:  # generalised least squares: each participant's days whitened
+                target, Xf = self.working.whiten(target), self.working.whiten(Xf)
             if not self.free_lin:
                 rss.append(np.sum(target**2, axis=-1))
                 gains.append(np.zeros((X.shape[0], 0)))
@@ -217,23 +227,34 @@ class _StepCounts:
         grid = np.stack(np.meshgrid(*[grid_1d] * d, indexing="ij"), axis=-1).reshape(-1, d)
         rss, _ = self.profile(grid, exact=False)  # the grid on the noise-free recursion: only the starts
 
-        def objective(v: np.ndarray) -> float:
-            return float(self.profile(np.clip(v, 0.0, 1.0)[None])[0][0])
-
         # the cap h' <= 1 makes the surface kinked, with several basins: Nelder-Mead from the best grid
         # points to a coarse tolerance, then the best of them polished
-        def descend(start: np.ndarray, xatol: float, fatol: float) -> tuple[np.ndarray, float]:
-            res = optimize.minimize(objective, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
-                                    options={"xatol": xatol, "fatol": fatol * (1.0 + float(rss.min())),
-                                             "maxiter": 2000})
-            return np.clip(res.x, 0.0, 1.0), float(res.fun)
-
-        found = [descend(start, 1e-4, 1e-7) for start in grid[np.argsort(rss)[:STARTS]]]
+        scale = 1.0 + float(rss.min())
+        found = [self._descend(start, 1e-4, 1e-7 * scale) for start in grid[np.argsort(rss)[:STARTS]]]
         best_x, best_f = min(found, key=lambda r: r[1])
-        polished = descend(best_x, *((1e-6, 1e-10) if latent_noise(self.dynamics) else (1e-9, 1e-12)))
+        polished = self._descend(best_x, *self._polish(scale))
         if polished[1] <= best_f:
             best_x, best_f = polished
         return best_x, self.profile(best_x[None])[1][0]
+
+    def reweigh(self, working: _Working, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The generalised least-squares ``(free habituation values, free gains)`` in ``working``, polished from
+        ``start``."""
+        self.working = working
+        if not self.free_h:
+            return start, self.profile(start[None])[1][0]
+        x, _ = self._descend(start, *self._polish(1.0 + float(self.profile(start[None])[0][0])))
+        return x, self.profile(x[None])[1][0]
+
+    def _polish(self, scale: float) -> tuple[float, float]:
+        return (1e-6, 1e-10 * scale) if latent_noise(self.dynamics) else (1e-9, 1e-12 * scale)
+
+    def _descend(self, start: np.ndarray, xatol: float, fatol: float) -> tuple[np.ndarray, float]:
+        d = len(self.free_h)
+        res = optimize.minimize(lambda v: float(self.profile(np.clip(v, 0.0, 1.0)[None])[0][0]), start,
+                                method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                                options={"xatol": xatol, "fatol": fatol, "maxiter": 2000})
+        return np.clip(res.x, 0.0, 1.0), float(res.fun)
 
     def jacobian(self, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """``(n, p)`` derivatives of the step counts in the free parameters (habituation by central differences)."""
@@ -636,6 +657,13 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     # step counts
     sc = _StepCounts(panel, fixed, dynamics, seed)
     x, beta = sc.solve()
+    working = None
+    if latent_noise(dynamics):  # a second pass, generalised least squares in the covariance the first implies
+        J = sc.jacobian(x, beta)
+        first = _NoiseEquation(sc, x, beta, J, np.linalg.pinv(J.T @ J, rcond=1e-12), seed)
+        s2 = float(fixed["step_noise_sd"]) ** 2 if "step_noise_sd" in fixed else first.root()
+        working = _Working(first.blocks, first.S, first.tau2, s2)
+        x, beta = sc.reweigh(working, x)
     mean = sc.mean(x, beta)
     resid = sc.y - mean
     names = tuple(sc.free_h) + tuple(LINEAR[i] for i in sc.free_lin)
@@ -643,9 +671,9 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
     J = sc.jacobian(x, beta)
     informed = _identified_in_data(J)
     n_part = panel.n
-    A = J.T @ J
+    A = J.T @ J if working is None else working.gram(J)
     A_inv = np.linalg.pinv(A, rcond=1e-12)
-    cov = _cluster_cov(J, resid, sc.rows, n_part, A_inv)
+    cov = _cluster_cov(J, resid, sc.rows, n_part, A_inv, working)
     tq = float(stats.t.ppf(0.975, max(1, n_part - 1)))
     dof = max(1, resid.size - len(names))
     residual_sd = float(np.sqrt(np.sum(resid**2) / dof))
@@ -683,7 +711,7 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
             estimates["step_noise_sd"] = Estimate("step_noise_sd", s, s, s, True, True)
             noise = (s, 0.0)
         else:
-            s, se, lo, hi = _noise_sd(panel, sc, world, mean, residual_sd, rng)
+            s, se, lo, hi = _noise_sd(sc, x, beta, J, A_inv, n_part, seed, working)
             noise = (s, se)
             estimates["step_noise_sd"] = Estimate("step_noise_sd", s, lo, hi, not _wide("step_noise_sd", lo, hi, s))
         world = with_values(world, {"step_noise_sd": noise[0]})
@@ -770,28 +798,33 @@ def _t_logpdf(x: np.ndarray, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
             - np.log(np.abs(np.diag(chol))).sum() - (T_DOF + d) / 2 * np.log1p((u**2).sum(axis=1) / T_DOF))
 
 
-def _cluster_cov(J: np.ndarray, resid: np.ndarray, rows: np.ndarray, n_part: int, A_inv: np.ndarray) -> np.ndarray:
-    """The cluster-robust (participant) sandwich covariance with the jackknife's leverage correction (CR3).
-
-    Each participant's residuals are inflated by ``(I - H_ii)^-1``, ``H_ii = J_i (J'J)^-1 J_i'`` its
-    block of the hat matrix, before they enter the sandwich: the plain sandwich (CR0) is too narrow
-    with a few dozen participants, most where one participant's days weigh much in a parameter.
-    """
-    p = J.shape[1]
-    scores = np.zeros((n_part, p))
+def _participant_blocks(rows: np.ndarray, n_part: int) -> list[np.ndarray]:
+    """The observed days of each participant that has any, as index arrays into the observed days."""
     order = np.argsort(rows, kind="stable")
     bounds = np.searchsorted(rows[order], np.arange(n_part + 1))
-    for i in range(n_part):
-        idx = order[bounds[i]:bounds[i + 1]]
-        if idx.size == 0:
-            continue
+    return [b for b in (order[bounds[i]:bounds[i + 1]] for i in range(n_part)) if b.size]
+
+
+def _cluster_cov(J: np.ndarray, resid: np.ndarray, rows: np.ndarray, n_part: int, A_inv: np.ndarray,
+                 working: _Working | None = None) -> np.ndarray:
+    """The cluster-robust (participant) sandwich covariance with the jackknife's leverage correction (CR3).
+
+    Each participant's residuals are inflated by ``(I - H_ii)^-1``, ``H_ii = J_i A^-1 J_i' Q_i`` its
+    block of the hat matrix (``Q_i`` the inverse of its working covariance, ``I`` for ordinary least
+    squares; ``A = J'QJ``), before they enter the sandwich: the plain sandwich (CR0) is too narrow
+    with a few dozen participants, most where one participant's days weigh much in a parameter.
+    """
+    blocks = _participant_blocks(rows, n_part) if working is None else working.blocks
+    scores = np.zeros((len(blocks), J.shape[1]))
+    for i, idx in enumerate(blocks):
         Ji = J[idx]
-        H = Ji @ A_inv @ Ji.T
+        QJ = Ji if working is None else working.q[i] @ Ji
+        H = Ji @ A_inv @ QJ.T
         try:
             adjusted = np.linalg.solve(np.eye(idx.size) - H, resid[idx])
         except np.linalg.LinAlgError:  # a participant that alone determines a direction: no correction
             adjusted = resid[idx]
-        scores[i] = Ji.T @ adjusted
+        scores[i] = QJ.T @ adjusted
     return A_inv @ (scores.T @ scores) @ A_inv * ((n_part - 1) / max(1, n_part))
 
 
@@ -836,31 +869,204 @@ def _trade_offs(estimates: dict[str, Estimate], names: tuple[str, ...], cov: np.
                     e.note = (e.note + "; " if e.note else "") + f"trades off with {y} (correlation {r:+.2f})"
 
 
-def _noise_sd(panel: PanelLog, sc: _StepCounts, world: DynamicsConfig, mean: np.ndarray, residual_sd: float,
-              rng: np.random.Generator, quiet: int = 16, loud: int = 16) -> tuple[float, float, float, float]:
-    """The step-noise sd ``(estimate, se, lo95, hi95)``: the residual variance less the latent noise's share.
+NOISE_PATHS = 256  # latent paths behind the latent noise's covariance in the step-noise estimate (fewer for long logs)
+NOISE_GRID = 25  # points of the log grid on which the weights' variance is searched for the equation's root
+WEIGHT_FLOOR = 1e-3  # the working covariance's diagonal gets at least this share of the mean day's variance
 
-    The latent share is the residual variance of ``quiet`` replays without step noise. The interval is
-    on the variance scale, ``v = residual var - latent share``, with the variance of ``v`` from
-    ``loud`` replays with the estimated noise (how much the data's residual variance varies) plus the
-    Monte Carlo variance of the latent share; its square root is the interval of the sd (cut at 0).
+
+class _Working:
+    """The working covariance of the second pass: per participant, ``V_i = S_i + s2 I`` - the latent noise's
+    covariance over its observed days (:class:`_NoiseEquation`) plus the step noise - at the first pass's estimate.
+
+    The latent noise on ``h`` persists from day to day, so a participant's residuals are strongly
+    correlated; generalised least squares in ``V`` uses that (in the Beta world the habituation
+    decay's median error fell from 24% to 8%), and stays consistent if ``V`` is off, since the
+    intervals are the cluster sandwich's, not ``V``'s.
     """
-    both = sc.mask
 
-    def residual_var(worlds: list[DynamicsConfig]) -> np.ndarray:
-        rep = replay(panel, worlds, rng)
-        fitted = np.full(panel.reward.shape, np.nan)
-        fitted[both] = mean
-        same = both[None] & ~np.isnan(rep.reward)
-        dev = np.where(same, rep.reward - fitted[None], 0.0)
-        return (dev**2).sum(axis=(1, 2)) / np.maximum(1, same.sum(axis=(1, 2)))
+    def __init__(self, blocks: list[np.ndarray], S: list[np.ndarray], tau2: np.ndarray, s2: float):
+        floor = WEIGHT_FLOOR * float(np.mean(tau2 + max(s2, 0.0))) + 1e-12
+        self.blocks = blocks
+        chol = [np.linalg.cholesky(Sb + (max(s2, 0.0) + floor) * np.eye(b.size)) for b, Sb in zip(blocks, S)]
+        self.q = [linalg.cho_solve((L, True), np.eye(L.shape[0])) for L in chol]
+        # the whitening L_i^-1 of every participant at once: blocks padded to the longest, the pad mapped to a
+        # spare last column that is dropped again
+        n = int(sum(b.size for b in blocks))
+        width = max(b.size for b in blocks)
+        self.index = np.full((len(blocks), width), n)
+        self.inv_chol = np.zeros((len(blocks), width, width))
+        for i, (b, L) in enumerate(zip(blocks, chol)):
+            self.index[i, :b.size] = b
+            self.inv_chol[i, :b.size, :b.size] = linalg.solve_triangular(L, np.eye(b.size), lower=True)
+        self.n = n
 
-    silent = residual_var([with_values(world, {"step_noise_sd": 0.0})] * quiet)
-    latent = float(np.mean(silent))
-    v = residual_sd**2 - latent
-    s = float(np.sqrt(max(0.0, v)))
-    again = residual_var([with_values(world, {"step_noise_sd": s})] * loud)
-    se_v = float(np.sqrt(np.var(again, ddof=1) + np.var(silent, ddof=1) / quiet))
-    lo, hi = (float(np.sqrt(max(0.0, x))) for x in (v - 1.96 * se_v, v + 1.96 * se_v))
+    def whiten(self, z: np.ndarray) -> np.ndarray:
+        """``L_i^-1 z_i`` for each participant: ``z`` ``(G, n)`` or ``(G, n, k)`` over the observed days."""
+        padded = np.concatenate([z, np.zeros_like(z[:, :1])], axis=1)[:, self.index]  # (G, B, width[, k])
+        white = np.einsum("bij,gbj...->gbi...", self.inv_chol, padded)
+        out = np.empty((z.shape[0], self.n + 1) + z.shape[2:])
+        out[:, self.index] = white
+        return out[:, :self.n]
+
+    def gram(self, J: np.ndarray) -> np.ndarray:
+        """``J' V^-1 J``."""
+        return sum((q @ J[b]).T @ J[b] for b, q in zip(self.blocks, self.q))
+
+
+class _NoiseEquation:
+    """The step-noise variance from a weighted moment equation, with what the latent noise on ``h`` leaves removed.
+
+    A residual ``r = y - m`` of the fitted step counts is the latent part (``h'`` off its mean, times
+    the day's gain) plus the step noise (variance ``s2``, the same every day). With ``S`` the latent
+    part's covariance within each participant (from simulated paths of ``h'`` at the estimate) and
+    ``M = I - J (J'QJ)^-1 J'Q`` the residual maker of the fit (``Q`` the inverse of its working
+    covariance, :class:`_Working`; ``I`` for ordinary least squares),
+    ``E[r' U r] = tr(U M S M') + s2 tr(U M M')``: solved for ``s2``. The weights ``U``
+    are each day's ``1 / var(r^2)`` - ``2 (tau^2 + s2)^2 + 6 s2^3 / m^2`` for a Gamma noise of mean
+    ``m`` - so a quiet day whose Gamma is very skewed (a baseline of 0.1 steps with an sd of 5: most
+    days 0, a rare one in the hundreds) weighs little; they depend on ``s2`` itself, so ``s2`` is the
+    largest root of ``s2 = estimate(weights at s2)`` (a root near 0 only reflects quiet days at their
+    floor). The variance of the estimate comes from each participant's contribution to the equation
+    plus the estimate's dependence on the fitted step-count parameters (their influence, participant
+    by participant), so the latent noise's within-participant correlation and the fit's own error
+    are both in it.
+    """
+
+    def __init__(self, sc: _StepCounts, x: np.ndarray, beta: np.ndarray, J: np.ndarray, A_inv: np.ndarray,
+                 seed: int, working: _Working | None = None):
+        self.sc, self.x, self.beta, self.J, self.A_inv = sc, x, beta, J, A_inv
+        self.r = sc.y - sc.mean(x, beta)
+        self.blocks = _participant_blocks(sc.rows, int(sc.mask.shape[0]))
+        self.q = [np.eye(b.size) for b in self.blocks] if working is None else working.q
+        self.qj = [q @ J[b] for b, q in zip(self.blocks, self.q)]  # Q_i J_i
+        paths = int(min(NOISE_PATHS, max(32, MAX_CELLS // max(1, self.r.size))))
+        n, t = sc.action.shape
+        self.uniforms = np.random.default_rng([seed, 7]).random((t, paths, n)) if sc.uniforms is not None else None
+        self._h_cov: dict[tuple, list[np.ndarray]] = {}  # the covariance blocks of h' at a habituation value
+        self.S, self.tau2 = self.latent(x, beta)
+        self.m = np.maximum(np.abs(sc.y - self.r), 1e-3)  # the fitted mean: the Gamma noise's mean
+        self.JQQJ = sum(qj.T @ qj for qj in self.qj)
+
+    def latent(self, x: np.ndarray, beta: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The latent part's covariance blocks (one per participant) and its variance per observed day.
+
+        A step count's latent part is ``-(h' - E h') rho`` (``rho`` the day's gain), so its covariance is
+        the covariance of ``h'`` across the paths - computed once per habituation value - times ``rho rho'``.
+        """
+        sc = self.sc
+        if self.uniforms is None:
+            return [np.zeros((b.size, b.size)) for b in self.blocks], np.zeros(self.r.size)
+        key = tuple(np.round(np.clip(x, 0.0, 1.0), 15))
+        if key not in self._h_cov:
+            decay, inc = (float(v[0]) for v in sc.h_values(np.clip(x, 0.0, 1.0)[None]))
+            hs = habituation_paths(sc.action, decay, inc, sc.dynamics, self.uniforms, sc.until)[:, sc.mask]
+            dev = hs - hs.mean(axis=0)
+            k = max(1, hs.shape[0] - 1)
+            if len(self._h_cov) >= 4:
+                self._h_cov.clear()
+            self._h_cov[key] = [dev[:, b].T @ dev[:, b] / k for b in self.blocks]
+        full = np.zeros(len(LINEAR))
+        full[sc.free_lin] = beta
+        full[sc.fixed_lin] = sc.fixed_lin_values
+        rho = reward_columns(np.zeros(self.r.size), sc.a_obs, sc.c_obs)[:, 2:] @ full[2:]  # the day's gain
+        S = [C * np.outer(rho[b], rho[b]) for b, C in zip(self.blocks, self._h_cov[key])]
+        tau2 = np.zeros(self.r.size)
+        for b, Sb in zip(self.blocks, S):
+            tau2[b] = np.diag(Sb)
+        return S, tau2
+
+    def weights(self, s2: float) -> np.ndarray:
+        u = 1.0 / (2.0 * (self.tau2 + s2) ** 2 + 6.0 * s2**3 / self.m**2)
+        return u / u.mean()
+
+    def solve_at(self, u: np.ndarray, r: np.ndarray, S: list[np.ndarray]) -> tuple[float, float]:
+        """``(s2, b)``: the equation's solution for weights ``u``, residuals ``r`` and latent blocks ``S``."""
+        J, A_inv = self.J, self.A_inv
+        JUJ = J.T @ (J * u[:, None])
+        JQUJ = np.zeros_like(JUJ)
+        JQSUJ = np.zeros_like(JUJ)
+        JQSQJ = np.zeros_like(JUJ)
+        tr_us = 0.0
+        for b, qj, Sb in zip(self.blocks, self.qj, S):
+            UJ = u[b][:, None] * J[b]
+            JQUJ += qj.T @ UJ
+            SQJ = Sb @ qj
+            JQSUJ += SQJ.T @ UJ
+            JQSQJ += qj.T @ SQJ
+            tr_us += float(np.sum(u[b] * np.diag(Sb)))
+        bb = float(u.sum() - 2.0 * np.trace(A_inv @ JQUJ) + np.trace(A_inv @ self.JQQJ @ A_inv @ JUJ))
+        a = tr_us - 2.0 * float(np.trace(A_inv @ JQSUJ)) + float(np.trace(A_inv @ JQSQJ @ A_inv @ JUJ))
+        self._JQSQJ = JQSQJ
+        return (float(np.sum(u * r**2)) - a) / max(bb, 1e-12), bb
+
+    def root(self) -> float:
+        """The largest root of ``s2 = estimate(weights(s2))`` on a log grid, refined by Brent's method."""
+        top = 4.0 * float(np.mean(self.r**2)) + 1e-12
+        logs = np.log(top * np.logspace(-6, 0, NOISE_GRID))
+
+        def gap(log_s2: float) -> float:
+            s2 = float(np.exp(log_s2))
+            return self.solve_at(self.weights(s2), self.r, self.S)[0] - s2
+
+        gaps = np.array([gap(v) for v in logs])
+        for k in range(NOISE_GRID - 1, 0, -1):
+            if gaps[k - 1] > 0 >= gaps[k]:
+                return float(np.exp(optimize.brentq(gap, logs[k - 1], logs[k], xtol=1e-6)))
+        # no crossing: the estimate is below the grid's floor (no step noise) or beyond its top
+        at = float(np.exp(logs[0] if gaps[0] <= 0 else logs[-1]))
+        return max(0.0, self.solve_at(self.weights(at), self.r, self.S)[0])
+
+    def variance(self, s2_u: float) -> tuple[float, float]:
+        """``(s2, its variance)`` with the weights at ``s2_u``."""
+        J, A_inv, r = self.J, self.A_inv, self.r
+        u = self.weights(max(s2_u, 1e-12))
+        s2, bb = self.solve_at(u, r, self.S)
+        K = A_inv @ (self._JQSQJ + s2 * self.JQQJ) @ A_inv
+        contrib = np.empty(len(self.blocks))
+        psi = np.empty((len(self.blocks), J.shape[1]))
+        for i, (b, qj, Sb) in enumerate(zip(self.blocks, self.qj, self.S)):
+            Jb = J[b]
+            T = Jb @ A_inv @ qj.T  # J_i A^-1 J_i' Q_i
+            Vb = Sb + s2 * np.eye(b.size)
+            expected = np.diag(Vb) - 2.0 * np.einsum("ij,ji->i", T, Vb) + np.einsum("ij,jk,ik->i", Jb, K, Jb)
+            contrib[i] = float(np.sum(u[b] * (r[b] ** 2 - expected))) / bb
+            psi[i] = A_inv @ (qj.T @ r[b])
+        theta = np.concatenate([self.x, self.beta])
+        g = np.zeros(theta.size)
+        nx = self.x.size
+        for j in range(theta.size):  # the estimate's dependence on the step-count parameters (u, J fixed)
+            h = 1e-4 if j < nx else 1e-3 * (1.0 + abs(theta[j]))
+            up, down = theta.copy(), theta.copy()
+            up[j], down[j] = theta[j] + h, theta[j] - h
+            if j < nx:
+                up[j], down[j] = min(1.0, up[j]), max(0.0, down[j])
+            vals = []
+            for th in (up, down):
+                x, beta = th[:nx], th[nx:]
+                S, _ = self.latent(x, beta)
+                vals.append(self.solve_at(u, self.sc.y - self.sc.mean(x, beta), S)[0])
+            g[j] = (vals[0] - vals[1]) / (up[j] - down[j])
+        total = contrib + psi @ g
+        n = total.size
+        return s2, float(n / max(1, n - 1) * np.sum((total - total.mean()) ** 2))
+
+
+def _noise_sd(sc: _StepCounts, x: np.ndarray, beta: np.ndarray, J: np.ndarray, A_inv: np.ndarray,
+              n_part: int, seed: int, working: _Working | None = None) -> tuple[float, float, float, float]:
+    """The step-noise sd ``(estimate, se, lo95, hi95)`` (:class:`_NoiseEquation`); ``A_inv`` is ``(J'QJ)^-1``.
+
+    The interval is on the log of the variance, ``s2 exp(+-t se / s2)`` with ``t`` on ``N - 1`` degrees of
+    freedom (the variance's sampling distribution is skewed), and its square root that of the sd; an
+    estimate of 0 has the interval ``[0, sqrt(t se)]``.
+    """
+    eq = _NoiseEquation(sc, x, beta, J, A_inv, seed, working)
+    s2, var = eq.variance(eq.root())
+    se_v = float(np.sqrt(max(var, 0.0)))
+    tq = float(stats.t.ppf(0.975, max(1, n_part - 1)))
+    if s2 > 0 and se_v > 0:
+        lo, hi = s2 * np.exp(-tq * se_v / s2), s2 * np.exp(tq * se_v / s2)
+    else:
+        lo, hi = 0.0, max(0.0, s2) + tq * se_v
+    s = float(np.sqrt(max(s2, 0.0)))
     se = se_v / (2.0 * s) if s > 0 else float(np.sqrt(se_v))
-    return s, se, min(lo, s), max(hi, s)
+    return s, se, float(np.sqrt(lo)), float(np.sqrt(hi))

@@ -191,6 +191,35 @@ def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.
     return result
 
 
+def habituation_paths(action: np.ndarray, decay: float, increment: float, dynamics: DynamicsConfig,
+                      uniforms: np.ndarray, until: np.ndarray | None = None) -> np.ndarray:
+    """``h'`` of every day on each latent-noise path ``(paths, N, T)``, driven by ``uniforms (T, paths, N)``.
+
+    The paths :func:`habituation_mean_after` averages, for one parameter value: their spread is the
+    latent noise's share of the step counts' variance. ``until`` ``(N,)``: as there, the last day
+    each participant is needed (later days NaN, not computed).
+    """
+    p: Any = SimpleNamespace(habituation_decay=float(decay), habituation_increment=float(increment))
+    table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
+    n, t = action.shape
+    last = np.full(n, t - 1) if until is None else np.asarray(until)
+    order = np.argsort(-last, kind="stable")  # the participants needed longest first: each day's are a prefix
+    live = (last[order][None, :] >= np.arange(t)[:, None]).sum(axis=1)
+    msg = action[order] > 0
+    h = np.full(uniforms.shape[1:], dyn.INITIAL_HABITUATION)
+    by_day = np.full((t,) + uniforms.shape[1:], np.nan)  # (T, paths, N), participants in ``order``
+    for day in range(t):
+        k = int(live[day])
+        if k == 0:
+            break
+        h[:, :k] = perturb_with(dyn.next_habituation(h[:, :k], msg[None, :k, day], p),
+                                uniforms[day][:, order[:k]], dynamics, table)
+        by_day[day, :, :k] = h[:, :k]
+    out = np.empty(uniforms.shape[1:2] + action.shape)
+    out[:, order] = np.moveaxis(by_day, 0, -1)
+    return out
+
+
 def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,
                         increment: np.ndarray) -> np.ndarray:
     """``d'`` of every day ``(G, N, T)`` (the day's message judged correct against the logged true context)."""
