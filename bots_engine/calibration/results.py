@@ -46,7 +46,7 @@ def describe(fit: Fit, checks: dict[str, Check]) -> str:
     """One line for a scenario's description: the data, the fit, the verdict, what is not identified."""
     p = fit.panel
     loose = [e.name for e in fit.estimates.values() if not e.identified and not e.fixed]
-    text = (f"Fitted to {data_label(p.source)}: {p.n} participants, {p.num_rows} logged days, by maximum likelihood "
+    text = (f"Fitted to {data_label(p.source)}: {p.n} participants, {p.num_rows} logged days, by bots fit "
             f"({fit.dynamics.variant} variant) on {_dt.date.today().isoformat()}; checks: {verdict(checks)}")
     if loose:
         text += f"; not identified (config values kept): {', '.join(loose)}"
