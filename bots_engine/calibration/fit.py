@@ -12,8 +12,8 @@ and the logged probability is not needed. Two parts, fitted apart because they s
   habituation parameters, each point's five gains by least squares, then Nelder-Mead from the five
   best points. Where the world has latent noise, a second pass polishes that by generalised least
   squares in the covariance the first pass implies for each participant's days (:class:`_Working`:
-  the latent noise persists from day to day). Intervals are Wald intervals with the cluster-robust (participant) sandwich
-  covariance, corrected for leverage as the jackknife is (CR3), and ``t`` quantiles on ``N - 1``
+  the latent noise persists from day to day). Intervals are Wald intervals with the cluster-robust
+  (participant) sandwich covariance, corrected for leverage as the jackknife is (CR3), and ``t`` quantiles on ``N - 1``
   degrees of freedom - robust to the within-participant correlation that the stochastic variant's
   latent noise leaves in the residuals. The noise sd of the stochastic variant solves a weighted
   moment equation: the residuals' expected weighted sum of squares is what the latent noise leaves
