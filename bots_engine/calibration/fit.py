@@ -209,13 +209,16 @@ class _StepCounts:
             gains.append(beta)
         return np.concatenate(rss), np.concatenate(gains)
 
-    def mean(self, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
-        """The model's step counts ``(n,)`` at free habituation values ``x (d,)`` and free gains ``beta``."""
-        X = self.columns(x[None])[0]
+    def full_gains(self, beta: np.ndarray) -> np.ndarray:
+        """All five linear parameters ``(5,)``: the free ones ``beta`` and the fixed values."""
         full = np.zeros(len(LINEAR))
         full[self.free_lin] = beta
         full[self.fixed_lin] = self.fixed_lin_values
-        return X @ full
+        return full
+
+    def mean(self, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """The model's step counts ``(n,)`` at free habituation values ``x (d,)`` and free gains ``beta``."""
+        return self.columns(x[None])[0] @ self.full_gains(beta)
 
     def solve(self) -> tuple[np.ndarray, np.ndarray]:
         """The least-squares ``(free habituation values, free gains)``."""
@@ -879,9 +882,9 @@ class _Working:
     covariance over its observed days (:class:`_NoiseEquation`) plus the step noise - at the first pass's estimate.
 
     The latent noise on ``h`` persists from day to day, so a participant's residuals are strongly
-    correlated; generalised least squares in ``V`` uses that (in the Beta world the habituation
-    decay's median error fell from 24% to 8%), and stays consistent if ``V`` is off, since the
-    intervals are the cluster sandwich's, not ``V``'s.
+    correlated; generalised least squares in ``V`` uses that (in the Beta world at 50 participants
+    the habituation decay's median error fell from 22.5% to 11.5%, ``benchmarks/fit_recovery.py``),
+    and stays consistent if ``V`` is off, since the intervals are the cluster sandwich's, not ``V``'s.
     """
 
     def __init__(self, blocks: list[np.ndarray], S: list[np.ndarray], tau2: np.ndarray, s2: float):
@@ -965,10 +968,7 @@ class _NoiseEquation:
             if len(self._h_cov) >= 4:
                 self._h_cov.clear()
             self._h_cov[key] = [dev[:, b].T @ dev[:, b] / k for b in self.blocks]
-        full = np.zeros(len(LINEAR))
-        full[sc.free_lin] = beta
-        full[sc.fixed_lin] = sc.fixed_lin_values
-        rho = reward_columns(np.zeros(self.r.size), sc.a_obs, sc.c_obs)[:, 2:] @ full[2:]  # the day's gain
+        rho = reward_columns(np.zeros(self.r.size), sc.a_obs, sc.c_obs)[:, 2:] @ sc.full_gains(beta)[2:]  # day's gain
         S = [C * np.outer(rho[b], rho[b]) for b, C in zip(self.blocks, self._h_cov[key])]
         tau2 = np.zeros(self.r.size)
         for b, Sb in zip(self.blocks, S):
@@ -979,8 +979,9 @@ class _NoiseEquation:
         u = 1.0 / (2.0 * (self.tau2 + s2) ** 2 + 6.0 * s2**3 / self.m**2)
         return u / u.mean()
 
-    def solve_at(self, u: np.ndarray, r: np.ndarray, S: list[np.ndarray]) -> tuple[float, float]:
-        """``(s2, b)``: the equation's solution for weights ``u``, residuals ``r`` and latent blocks ``S``."""
+    def solve_at(self, u: np.ndarray, r: np.ndarray, S: list[np.ndarray]) -> tuple[float, float, np.ndarray]:
+        """``(s2, b, J'QSQJ)``: the equation's solution for weights ``u``, residuals ``r`` and latent blocks
+        ``S``, its factor ``b = tr(U M M')``, and the latent part's covariance of the fit's score."""
         J, A_inv = self.J, self.A_inv
         JUJ = J.T @ (J * u[:, None])
         JQUJ = np.zeros_like(JUJ)
@@ -996,8 +997,7 @@ class _NoiseEquation:
             tr_us += float(np.sum(u[b] * np.diag(Sb)))
         bb = float(u.sum() - 2.0 * np.trace(A_inv @ JQUJ) + np.trace(A_inv @ self.JQQJ @ A_inv @ JUJ))
         a = tr_us - 2.0 * float(np.trace(A_inv @ JQSUJ)) + float(np.trace(A_inv @ JQSQJ @ A_inv @ JUJ))
-        self._JQSQJ = JQSQJ
-        return (float(np.sum(u * r**2)) - a) / max(bb, 1e-12), bb
+        return (float(np.sum(u * r**2)) - a) / max(bb, 1e-12), bb, JQSQJ
 
     def root(self) -> float:
         """The largest root of ``s2 = estimate(weights(s2))`` on a log grid, refined by Brent's method."""
@@ -1020,8 +1020,8 @@ class _NoiseEquation:
         """``(s2, its variance)`` with the weights at ``s2_u``."""
         J, A_inv, r = self.J, self.A_inv, self.r
         u = self.weights(max(s2_u, 1e-12))
-        s2, bb = self.solve_at(u, r, self.S)
-        K = A_inv @ (self._JQSQJ + s2 * self.JQQJ) @ A_inv
+        s2, bb, JQSQJ = self.solve_at(u, r, self.S)
+        K = A_inv @ (JQSQJ + s2 * self.JQQJ) @ A_inv
         contrib = np.empty(len(self.blocks))
         psi = np.empty((len(self.blocks), J.shape[1]))
         for i, (b, qj, Sb) in enumerate(zip(self.blocks, self.qj, self.S)):
@@ -1034,6 +1034,11 @@ class _NoiseEquation:
         theta = np.concatenate([self.x, self.beta])
         g = np.zeros(theta.size)
         nx = self.x.size
+        at_x = self.sc.columns(self.x[None])[0]  # the design at the estimate's habituation: the gains move alone
+
+        def mean(x: np.ndarray, beta: np.ndarray) -> np.ndarray:
+            return self.sc.mean(x, beta) if x is not self.x else at_x @ self.sc.full_gains(beta)
+
         for j in range(theta.size):  # the estimate's dependence on the step-count parameters (u, J fixed)
             h = 1e-4 if j < nx else 1e-3 * (1.0 + abs(theta[j]))
             up, down = theta.copy(), theta.copy()
@@ -1042,9 +1047,9 @@ class _NoiseEquation:
                 up[j], down[j] = min(1.0, up[j]), max(0.0, down[j])
             vals = []
             for th in (up, down):
-                x, beta = th[:nx], th[nx:]
+                x, beta = (th[:nx], th[nx:]) if j < nx else (self.x, th[nx:])
                 S, _ = self.latent(x, beta)
-                vals.append(self.solve_at(u, self.sc.y - self.sc.mean(x, beta), S)[0])
+                vals.append(self.solve_at(u, self.sc.y - mean(x, beta), S)[0])
             g[j] = (vals[0] - vals[1]) / (up[j] - down[j])
         total = contrib + psi @ g
         n = total.size

@@ -170,25 +170,10 @@ def habituation_mean_after(action: np.ndarray, decay: np.ndarray, increment: np.
     n, t = action.shape
     u = latent_uniforms(t, n) if uniforms is None else uniforms
     decay, increment = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in (decay, increment))
-    p: Any = SimpleNamespace(habituation_decay=decay, habituation_increment=increment)
-    table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
-    last = np.full(n, t - 1) if until is None else np.asarray(until)
-    order = np.argsort(-last, kind="stable")  # the participants needed longest first: each day's are a prefix
-    live = (last[order][None, :] >= np.arange(t)[:, None]).sum(axis=1)  # (T,) participants still needed
-    msg = action[order] > 0
-    h = np.full((decay.shape[0], u.shape[1], n), dyn.INITIAL_HABITUATION)
     out = np.full((decay.shape[0], n, t), np.nan)
-    for day in range(t):
-        k = int(live[day])
-        if k == 0:
-            break
-        hk = perturb_with(dyn.next_habituation(h[:, :, :k], msg[None, None, :k, day], p),
-                          u[day][None][:, :, order[:k]], dynamics, table)
-        h[:, :, :k] = hk
-        out[:, :k, day] = hk.mean(axis=1)  # of a fresh array, as without ``until``: the same sums
-    result = np.empty_like(out)
-    result[:, order] = out
-    return result
+    for day, who, hk in _latent_days(action, decay, increment, dynamics, u, until):
+        out[:, who, day] = hk.mean(axis=1)  # of a fresh array, as without ``until``: the same sums
+    return out
 
 
 def habituation_paths(action: np.ndarray, decay: float, increment: float, dynamics: DynamicsConfig,
@@ -199,25 +184,37 @@ def habituation_paths(action: np.ndarray, decay: float, increment: float, dynami
     latent noise's share of the step counts' variance. ``until`` ``(N,)``: as there, the last day
     each participant is needed (later days NaN, not computed).
     """
-    p: Any = SimpleNamespace(habituation_decay=float(decay), habituation_increment=float(increment))
-    table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
+    by_day = np.full((action.shape[1],) + uniforms.shape[1:], np.nan)  # (T, paths, N)
+    one = np.full((1, 1, 1), float(decay)), np.full((1, 1, 1), float(increment))
+    for day, who, hk in _latent_days(action, *one, dynamics, uniforms, until):
+        by_day[day][:, who] = hk[0]
+    return np.moveaxis(by_day, 0, -1)
+
+
+def _latent_days(action: np.ndarray, decay: np.ndarray, increment: np.ndarray, dynamics: DynamicsConfig,
+                 uniforms: np.ndarray, until: np.ndarray | None):
+    """Each day's ``(day, participants (k,), h' (G, paths, k))`` of the stochastic variant's latent habituation.
+
+    ``decay``/``increment`` ``(G, 1, 1)``. Only the participants still needed that day (``until``, their
+    last day; all days if None) are moved on: sorted so each day's are a prefix, a log whose participants
+    leave early costs its logged days, not participants x days.
+    """
     n, t = action.shape
+    p: Any = SimpleNamespace(habituation_decay=decay, habituation_increment=increment)
+    table = _beta_quantiles(dynamics.stochastic_concentration) if dynamics.stochastic_kind == "beta" else None
     last = np.full(n, t - 1) if until is None else np.asarray(until)
     order = np.argsort(-last, kind="stable")  # the participants needed longest first: each day's are a prefix
-    live = (last[order][None, :] >= np.arange(t)[:, None]).sum(axis=1)
+    live = (last[order][None, :] >= np.arange(t)[:, None]).sum(axis=1)  # (T,) participants still needed
     msg = action[order] > 0
-    h = np.full(uniforms.shape[1:], dyn.INITIAL_HABITUATION)
-    by_day = np.full((t,) + uniforms.shape[1:], np.nan)  # (T, paths, N), participants in ``order``
+    h = np.full((decay.shape[0], uniforms.shape[1], n), dyn.INITIAL_HABITUATION)
     for day in range(t):
         k = int(live[day])
         if k == 0:
             break
-        h[:, :k] = perturb_with(dyn.next_habituation(h[:, :k], msg[None, :k, day], p),
-                                uniforms[day][:, order[:k]], dynamics, table)
-        by_day[day, :, :k] = h[:, :k]
-    out = np.empty(uniforms.shape[1:2] + action.shape)
-    out[:, order] = np.moveaxis(by_day, 0, -1)
-    return out
+        hk = perturb_with(dyn.next_habituation(h[:, :, :k], msg[None, None, :k, day], p),
+                          uniforms[day][None][:, :, order[:k]], dynamics, table)
+        h[:, :, :k] = hk
+        yield day, order[:k], hk
 
 
 def disengagement_after(action: np.ndarray, context: np.ndarray, decay: np.ndarray,
