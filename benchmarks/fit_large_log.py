@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from fit_recovery import ONE_CORE_GOAL_S, world  # noqa: E402
 
-from bots_engine.calibration.checks import posterior_predictive  # noqa: E402
+from bots_engine.calibration.checks import posterior_predictive, verdict  # noqa: E402
 from bots_engine.calibration.data import read_log  # noqa: E402
 from bots_engine.calibration.fit import fit_log  # noqa: E402
 from bots_engine.calibration.synthetic import simulate_mrt  # noqa: E402
@@ -51,7 +51,7 @@ def one(name: str, participants: int, change: dict) -> dict:
     t1 = time.perf_counter()
     fit = fit_log(panel, dynamics, seed=1)
     t2 = time.perf_counter()
-    posterior_predictive(fit)
+    checks = posterior_predictive(fit)
     t3 = time.perf_counter()
     rows = panel.num_rows
     goal = ONE_CORE_GOAL_S * rows / 5000
@@ -60,6 +60,11 @@ def one(name: str, participants: int, change: dict) -> dict:
             "checks_s": round(t3 - t2, 1), "cpu_s": round(time.process_time() - c0, 1),
             "goal_fit_s": round(goal, 1), "fit_within_goal": (t2 - t1) <= goal,
             "peak_rss_mb_so_far": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+            # the leaving part searches a subsample of so large a log: its estimates against the truth
+            "leaving": {n: {"true": getattr(dynamics, n), "estimate": round(e.estimate, 4), "lo95": round(e.lo95, 4),
+                            "hi95": round(e.hi95, 4), "covered": bool(e.lo95 <= getattr(dynamics, n) <= e.hi95)}
+                        for n, e in fit.estimates.items() if n.startswith("disengagement")},
+            "verdict": verdict(checks),
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 

@@ -88,8 +88,11 @@ def _table(page, frame):
 
 
 def _calibrate_result(page, timeout_ms: int = 30_000) -> None:
-    """The fit's result is drawn: the verdict, the estimates table of 12 parameters, seven check charts laid out."""
+    """The fit's result is drawn: the verdict (the pilot is simulated in the model's own family, so it fits), the
+    estimates table of 12 parameters, seven check charts laid out."""
     page.get_by_role("heading", name=re.compile(r"^Verdict: the model")).first.wait_for(timeout=timeout_ms)
+    sync_api.expect(page.get_by_role("heading", name=re.compile(r"^Verdict: the model"))).to_have_text(
+        "Verdict: the model fits the data", timeout=timeout_ms)
     page.get_by_role("heading", name=re.compile(r"^Checks: the log against")).first.wait_for(timeout=timeout_ms)
     page.get_by_text("pilot.db: 12 participants").first.wait_for(timeout=timeout_ms)
     _idle(page)

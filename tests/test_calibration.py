@@ -104,6 +104,95 @@ def test_deterministic_leaving_is_the_set_of_values_that_explain_it():
         np.testing.assert_array_equal(rep.left[r], sim.panel.left)
 
 
+def _leaving_log(world, n: int, days: int, seed: int):
+    """The leaving part of a simulated MRT: ``(_Leaving, day classes)``."""
+    from bots_engine.calibration.fit import _Leaving
+
+    lv = _Leaving(simulate_mrt(world, n, days, seed=seed).panel, world, {})
+    classes = np.where(lv.action > 0, np.where(dyn.is_correct(lv.action, lv.context), 1, 2), 0)
+    return lv, classes
+
+
+@pytest.mark.parametrize("kind", ["uniform", "beta"])
+def test_the_leaving_filter_is_a_probability_and_converges_in_its_bins(kind):
+    """The forward filter's kernels keep every participant's mass (stay or leave, nowhere else), many
+    parameter values at once give what each gives alone, and the likelihood near the truth changes by
+    little once the bins are fine (51 against 201 bins)."""
+    from bots_engine.calibration.model import leave_kernels, leave_loglik_filtered
+
+    world = load_scenario(f"stochastic-{kind}").apply(StudyConfig()).dynamics
+    values = np.array([[0.1, 0.4, 0.99], [0.1, 0.4, 1.0], [0.05, 0.3, 0.8], [0.3, 0.7, 0.5], [0.0, 1.0, 0.013]])
+    _, stay, leave, live = leave_kernels(*values.T, world, 51)
+    total = stay.sum(axis=3) + leave
+    for g in range(len(values)):
+        np.testing.assert_allclose(total[g][:, live[g]], 1.0, atol=1e-9)
+        assert (stay[g][:, :, ~live[g]] == 0).all()
+    lv, classes = _leaving_log(world, 30, 40, seed=5)
+    together = leave_loglik_filtered(classes, lv.stay, lv.leave, *values.T, world)
+    alone = [leave_loglik_filtered(classes, lv.stay, lv.leave, *v, world)[0] for v in values]
+    np.testing.assert_allclose(together, alone, rtol=1e-12)
+    near = values[:2]  # near the truth (the others are all but impossible in the uniform world)
+    coarse = leave_loglik_filtered(classes, lv.stay, lv.leave, *near.T, world, bins=51)
+    fine = leave_loglik_filtered(classes, lv.stay, lv.leave, *near.T, world, bins=201)
+    assert np.abs(coarse - fine).max() < 1.0, (coarse, fine)
+
+
+def test_the_stochastic_leaving_fit_finds_the_best_mode_whatever_its_seed():
+    """A log whose likelihood has several modes (a 12-participant pilot) is fitted at the same, best mode from
+    every seed; its maximum is at least the likelihood of the true values."""
+    from bots_engine.calibration.model import DROPOUT, leave_loglik_filtered
+
+    world = STOCHASTIC.dynamics
+    lv, classes = _leaving_log(world, 12, 20, seed=3)
+    truth = leave_loglik_filtered(classes, lv.stay, lv.leave, *(BY_NAME[n].value(world) for n in DROPOUT), world)[0]
+    found = []
+    for seed in range(3):
+        lv.posterior(np.random.default_rng(seed))
+        best = [lv.profile_set[n][0] for n in DROPOUT]
+        found.append(leave_loglik_filtered(classes, lv.stay, lv.leave, *best, world)[0])
+    assert min(found) >= truth - 0.05, (found, truth)
+    assert max(found) - min(found) < 0.1, found
+
+
+def test_a_large_log_searches_a_subsample_and_lands_on_the_same_maximum(monkeypatch):
+    """A log of more participant-days than the search's budget is searched on a drawn subsample (the basins), then
+    fitted on all of it: the maximum and the interval agree with the whole log's own search."""
+    from bots_engine.calibration import fit as fit_module
+    from bots_engine.calibration.model import DROPOUT
+
+    lv, _ = _leaving_log(STOCHASTIC.dynamics, 40, 40, seed=21)
+    lv.posterior(np.random.default_rng(0))
+    whole = dict(lv.profile_set)
+    monkeypatch.setattr(fit_module, "SEARCH_ROWS", 300)  # about a quarter of this log's days
+    lv.posterior(np.random.default_rng(0))
+    for name in DROPOUT:
+        (e0, lo0, hi0), (e1, lo1, hi1) = whole[name], lv.profile_set[name]
+        width = hi0 - lo0
+        assert abs(e1 - e0) < 0.1 * width and abs(lo1 - lo0) < 0.25 * width and abs(hi1 - hi0) < 0.25 * width, (
+            name, whole[name], lv.profile_set[name])
+
+
+def test_the_leaving_interval_is_the_profile_likelihoods():
+    """With one leaving parameter free the profile likelihood is the likelihood itself: the interval is where it is
+    within 1.92 of its maximum, read off a fine grid."""
+    from bots_engine.calibration.fit import PROFILE_DROP, _Leaving
+    from bots_engine.calibration.model import leave_loglik_filtered
+
+    world = STOCHASTIC.dynamics
+    sim = simulate_mrt(world, 40, 50, seed=8)
+    fixed = {"disengagement_decay": 0.1, "disengagement_threshold": 0.99}
+    lv = _Leaving(sim.panel, world, fixed)
+    lv.posterior(np.random.default_rng(0))
+    est, lo, hi = lv.profile_set["disengagement_increment"]
+    classes = np.where(lv.action > 0, np.where(dyn.is_correct(lv.action, lv.context), 1, 2), 0)
+    grid = np.linspace(0.0, 1.0, 4001)
+    ll = leave_loglik_filtered(classes, lv.stay, lv.leave, np.full(grid.size, 0.1), grid, np.full(grid.size, 0.99),
+                               world)
+    inside = grid[ll >= ll.max() - PROFILE_DROP]
+    assert abs(est - grid[ll.argmax()]) < 2e-3
+    assert abs(lo - inside.min()) < 3e-3 and abs(hi - inside.max()) < 3e-3, ((lo, hi), (inside.min(), inside.max()))
+
+
 def test_a_deterministic_world_is_recovered_exactly():
     sim = simulate_mrt(DETERMINISTIC.dynamics, 30, 50, seed=4)
     fit = fit_log(sim.panel, DETERMINISTIC.dynamics, seed=0)

@@ -192,8 +192,9 @@ if result:
                                 "note": st.column_config.TextColumn(width="large")})
     loose = [r["parameter"] for r in result["table"] if r["identified"] == "no"]
     if loose:
-        st.info("Not identified by these data (the fitted world keeps the config's values, the draws of the leaving "
-                f"parameters span what the data allow): {state.md(', '.join(loose))}.")
+        st.info("Not identified by these data (the fitted world keeps the config's values, except the leaving "
+                "parameters, which it takes together at the fit's point; the draws of the leaving parameters span what "
+                f"the data allow): {state.md(', '.join(loose))}.")
     for note in result["notes"]:
         st.caption(state.md(note))
     d1, d2, d3, d4 = st.columns(4)

@@ -26,15 +26,22 @@ and the logged probability is not needed. Two parts, fitted apart because they s
   (or its last day, if it stayed). Deterministic variant: the set of values the rule ``d' >= D``
   explains every leaving day with (the threshold's interval exactly, for each decay and increment
   of a grid); the interval is the set's extent and the draws are uniform on it. Stochastic variant:
-  the forward filter of :func:`.model.leave_loglik_filtered`, its maximum searched from the rule's
-  best grid points and random points, then adaptive importance sampling. Flat priors on the valid
-  ranges; the posterior's 2.5, 50 and 97.5% quantiles are the interval and the estimate.
+  the forward filter of :func:`.model.leave_loglik_filtered`; its modes are searched globally (a
+  coarse grid over the valid ranges, then Nelder-Mead from its best local maxima); the estimate is
+  the maximum and the interval the profile likelihood's (:func:`_profile_extent`); the draws come
+  from the flat-prior posterior, by adaptive importance sampling from a mixture with a component
+  per mode. (The posterior's own quantiles covered the truth in 78-88% of logs in the shipped
+  worlds, whose threshold of 0.99 sits at the end of a long ridge of the likelihood: a flat prior
+  puts most of its mass along the ridge, away from that end. The profile intervals cover 0.92-1.00
+  there, ``benchmarks/fit_recovery.py``.)
 * **Context noise**, where the log has the sensed context ``P`` or ``L``: :func:`context_noise`.
 
 A parameter is **identified** when its 95% interval is narrower than half its valid range (for the
 [0, 1] parameters) or than twice its estimate, at least 10 steps (for step counts), and the data
 carry information on it at all (a gain of a message never sent is not identified). A parameter
-that is not identified keeps the config's value in the fitted world and is reported as such; a
+that is not identified keeps the config's value in the fitted world and is reported as such (the
+leaving parameters excepted: they explain the leaving days together, so the world takes all three
+at the fit's point); a
 strong trade-off between two parameters (correlation beyond 0.99) is named.
 """
 
@@ -43,7 +50,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import linalg, optimize, stats
+from scipy import linalg, ndimage, optimize, stats
 from scipy.special import gammaln
 
 from ..config import DynamicsConfig
@@ -53,6 +60,7 @@ from .model import (
     BY_NAME,
     DROPOUT,
     HABITUATION,
+    HMM_BINS,
     LATENT_PATHS,
     LINEAR,
     PARAMETERS,
@@ -76,10 +84,19 @@ MAX_CELLS = 4_000_000  # parameter values x observed days evaluated at once (mem
 POSTERIOR_SAMPLES = 4000
 GRID = 31  # grid points per habituation parameter before Nelder-Mead
 STARTS = 5  # Nelder-Mead starts, from the best grid points
-RULE_CANDIDATES = 6  # starts of the stochastic variant's leaving fit from the noise-free rule's best grid points
-RANDOM_CANDIDATES = 48  # and from random points
+SEARCH_GRID = 13  # grid points per free leaving parameter of the stochastic variant's global search
+SEARCH_BINS = 21  # bins of d in the search's filter (the fit's own filter has HMM_BINS)
+SEARCH_ROWS = 6000  # a log with more participant-days searches on participants drawn to hold about this many
+SEARCH_STARTS = 3  # Nelder-Mead starts, from the search grid's best local maxima
+ANCHORED = 0.3  # the share of each round's proposals drawn around the modes themselves
+MODE_GAP = 10.0  # a mode this far (log-likelihood) below the best gets no component of the proposal
 ROUNDS = 4  # rounds of the adaptive importance sampler
-PROPOSALS = 300  # importance-sampling proposals of the stochastic variant's leaving posterior
+PROFILE_DROP = 0.5 * 3.841459  # half the 95% point of chi-square(1): the profile likelihood's interval
+PUSH_ROUNDS = 5  # rounds of pushing each end of a leaving parameter's profile interval outward
+PUSH_DRAWS = 24  # steps tried per end and round
+LARGE_PUSH_DRAWS = 12  # the same, for a log of more than SEARCH_ROWS participant-days
+LARGE_ESS = 250  # a log that large stops sampling after two rounds once the effective sample size reaches this
+PROPOSALS = 600  # importance-sampling proposals of the stochastic variant's leaving posterior
 
 
 @dataclass
@@ -402,6 +419,7 @@ class _Leaving:
         self.fixed = fixed
         self.free = [n for n in DROPOUT if n not in fixed]
         self.exact_set: dict[str, tuple[float, float, float]] | None = None
+        self.profile_set: dict[str, tuple[float, float, float]] | None = None
         self.note = ""
 
     def loglik(self, decay: np.ndarray, increment: np.ndarray, threshold: np.ndarray) -> np.ndarray:
@@ -450,11 +468,14 @@ class _Leaving:
         return self._grid_posterior(rng)
 
     def summary(self, samples: np.ndarray) -> dict[str, tuple[float, float, float]]:
-        """``{name: (estimate, lo95, hi95)}``: the posterior's median and 2.5 / 97.5% quantiles, or, for a
-        deterministic log the rule explains exactly, a point of the set of explaining values and the
-        set's extent (its bounds are certain, not a 95% interval)."""
+        """``{name: (estimate, lo95, hi95)}``: for the stochastic variant, the maximum of the likelihood and
+        the profile-likelihood interval; for a deterministic log the rule explains exactly, a point of
+        the set of explaining values and the set's extent (its bounds are certain, not a 95% interval);
+        otherwise the posterior's median and 2.5 / 97.5% quantiles."""
         if self.exact_set is not None:
             return self.exact_set
+        if self.profile_set is not None:
+            return self.profile_set
         out = {}
         for j, name in enumerate(self.free):
             lo, med, hi = (float(v) for v in np.quantile(samples[:, j], [0.025, 0.5, 0.975]))
@@ -540,76 +561,132 @@ class _Leaving:
         return samples
 
     def _filtered_posterior(self, rng: np.random.Generator) -> np.ndarray:
-        """Draws from the forward filter's posterior: its maximum, then adaptive importance sampling.
+        """Draws from the forward filter's posterior: a global search for its modes, then adaptive importance
+        sampling from a mixture with one component per mode.
 
-        The first proposal is a Student-t (4 degrees of freedom) around the maximum with twice the
-        spread of the normal approximation there (the curvature, floored where the data leave a
-        direction free); each later round's is fitted to the weighted draws so far. All are kept
-        inside the valid ranges; weights: likelihood over the density of the mixture of the rounds.
+        The likelihood is a set of narrow ridges (one per number of wrong messages it takes to leave), and
+        a small log can have several modes. So the search evaluates a coarse grid over the valid ranges
+        (with :data:`SEARCH_BINS` bins of ``d``, all points at once), and runs Nelder-Mead (with the full
+        filter) from its best local maxima. Each mode within :data:`MODE_GAP` of the best gets a Student-t
+        component (4 degrees of freedom) with twice the spread of the normal approximation there (the
+        curvature, floored where the data leave a direction free). Each later round refits every component
+        to the weighted draws it is responsible for (population Monte Carlo, Cappé et al. 2008: the
+        mixture's weights, means and covariances, the covariances wider by half); every draw is weighted
+        against the mixture of all rounds' proposals. All are kept inside the valid ranges.
         """
         names = self.free
+        dim = len(names)
         lows = np.array([BY_NAME[n].low for n in names])
         highs = np.array([BY_NAME[n].high for n in names])
         message = self.action > 0
         correct = is_correct(self.action, self.context)
         day_class = np.where(message, np.where(correct, 1, 2), 0)
 
-        def loglik(x: np.ndarray) -> float:
-            v = dict(zip(names, np.clip(x, lows, highs)))
-            a, b, c = (v.get(n, self.fixed.get(n, 0.0)) for n in DROPOUT)
-            return leave_loglik_filtered(day_class, self.stay, self.leave, a, b, c, self.dynamics)
+        everyone = slice(None)
 
-        # The likelihood is a set of narrow ridges (one per number of wrong messages it takes to leave), so the
-        # search starts from candidates that cover them: the best points of the noise-free rule on a grid
-        # (fewest leaving days it gets wrong) and random points; Nelder-Mead from the best two.
-        candidates = np.concatenate([self._rule_candidates(RULE_CANDIDATES),
-                                     lows + rng.random((RANDOM_CANDIDATES, len(names))) * (highs - lows)])
-        values = np.array([loglik(x) for x in candidates])
-        found = [optimize.minimize(lambda x: -loglik(x), candidates[k], method="Nelder-Mead",
-                                   bounds=list(zip(lows, highs)), options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 300})
-                 for k in np.argsort(-values)[:2]]
-        x0 = np.clip(min(found, key=lambda r: r.fun).x, lows, highs)
+        def loglik(x: np.ndarray, bins: int = HMM_BINS, who=everyone) -> np.ndarray:
+            x = np.clip(np.atleast_2d(x), lows, highs)
+            cols = dict(zip(names, x.T))
+            a, b, c = (cols.get(n, np.full(len(x), self.fixed.get(n, 0.0))) for n in DROPOUT)
+            return leave_loglik_filtered(day_class[who], self.stay[who], self.leave[who], a, b, c, self.dynamics, bins)
+
+        def one(x: np.ndarray, bins: int = HMM_BINS, who=everyone) -> float:
+            return float(loglik(x, bins, who)[0])
+
+        # the global search: a coarse grid's local maxima, then Nelder-Mead from the best of them; on a large
+        # log, on participants drawn until they hold SEARCH_ROWS days (the search only has to find the basins)
+        days_in = (self.stay | self.leave).sum(axis=1)
+        who = everyone
+        if days_in.sum() > SEARCH_ROWS:
+            order = rng.permutation(days_in.size)
+            who = np.sort(order[:int(np.searchsorted(np.cumsum(days_in[order]), SEARCH_ROWS)) + 1])
+        axes = [np.linspace(lo, hi, SEARCH_GRID) for lo, hi in zip(lows, highs)]
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
+        coarse = loglik(mesh, SEARCH_BINS, who).reshape((SEARCH_GRID,) * dim)
+        peak = coarse == ndimage.maximum_filter(coarse, size=3, mode="nearest")
+        order = np.argsort(-coarse[peak])
+        starts = mesh[np.flatnonzero(peak.ravel())[order]][:SEARCH_STARTS]
+        found = []
+        for x0 in starts:
+            res = optimize.minimize(lambda x: -one(x, SEARCH_BINS, who), x0, method="Nelder-Mead",
+                                    bounds=list(zip(lows, highs)), options={"xatol": 1e-3, "fatol": 1e-2, "maxiter": 300})
+            found.append((np.clip(res.x, lows, highs), -float(res.fun)))
+        if who is not everyone:  # the modes compared on the whole log
+            whole = loglik(np.array([x for x, _ in found]))
+            found = [(x, float(v)) for (x, _), v in zip(found, whole)]
+        found.sort(key=lambda r: -r[1])
+        modes: list[np.ndarray] = []
+        for x, value in found:
+            if value >= found[0][1] - MODE_GAP and all(np.abs((x - m) / (highs - lows)).max() > 0.02 for m in modes):
+                modes.append(x)
+        self.modes = len(modes)
+        # one component per mode: the normal approximation there, twice as wide, as a t
         step = 1e-3 * (highs - lows)
-        centre = np.clip(x0, lows + 2 * step, highs - 2 * step)
-        hess = -_hessian(loglik, centre, step)
-        vals, vecs = np.linalg.eigh(0.5 * (hess + hess.T))
         floor = 1.0 / (0.25 * (highs - lows).max()) ** 2  # a free direction: spread a quarter of the range
-        cov = (vecs / np.maximum(vals, floor)) @ vecs.T * 4.0
-        # adaptive importance sampling: each round's proposal is a t fitted to the weighted draws so far
-        # (wider by half), every draw weighted against the mixture of all rounds' proposals
-        dim, mean = len(names), x0
-        parts: list[tuple[np.ndarray, np.ndarray, float]] = []
+        means, covs = [], []
+        for x0 in modes:
+            centre = np.clip(x0, lows + 2 * step, highs - 2 * step)
+            hess = -_hessian(one, centre, step)
+            vals, vecs = np.linalg.eigh(0.5 * (hess + hess.T))
+            means.append(x0)
+            covs.append((vecs / np.maximum(vals, floor)) @ vecs.T * 4.0)
+        anchors = list(zip(means, covs))  # the modes' own components stay in every round's proposal
+        mix = np.full(len(modes), 1.0 / len(modes))
+        # adaptive importance sampling from the mixture, all draws weighted against every round's mixture
+        rounds: list[list[tuple[np.ndarray, np.ndarray, float]]] = []
         xs = np.zeros((0, dim))
         ll = np.zeros(0)
-        for _ in range(ROUNDS):
-            chol = np.linalg.cholesky(cov + 1e-12 * np.eye(dim))
-            x, share = _t_in_box(mean, chol, PROPOSALS // ROUNDS, lows, highs, rng)
-            parts.append((mean, chol, np.log(max(share, 1e-12))))
-            xs = np.concatenate([xs, x])
-            ll = np.concatenate([ll, [loglik(v) for v in x]])
-            logq = np.logaddexp.reduce([_t_logpdf(xs, m, c) - z for m, c, z in parts], axis=0) - np.log(len(parts))
+        per_round = PROPOSALS // ROUNDS
+        for round_ in range(ROUNDS):
+            if who is not everyone and round_ >= 2 and 1.0 / np.sum(w**2) >= LARGE_ESS:
+                break  # a large log's posterior is near-normal about its maximum: enough draws already
+            comps = [(m, c, (1.0 - ANCHORED) * pi) for m, c, pi in zip(means, covs, mix)]
+            comps += [(m, c, ANCHORED / len(anchors)) for m, c in anchors]
+            counts = rng.multinomial(per_round, [pi for _, _, pi in comps])
+            parts, new = [], []
+            for (m, c, pi), k in zip(comps, counts):
+                chol = np.linalg.cholesky(c + 1e-12 * np.eye(dim))
+                x, share = _t_in_box(m, chol, max(int(k), 1), lows, highs, rng)
+                parts.append((m, chol, np.log(pi) - np.log(max(share, 1e-12))))
+                new.append(x)
+            rounds.append(parts)
+            new_x = np.concatenate(new)
+            xs = np.concatenate([xs, new_x])
+            ll = np.concatenate([ll, loglik(new_x)])
+            logq = np.logaddexp.reduce([_t_logpdf(xs, m, c) + z for comps_r in rounds for m, c, z in comps_r],
+                                       axis=0) - np.log(len(rounds))
             logw = ll - logq
             w = np.exp(logw - logw.max())
             w /= w.sum()
-            mean = w @ xs
-            dev = xs - mean
-            cov = 1.5 * (dev * w[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2)
+            # responsibilities of the last round's adapted components, then each refitted to its share
+            last = np.array([_t_logpdf(xs, m, c) + z for m, c, z in parts[:len(means)]])  # (J, M)
+            resp = np.exp(last - np.logaddexp.reduce(last, axis=0))
+            share = resp @ w
+            keep = share > 1e-3
+            means, covs = [], []
+            for j in np.flatnonzero(keep):
+                wj = w * resp[j] / share[j]
+                mj = wj @ xs
+                dev = xs - mj
+                means.append(mj)
+                covs.append(1.5 * (dev * wj[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2))
+            mix = share[keep] / share[keep].sum()
         self.effective_samples = float(1.0 / np.sum(w**2))
+        # the estimate: the likelihood's maximum (the best point seen, polished); the interval: the profile
+        # likelihood's, the extent of the region within PROFILE_DROP of the maximum
+        cloud = np.concatenate([xs, np.array(modes)])
+        values = np.concatenate([ll, loglik(np.array(modes))])
+        res = optimize.minimize(lambda x: -one(x), cloud[values.argmax()], method="Nelder-Mead",
+                                bounds=list(zip(lows, highs)), options={"xatol": 1e-4, "fatol": 1e-3, "maxiter": 200})
+        cloud = np.concatenate([cloud, np.clip(res.x, lows, highs)[None]])
+        values = np.concatenate([values, [-res.fun]])
+        dev = xs - w @ xs
+        cov = (dev * w[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2)
+        best, lo, hi = _profile_extent(loglik, cloud, values, cov, lows, highs, rng,
+                                       PUSH_DRAWS if who is everyone else LARGE_PUSH_DRAWS)
+        self.profile_set = {n: (float(best[j]), float(lo[j]), float(hi[j])) for j, n in enumerate(names)}
         pick = rng.choice(len(xs), size=POSTERIOR_SAMPLES, p=w)
         return xs[pick]
-
-    def _rule_candidates(self, k: int) -> np.ndarray:
-        """The ``k`` points ``(k, len(free))`` where the noise-free rule (with slips) is likeliest, on a grid of
-        13 values of decay and increment and 41 thresholds."""
-        grids = {n: np.linspace(BY_NAME[n].low, BY_NAME[n].high, 41 if n == "disengagement_threshold" else 13)
-                 for n in self.free}
-        a, b, c = self._values(grids)
-        A, B = np.meshgrid(a, b, indexing="ij")
-        ll = self.loglik(A.ravel(), B.ravel(), c).reshape(a.size, b.size, c.size)
-        best = np.unravel_index(np.argsort(-ll, axis=None)[:k], ll.shape)
-        columns = {"disengagement_decay": a[best[0]], "disengagement_increment": b[best[1]],
-                   "disengagement_threshold": c[best[2]]}
-        return np.column_stack([columns[n] for n in self.free])
 
     def _grid_posterior(self, rng: np.random.Generator) -> np.ndarray:
         lows = {n: BY_NAME[n].low for n in self.free}
@@ -754,14 +831,18 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
         estimates["context_noise"] = context_noise(panel)
     if estimates["context_noise"].identified:
         world = with_values(world, {"context_noise": estimates["context_noise"].estimate})
-    jointly = set(lv.exact_set or ())  # values that explain the leaving days together: the world takes them all
+    # the leaving values explain the leaving days together (the exact set's point, or the likelihood's maximum): the
+    # world takes them all, or an unidentified one at the config's value would undo the others (a threshold of
+    # 0.99 beside a fitted increment of 0.04: nobody would leave)
+    jointly = set(lv.exact_set or lv.profile_set or ())
     world = with_values(world, {n: estimates[n].estimate for n in DROPOUT if estimates[n].identified or n in jointly})
     for name, e in estimates.items():
         if not e.identified and not e.fixed and name in jointly:
+            how = "one of the values that explain them" if lv.exact_set else "the likeliest value"
             notes.append(f"{BY_NAME[name].label} ({name}) is not identified by this log (it explains the leaving days "
-                         f"anywhere in [{e.lo95:.3g}, {e.hi95:.3g}]): the fitted world takes {e.estimate:.3g}, one of "
-                         "the values that explain them together with the other leaving parameters; the draws span "
-                         "them all")
+                         f"{'' if lv.exact_set else 'about as well '}anywhere in [{e.lo95:.3g}, {e.hi95:.3g}]): the "
+                         f"fitted world takes {e.estimate:.3g}, {how} together with the other leaving parameters; "
+                         "the draws span them all")
         elif not e.identified and not e.fixed:
             notes.append(f"{BY_NAME[name].label} ({name}) is not identified by this log: the fitted world keeps the "
                          f"config's value {BY_NAME[name].value(dynamics):g}")
@@ -773,6 +854,63 @@ def fit_log(panel: PanelLog, dynamics: DynamicsConfig, fixed: dict[str, float] |
 
 
 T_DOF = 4  # degrees of freedom of the importance sampler's t proposals
+
+
+def _profile_extent(loglik, cloud: np.ndarray, values: np.ndarray, cov: np.ndarray, lows: np.ndarray,
+                    highs: np.ndarray, rng: np.random.Generator,
+                    draws: int = PUSH_DRAWS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(best, lo, hi)`` ``(d,)``: the maximum and each coordinate's profile-likelihood 95% interval.
+
+    The profile interval of a coordinate is the extent, along it, of the region where the
+    log-likelihood is within :data:`PROFILE_DROP` (half the 95% point of chi-square with 1 degree of
+    freedom) of its maximum. It is read from the points evaluated so far (``cloud (M, d)``, their
+    log-likelihoods ``values (M,)``), then each end is pushed outward: from the region's most extreme
+    point, :data:`PUSH_ROUNDS` rounds of ``draws`` steps outward that follow the ridge (the
+    other coordinates moved by their regression on this one under the posterior covariance ``cov``,
+    plus a jitter of their conditional spread), all ends evaluated at once by ``loglik ((n, d) ->
+    (n,))``; the step grows after a round that got further and shrinks after one that did not.
+    """
+    d = cloud.shape[1]
+    top = float(values.max())
+    best = cloud[values.argmax()]
+    inside = cloud[values >= top - PROFILE_DROP]
+    ends = [(j, side, inside[np.argmax(side * inside[:, j])].copy()) for j in range(d) for side in (-1.0, 1.0)]
+    sd = np.sqrt(np.diag(cov))
+    steps = [0.5 * sd[j] for j, _, _ in ends]
+    done = [False] * len(ends)
+    for _ in range(PUSH_ROUNDS):
+        batch = []
+        for k, (j, side, x) in enumerate(ends):
+            others = [i for i in range(d) if i != j]
+            t = np.clip(x[j] + side * steps[k] * rng.random(draws), lows[j], highs[j])
+            c = np.empty((draws, d))
+            c[:, j] = t
+            if others:
+                slope = cov[others, j] / cov[j, j]
+                cond = cov[np.ix_(others, others)] - np.outer(slope, cov[j, others])
+                jitter = np.sqrt(np.maximum(np.diag(cond), 0.0)) * rng.choice([0.1, 0.3, 1.0], (draws, 1))
+                c[:, others] = x[others] + np.outer(t - x[j], slope) + jitter * rng.standard_normal((draws,
+                                                                                                    len(others)))
+            batch.append(np.clip(c, lows, highs))
+        ll = loglik(np.concatenate(batch)).reshape(len(ends), draws)
+        if ll.max() > top:  # a better maximum on the way
+            k, i = np.unravel_index(ll.argmax(), ll.shape)
+            top, best = float(ll.max()), batch[k][i].copy()
+        for k, (j, side, x) in enumerate(ends):
+            ok = ll[k] >= top - PROFILE_DROP
+            further = ok & (side * (batch[k][:, j] - x[j]) > 0)
+            if further.any():
+                i = np.flatnonzero(further)[np.argmax(side * batch[k][further, j])]
+                ends[k] = (j, side, batch[k][i].copy())
+                steps[k] *= 1.5
+            else:
+                steps[k] *= 0.5
+            done[k] = ends[k][2][j] <= lows[j] if side < 0 else ends[k][2][j] >= highs[j]
+        if all(done):
+            break
+    lo = np.array([min(ends[2 * j][2][j], best[j]) for j in range(d)])
+    hi = np.array([max(ends[2 * j + 1][2][j], best[j]) for j in range(d)])
+    return best, lo, hi
 
 
 def _t_in_box(mean: np.ndarray, chol: np.ndarray, k: int, lows: np.ndarray, highs: np.ndarray,

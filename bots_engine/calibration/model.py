@@ -350,74 +350,137 @@ def perturbation_cdf(v: np.ndarray, x: np.ndarray, dynamics: DynamicsConfig) -> 
     return np.where(x >= 1.0, 1.0, out)
 
 
-def leave_kernels(decay: float, increment: float, threshold: float, dynamics: DynamicsConfig,
-                  bins: int = HMM_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(centres (K,), stay (3, K, K), leave (3, K))`` for the day's classes no message / correct / wrong.
-
-    The bins cover ``[0, threshold)``, where a participant still in the study has its ``d`` (a bin cut
-    by the threshold would put the mass just below it at its centre, as likely to leave as not).
-    ``stay[c, k, j]``: from ``d`` at the centre of bin ``k``, the chance that ``d'`` lands in bin ``j``;
-    ``leave[c, k]``: that it reaches the threshold.
-    """
-    edges = np.linspace(0.0, min(threshold, 1.0), bins + 1)
-    centres = 0.5 * (edges[:-1] + edges[1:])
-    p: Any = SimpleNamespace(disengagement_decay=decay, disengagement_increment=increment)
-    stay = np.empty((3, bins, bins))
-    leave = np.empty((3, bins))
-    for c, (message, correct) in enumerate(((False, False), (True, True), (True, False))):
-        v = dyn.next_disengagement(centres, np.full(bins, message), np.full(bins, correct), p)
-        cdf = perturbation_cdf(v[:, None], edges[None, :], dynamics)
-        cdf[:, 0] = 0.0  # the first bin holds d' = 0 too
-        stay[c] = np.diff(cdf, axis=1)
-        if threshold >= 1.0:  # the clip at 1 puts mass at d' = 1 exactly, which leaves
-            at_one = 1.0 - perturbation_cdf(v, np.full(bins, 1.0 - 1e-12), dynamics)
-            stay[c, :, -1] -= at_one
-            below = 1.0 - at_one
-        else:
-            below = perturbation_cdf(v, np.full(bins, threshold), dynamics)
-        leave[c] = np.clip(1.0 - below, 0.0, 1.0)
-    return centres, np.clip(stay, 0.0, 1.0), leave
+_CDF_GRID = 8001  # rows of the Beta kind's table of P(d' <= edge), on a grid of logit(v)
+_LOGIT_END = float(np.log((1 - 1e-6) / 1e-6))  # the Beta kind's v is clipped to [1e-6, 1 - 1e-6]
 
 
-def initial_belief(centres: np.ndarray) -> np.ndarray:
-    """The day-0 ``d`` as weights on the bin centres ``(K,)``: split between the two around it, keeping its mean."""
-    out = np.zeros(centres.size)
-    d0 = dyn.INITIAL_DISENGAGEMENT
-    j = int(np.searchsorted(centres, d0))
-    if j <= 0 or j >= centres.size:
-        out[min(max(j, 0), centres.size - 1)] = 1.0
-        return out
-    frac = (d0 - centres[j - 1]) / (centres[j] - centres[j - 1])
-    out[j - 1], out[j] = 1.0 - frac, frac
+@functools.lru_cache(maxsize=8)
+def _edge_cdf_table(concentration: float, bins: int) -> np.ndarray:
+    """``(_CDF_GRID, bins + 1)``: ``P(d' <= j / bins)`` under ``Beta(k v, k (1-v))`` for ``v`` on a grid of ``logit(v)``
+    over the clipped range (fine where the distribution is narrow, near 0 and 1)."""
+    z = np.linspace(-_LOGIT_END, _LOGIT_END, _CDF_GRID)[:, None]
+    m = 1.0 / (1.0 + np.exp(-z))
+    table = betainc(concentration * m, concentration * (1 - m), np.linspace(0.0, 1.0, bins + 1)[None, :])
+    table.flags.writeable = False  # shared by the cache
+    return table
+
+
+def _cdf_at_edges(v: np.ndarray, bins: int, dynamics: DynamicsConfig) -> np.ndarray:
+    """``P(d' <= j / bins)`` ``(..., bins + 1)`` for model values ``v (...)``: exact for the uniform kind, the
+    Beta kind's from :func:`_edge_cdf_table`, linear in ``logit(v)`` between its rows."""
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    if dynamics.stochastic_kind != "beta":
+        out = perturbation_cdf(v[..., None], edges, dynamics)
+    else:
+        table = _edge_cdf_table(dynamics.stochastic_concentration, bins)
+        m = np.clip(v, 1e-6, 1 - 1e-6)
+        pos = (np.log(m / (1 - m)) + _LOGIT_END) * ((_CDF_GRID - 1) / (2 * _LOGIT_END))
+        i0 = np.clip(pos.astype(np.int64), 0, _CDF_GRID - 2)
+        frac = (pos - i0)[..., None]
+        out = table[i0] * (1.0 - frac) + table[i0 + 1] * frac
+    out[..., -1] = 1.0
     return out
 
 
-def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_mask: np.ndarray, decay: float,
-                          increment: float, threshold: float, dynamics: DynamicsConfig, bins: int = HMM_BINS) -> float:
-    """The log-likelihood of the leaving days with ``d`` latent: a forward filter over ``bins`` bins of ``d``.
+def leave_kernels(decay: np.ndarray, increment: np.ndarray, threshold: np.ndarray, dynamics: DynamicsConfig,
+                  bins: int = HMM_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(centres (G, K), stay (G, 3, K, K), leave (G, 3, K), live (G, K))`` for ``G`` parameter values ``(G,)``
+    and the day's classes no message / correct / wrong; ``K = bins + 1`` states.
+
+    A participant still in the study has its ``d`` in ``[0, threshold)``: the states are the bins
+    ``[j / bins, (j + 1) / bins)`` below the threshold and the part bin ``[m / bins, threshold)`` it cuts
+    (``m = floor(threshold * bins)``; a bin cut by the threshold must not put the mass just below it at a
+    centre as likely to leave as not); ``live`` marks them, the rest hold no mass. The bins are the
+    same for every threshold, so the Beta kind's chances of landing in them come from one table.
+    ``stay[g, c, k, j]``: from ``d`` at the centre of state ``k``, the chance that ``d'`` lands in
+    state ``j``; ``leave[g, c, k]``: that it reaches the threshold.
+    """
+    decay, increment, threshold = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (decay, increment, threshold))
+    g, k = threshold.size, bins + 1
+    top = np.minimum(threshold, 1.0)
+    m = np.minimum(np.floor(top * bins).astype(np.int64), bins)  # the full bins below the threshold
+    j = np.arange(k)[None, :]
+    lower = j / bins
+    live = (j < m[:, None]) | ((j == m[:, None]) & (top[:, None] > m[:, None] / bins))
+    upper = np.where(j < m[:, None], (j + 1) / bins, top[:, None])
+    centres = np.where(live, 0.5 * (lower + upper), lower)
+    p: Any = SimpleNamespace(disengagement_decay=decay[:, None], disengagement_increment=increment[:, None])
+    at_top = (threshold >= 1.0)[:, None]
+    stay = np.empty((g, 3, k, k))
+    leave = np.empty((g, 3, k))
+    for c, (message, correct) in enumerate(((False, False), (True, True), (True, False))):
+        v = dyn.next_disengagement(centres, np.full(k, message), np.full(k, correct), p)  # (G, K)
+        cdf = _cdf_at_edges(v, bins, dynamics)  # (G, K, bins + 1) at the fixed edges
+        below = perturbation_cdf(v, np.broadcast_to(top[:, None], v.shape), dynamics)  # P(d' < threshold)
+        at_one = 1.0 - perturbation_cdf(v, np.full_like(v, 1.0 - 1e-12), dynamics)  # the clip puts mass at 1
+        below = np.where(at_top, 1.0 - at_one, below)
+        # the CDF at each state's upper end: the full bins' edges, the threshold for the part bin
+        upto = np.where(j[:, None, :] < m[:, None, None], np.concatenate([cdf[:, :, 1:], cdf[:, :, -1:]], axis=2),
+                        below[:, :, None])
+        upto = np.minimum(np.where(live[:, None, :], upto, below[:, :, None]), below[:, :, None])
+        start = np.concatenate([np.zeros((g, k, 1)), upto[:, :, :-1]], axis=2)  # the first bin holds d' = 0 too
+        stay[:, c] = np.where(live[:, None, :], upto - start, 0.0)
+        leave[:, c] = np.clip(1.0 - below, 0.0, 1.0)
+    return centres, np.clip(stay, 0.0, 1.0), leave, live
+
+
+def initial_belief(centres: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """The day-0 ``d`` as weights on the live states' centres ``(G, K)``: split between the two around it,
+    keeping its mean."""
+    g, k = centres.shape
+    out = np.zeros((g, k))
+    rows = np.arange(g)
+    d0 = dyn.INITIAL_DISENGAGEMENT
+    count = live.sum(axis=1)
+    j = (live & (centres < d0)).sum(axis=1)
+    edge = (j <= 0) | (j >= count)
+    out[rows[edge], np.clip(j[edge], 0, count[edge] - 1)] = 1.0
+    inner = rows[~edge]
+    ji = j[~edge]
+    lo, hi = centres[inner, ji - 1], centres[inner, ji]
+    frac = (d0 - lo) / (hi - lo)
+    out[inner, ji - 1], out[inner, ji] = 1.0 - frac, frac
+    return out
+
+
+FILTER_CELLS = 2_000_000  # parameter values x participants x bins the filter holds at once
+
+
+def leave_loglik_filtered(day_class: np.ndarray, stay_mask: np.ndarray, leave_mask: np.ndarray, decay: np.ndarray,
+                          increment: np.ndarray, threshold: np.ndarray, dynamics: DynamicsConfig,
+                          bins: int = HMM_BINS) -> np.ndarray:
+    """The log-likelihood ``(G,)`` of the leaving days with ``d`` latent, for ``G`` parameter values ``(G,)``:
+    a forward filter over ``bins`` bins of ``d``, all values at once.
 
     ``day_class (N, T)``: 0 no message, 1 a correct one, 2 a wrong one; ``stay_mask`` the days a
     participant was in and stayed, ``leave_mask`` the day it left.
     """
-    centres, stay, leave = leave_kernels(decay, increment, threshold, dynamics, bins)
+    decay, increment, threshold = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
+                                                        for v in (decay, increment, threshold)))
     n, t = day_class.shape
-    alpha = np.tile(initial_belief(centres), (n, 1))
-    total = 0.0
-    for day in range(t):
-        s, lv = stay_mask[:, day], leave_mask[:, day]
-        if not (s.any() or lv.any()):
-            continue
-        cls = day_class[:, day]
-        if lv.any():
-            total += float(np.log(np.maximum(np.einsum("nk,nk->n", alpha[lv], leave[cls[lv]]), 1e-300)).sum())
-        if s.any():  # only the participants still in the study move on (one who left is done with)
-            idx = np.flatnonzero(s)
-            nxt = np.empty((idx.size, bins))
-            for c in range(3):
-                rows = cls[idx] == c
-                if rows.any():
-                    nxt[rows] = alpha[idx[rows]] @ stay[c]
-            mass = nxt.sum(axis=1)
-            total += float(np.log(np.maximum(mass, 1e-300)).sum())
-            alpha[idx] = nxt / np.maximum(mass, 1e-300)[:, None]
-    return total
+    chunk = max(1, FILTER_CELLS // max(1, n * (bins + 1)))
+    out = np.empty(decay.size)
+    days = [day for day in range(t) if stay_mask[:, day].any() or leave_mask[:, day].any()]
+    for start in range(0, decay.size, chunk):
+        part = slice(start, start + chunk)
+        centres, stay, leave, live = leave_kernels(decay[part], increment[part], threshold[part], dynamics, bins)
+        g, k = centres.shape
+        alpha = np.repeat(initial_belief(centres, live)[:, None, :], n, axis=1)  # (g, N, K)
+        total = np.zeros(g)
+        for day in days:
+            s, lv = stay_mask[:, day], leave_mask[:, day]
+            cls = day_class[:, day]
+            if lv.any():
+                idx = np.flatnonzero(lv)
+                p_leave = np.einsum("gnk,gnk->gn", alpha[:, idx], leave[:, cls[idx]])
+                total += np.log(np.maximum(p_leave, 1e-300)).sum(axis=1)
+            if s.any():  # only the participants still in the study move on (one who left is done with)
+                for c in range(3):
+                    idx = np.flatnonzero(s & (cls == c))
+                    if idx.size:
+                        nxt = np.matmul(alpha[:, idx], stay[:, c])  # (g, r, K)
+                        mass = nxt.sum(axis=2)
+                        total += np.log(np.maximum(mass, 1e-300)).sum(axis=1)
+                        alpha[:, idx] = nxt / np.maximum(mass, 1e-300)[:, :, None]
+        out[part] = total
+    return out

@@ -77,12 +77,13 @@ def report_html(fit: Fit, checks: dict[str, Check], title: str) -> str:
         Section("Estimates", "95% intervals (step counts: least squares on the mean over the latent noise, then, "
                 "where the world has latent noise, generalised least squares in the covariance that noise gives each "
                 "participant's days; cluster-robust Wald with the jackknife correction; step-noise sd: a weighted "
-                "moment equation less the latent noise's share, its interval clustered by participant; leaving: the "
-                "flat-prior posterior (measured by simulation to cover 78-88% rather than 95% where the threshold is "
-                "near 1), or in a "
+                "moment equation that allows for the latent noise's share, its interval clustered by participant; "
+                "leaving: the maximum of the likelihood (a forward filter over the latent disengagement) and the "
+                "profile-likelihood interval, measured by simulation to cover 90-100% at 50 participants; or in a "
                 "deterministic world the exact set of values that explain every leaving day; context noise: the "
                 "likelihood ratio). 'identified: no' means the data cannot pin the parameter down; the fitted world "
-                "then keeps the config's value (leaving parameters of an exact set: one of the explaining values)."
+                "then keeps the config's value (the leaving parameters excepted: it takes the three together at the fit's "
+                "point, the likeliest or, in a deterministic world, one of the explaining values)."
                 + (f"\n\nNot identified: {', '.join(loose)}." if loose else ""),
                 tables=[table]),
         Section("Checks", f"Verdict: {verdict(checks)}. The log's summaries against {REPLICATES} replays of the logged "
