@@ -596,7 +596,7 @@ class _Leaving:
         # the global search: a coarse grid's local maxima, then Nelder-Mead from the best of them; on a large
         # log, on participants drawn until they hold SEARCH_ROWS days (the search only has to find the basins)
         days_in = (self.stay | self.leave).sum(axis=1)
-        who = everyone
+        who: slice | np.ndarray = everyone
         if days_in.sum() > SEARCH_ROWS:
             order = rng.permutation(days_in.size)
             who = np.sort(order[:int(np.searchsorted(np.cumsum(days_in[order]), SEARCH_ROWS)) + 1])
@@ -637,8 +637,9 @@ class _Leaving:
         xs = np.zeros((0, dim))
         ll = np.zeros(0)
         per_round = PROPOSALS // ROUNDS
+        ess = 0.0
         for round_ in range(ROUNDS):
-            if who is not everyone and round_ >= 2 and 1.0 / np.sum(w**2) >= LARGE_ESS:
+            if who is not everyone and round_ >= 2 and ess >= LARGE_ESS:
                 break  # a large log's posterior is near-normal about its maximum: enough draws already
             comps = [(m, c, (1.0 - ANCHORED) * pi) for m, c, pi in zip(means, covs, mix)]
             comps += [(m, c, ANCHORED / len(anchors)) for m, c in anchors]
@@ -658,6 +659,7 @@ class _Leaving:
             logw = ll - logq
             w = np.exp(logw - logw.max())
             w /= w.sum()
+            ess = float(1.0 / np.sum(w**2))
             # responsibilities of the last round's adapted components, then each refitted to its share
             last = np.array([_t_logpdf(xs, m, c) + z for m, c, z in parts[:len(means)]])  # (J, M)
             resp = np.exp(last - np.logaddexp.reduce(last, axis=0))
@@ -671,7 +673,7 @@ class _Leaving:
                 means.append(mj)
                 covs.append(1.5 * (dev * wj[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2))
             mix = share[keep] / share[keep].sum()
-        self.effective_samples = float(1.0 / np.sum(w**2))
+        self.effective_samples = ess
         # the estimate: the likelihood's maximum (the best point seen, polished); the interval: the profile
         # likelihood's, the extent of the region within PROFILE_DROP of the maximum
         cloud = np.concatenate([xs, np.array(modes)])
