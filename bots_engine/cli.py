@@ -216,13 +216,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from .export.tables import study_plan
+    from .export.tables import schedule_warnings, study_plan
 
     cfg = _config_with_overrides(args)
     plan = study_plan(cfg)
     days = cfg.schedule.duration_days
-    warn = "  WARNING: longer than two years" if days > 730 else ""
-    span = f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days){warn}"
+    for warning in schedule_warnings(cfg):
+        print(f"warning: {warning}", file=sys.stderr)
+    span = f"study runs {plan['cohort_start'].min()} to {plan['cohort_end'].max()} ({days} days)"
     if args.out in (None, "-"):  # the CSV on stdout, the summary line on stderr (so the CSV can be piped)
         plan.to_csv(sys.stdout, index=False)
         print(f"{len(plan)} participant slots in {cfg.schedule.num_rounds} rounds; {span}", file=sys.stderr)

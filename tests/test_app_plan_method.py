@@ -17,7 +17,8 @@ def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path
     at = new_app(monkeypatch, tmp_path, "views/plan.py")
     cfg = StudyConfig.from_toml("presets/default.toml")
     assert metric(at, "Total duration") == f"{cfg.schedule.duration_days:,} days" == "700 days"
-    assert not at.warning  # 14 rounds of 50 days: 700 days, under two years
+    # 14 rounds of 50 days: 700 days, under two years; but no days between rounds to analyse one
+    assert [w.split(":")[0] for w in texts(at.warning)] == ["No days between rounds (days_between_rounds = 0)"]
     at.switch_page("views/design.py").run()
     at.text_input(key="cfg.schedule.shorthand").set_value("R26B5").run()
     at.switch_page("views/plan.py").run()
@@ -43,12 +44,20 @@ def test_plan_downloads_after_a_tiny_run(monkeypatch, tmp_path, downloads):
     toml_path = tmp_path / "downloaded.toml"
     toml_path.write_bytes(downloads["tiny-demo.toml"])
     assert StudyConfig.from_toml(toml_path) == cfg
-    # the plan carries the run's parameter values; the result tables are the engine's
+    # by default the plan leaves the later rounds' parameters to their rounds, and says so
     res = run_study(cfg)
+    plan = pd.read_csv(io.BytesIO(downloads["tiny-demo-plan.csv"]))
+    pd.testing.assert_frame_equal(plan, pd.read_csv(io.StringIO(study_plan(cfg).to_csv(index=False))))
+    assert plan["beta_1"].isna().all() and (plan.loc[plan["round"] > 0, "parameters"] == "decided when the round "
+                                                                                        "comes").all()
+    assert any("days_between_rounds = 0" in w for w in texts(at.warning))  # the tiny demo has no gap
+    # asked for, it carries the simulated run's values, labelled as simulated
+    at.checkbox(key="chk.plan.simulated").check().run()
     plan = pd.read_csv(io.BytesIO(downloads["tiny-demo-plan.csv"]))
     want = study_plan(cfg, [r.proposal for r in res.rounds])
     pd.testing.assert_frame_equal(plan, pd.read_csv(io.StringIO(want.to_csv(index=False))))
     assert plan["beta_1"].notna().sum() == 10  # Sobol and BO slots
+    assert (plan.loc[plan["round"] > 0, "parameters"] == "simulated run (not protocol values)").all()
     rounds = pd.read_csv(io.BytesIO(downloads["tiny-demo-rounds.csv"]))
     assert rounds["mean_return"].tolist() == pytest.approx(rounds_table([res])["mean_return"].tolist())
     decisions = pd.read_csv(io.BytesIO(downloads["tiny-demo-decisions.csv"]))

@@ -185,9 +185,21 @@ def test_plan_long_study_warning_and_gap(tmp_path, capsys):
     plan = pd.read_csv(out)
     assert len(plan) == 140 and plan["round"].max() == 25
     assert plan[plan["round"] == 1].iloc[0]["cohort_start"] == "2027-02-28"  # 50 days + 5-day gap after 4 Jan
-    printed = capsys.readouterr().out
-    assert "(1425 days)" in printed  # 26 x 50 + 25 x 5
-    assert "WARNING: longer than two years" in printed
+    captured = capsys.readouterr()
+    assert "(1425 days)" in captured.out  # 26 x 50 + 25 x 5
+    assert "warning: The study takes 1,425 days (3.9 years), more than two years" in captured.err
+    assert "days_between_rounds = 0" not in captured.err  # a 5-day gap
+
+
+def test_plan_warns_when_rounds_leave_no_days_for_analysis(tmp_path, capsys):
+    cfg = tmp_path / "tight.toml"
+    cfg.write_text('[schedule]\nbatch_sizes = "R4B10"\ndays_between_rounds = 0\n', encoding="utf-8")
+    assert main(["plan", str(cfg), "--out", str(tmp_path / "p.csv")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: No days between rounds (days_between_rounds = 0)" in err and "no days to collect, check and analyse" in err
+    plan = pd.read_csv(tmp_path / "p.csv")
+    later = plan[plan["round"] > 0]
+    assert (later["parameters"] == "decided when the round comes").all() and later["beta_1"].isna().all()
 
 
 def test_bad_schedule_exits_2(capsys, tmp_path):

@@ -133,8 +133,11 @@ def test_study_plan_has_every_slot_with_its_dates_and_parameters(run):
     for r in results[0].rounds[1:]:
         np.testing.assert_array_equal(plan.loc[plan["round"] == r.round_index, names].to_numpy(), r.proposal.values)
     assert (plan.loc[plan["round"] == 0, "randomisation"] == "0.25 0.25 0.25 0.25").all()
+    assert (plan.loc[plan["round"] > 0, "parameters"] == "simulated run (not protocol values)").all()
     blank = study_plan(cfg)  # before the study: the dates, no parameters yet
     assert blank[names].isna().all().all() and blank["cohort_start"].tolist() == plan["cohort_start"].tolist()
+    assert (blank.loc[blank["round"] > 0, "parameters"] == "decided when the round comes").all()
+    assert (blank.loc[blank["round"] == 0, "parameters"] == "none: the MRT randomises").all()
 
 
 # ----------------------------------------------------------------------------- the HTML report

@@ -40,6 +40,10 @@ BAD_INPUTS = {
     "missing reward": (lambda r: _edit(r, 9, "reward", " "), 11, "reward", "missing value"),
     "probability outside [0, 1]": (lambda r: _edit(r, 2, "probability", "1.5"), 4, "probability",
                                    "probability 1.5 outside [0, 1]"),
+    "probability not the MRT's randomisation": (lambda r: _edit(r, 2, "probability", "0.9"), 4, "probability",
+                                                "probability 0.9 is not the randomisation of round 0: action 1 is "
+                                                "assigned with probability 0.25 (a logged value may differ by at most "
+                                                "0.01, for rounding)"),
     "wrong number of fields": (lambda r: _edit(r, 5, "reward", "1,2"), 7, None, "expected 8 fields, found 9"),
     "participant without rows": (lambda r: [x for x in r if x[0] != "2"], None, "participant",
                                  "no rows for participant(s) 2 of round 0"),
@@ -55,6 +59,14 @@ def test_each_bad_input_is_rejected_and_leaves_the_store_unchanged(db, case):
     assert [(e.line, e.column) for e in report.errors] == [(line, column)], report.errors
     assert reason in report.errors[0].reason
     assert _fingerprint(db) == before
+
+
+def test_a_rounded_mrt_probability_or_an_empty_one_is_accepted(db):
+    rows = _rows(range(4))
+    _edit(rows, 2, "probability", "0.251")  # rounding
+    _edit(rows, 3, "probability", "")  # not logged
+    report = _record_rows(db, rows)
+    assert report.ok, report.errors
 
 
 def test_missing_column_and_file_level_problems(db):

@@ -11,11 +11,10 @@ from bots_engine.export.tables import (
     decisions_table,
     participants_table,
     rounds_table,
+    schedule_warnings,
     study_plan,
 )
 from bots_engine.study.core import Study
-
-TWO_YEARS = 730
 
 st.title("Study plan")
 config = state.design_config()
@@ -40,10 +39,8 @@ c[0].metric("Rounds", f"{s.num_rounds}")
 c[1].metric("Participants", f"{s.total_participants}")
 c[2].metric("Total duration", f"{days:,} days", help="rounds x episode length + the gaps between rounds")
 c[3].metric("Last day", end_date.isoformat())
-if days > TWO_YEARS:
-    st.warning(f"This study takes {days:,} days ({days / 365.25:.1f} years), more than two years: fewer, larger rounds "
-               "(or shorter episodes) would shorten it. The paper notes that beyond about 15 rounds of 50 days a real "
-               "study exceeds two years.")
+for warning in schedule_warnings(config):
+    st.warning(warning + ".")
 
 st.plotly_chart(charts.plan_timeline(rows), key="chart.plan.timeline")
 calendar = pd.DataFrame([{**r, "phase": charts.PHASE_LABELS.get(r["phase"], r["phase"]),
@@ -54,8 +51,12 @@ st.dataframe(calendar, hide_index=True, key="df.plan.calendar")
 st.subheader("Downloads")
 run = state.current_run()
 run_matches = run is not None and run.config == config and bool(run.rounds)
-proposals = [r.proposal for r in run.rounds] if run_matches else None
-plan_df = study_plan(config, proposals)
+with_simulated = run_matches and st.checkbox(
+    "Fill in the simulated run's parameter values", value=False, key="chk.plan.simulated",
+    help="off: the plan leaves the parameters of the rounds after the MRT empty - they are decided when each round "
+         "comes, from the data so far. On: the values of this design's simulated run, labelled as simulated in the "
+         "plan's 'parameters' column (an illustration, not protocol values)")
+plan_df = study_plan(config, [r.proposal for r in run.rounds] if with_simulated else None)
 slug = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in config.name) or "study"
 
 d1, d2 = st.columns(2)
@@ -64,9 +65,11 @@ with d1:
                        file_name=f"{slug}-plan.csv",
                        mime="text/csv", key="dl.plan.plan",
                        help="one row per participant slot: round, phase, cohort dates"
-                            + (" and the simulated run's parameter values" if run_matches else ""))
-    st.caption(f"{len(plan_df)} participant slots" + (", with the parameter values of the simulated run" if run_matches
-                                                      else "; parameter values appear once the design has been simulated"))
+                            + (" and the simulated run's parameter values, labelled as simulated" if with_simulated
+                               else ""))
+    st.caption(f"{len(plan_df)} participant slots" + (
+        ", with the parameter values of the simulated run (labelled as simulated: not protocol values)"
+        if with_simulated else "; the rounds after the MRT get their parameters when they come"))
 with d2:
     st.download_button("Config (TOML for `bots run`)", config.to_toml().encode("utf-8"), file_name=f"{slug}.toml",
                        mime="application/toml", key="dl.plan.config",

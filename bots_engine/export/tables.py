@@ -15,9 +15,21 @@ from ..study.core import RoundProposal, Study
 from ..study.results import StudyResult
 from ..study.summary import StudySummary
 
+TWO_YEARS = 730  # days: a study longer than this is warned about
+
+
+SIMULATED = "simulated run (not protocol values)"
+DECIDED_LATER = "decided when the round comes"
+
 
 def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None) -> pd.DataFrame:
-    """One row per participant slot: round, phase, cohort dates and parameter values where known."""
+    """One row per participant slot: round, phase, cohort dates, and where the parameter values come from.
+
+    A plan made before the study has no parameter values after the MRT: each later round's are
+    decided when the round comes, from the data so far (``parameters``: "decided when the round
+    comes"). Given ``proposals`` - a simulated run's - their values fill the columns, and the
+    ``parameters`` column says they are a simulation's, so that nobody takes them for the protocol's.
+    """
     space = make_space(config.policy)
     known = {p.round_index: p for p in (proposals or [])}
     phase_of = Study(config).phase_of
@@ -34,9 +46,27 @@ def study_plan(config: StudyConfig, proposals: list[RoundProposal] | None = None
             if i == 0:
                 probs = config.policy.mrt_action_probabilities or (0.25,) * 4
                 row["randomisation"] = " ".join(f"{p:g}" for p in probs)
+                row["parameters"] = "none: the MRT randomises"
+            else:
+                row["parameters"] = SIMULATED if prop is not None and prop.values is not None else DECIDED_LATER
             rows.append(row)
             slot += 1
     return pd.DataFrame(rows)
+
+
+def schedule_warnings(config: StudyConfig) -> list[str]:
+    """What a coordinator should know about the calendar before adopting it."""
+    s = config.schedule
+    out = []
+    if s.num_rounds > 1 and s.days_between_rounds == 0:
+        out.append("No days between rounds (days_between_rounds = 0): each round's cohort starts the day after the "
+                   "last one ends, which leaves no days to collect, check and analyse a round's data before the next "
+                   "round's parameters are needed; set the gap (Design & simulate, Schedule tab; "
+                   "`schedule.days_between_rounds` in the config) to the days that takes")
+    if s.duration_days > TWO_YEARS:
+        out.append(f"The study takes {s.duration_days:,} days ({s.duration_days / 365.25:.1f} years), more than two "
+                   "years: fewer, larger rounds (or shorter episodes) would shorten it")
+    return out
 
 
 def rounds_table(results: list[StudyResult]) -> pd.DataFrame:

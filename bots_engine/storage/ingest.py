@@ -12,7 +12,9 @@ features        yes       the configured feature columns (``feature_names(config
                           ``C, H, D``): the observation at decision time, finite numbers
 ``action``      yes       the action taken, an integer 0..3 (in the MRT round any of the four)
 ``reward``      yes       the observed reward (step count), a finite number
-``probability`` no        the probability of the action taken, in [0, 1]; may be left empty
+``probability`` no        the probability of the action taken, in [0, 1]; may be left empty; in
+                          the MRT round it must be the round's randomisation of that action
+                          (within :data:`PROBABILITY_TOLERANCE` = 0.01, for rounding)
 ``disengaged``  no        1 on the day a participant disengaged (left the study), else 0 / empty
 =============== ========= ===================================================================
 
@@ -72,6 +74,7 @@ MAX_ROWS = 2_000_000
 MAX_ERRORS = 200  # problems listed in a report (the first ones, by line); the count of all of them is kept too
 COLUMN_ALLOWANCE = 50  # columns a log may have besides the study's own (ignored, with a warning)
 MAX_LINE_CHARS = 1 << 20  # one physical line of a log; a row of a decision log is a few hundred characters
+PROBABILITY_TOLERANCE = 0.01  # a logged probability may differ from the MRT's randomisation by this (rounding)
 MAX_NAMES_SHOWN = 20  # column names / participants listed in one message; the rest are counted
 MAX_GAP_WARNINGS = 20
 MAX_MAGNITUDE = 1e9  # |feature| and |reward| above this are typos or unit errors, and would overflow the regressions
@@ -586,12 +589,15 @@ def table_participants(table: LogTable) -> np.ndarray:
 
 
 def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool = False,
-             round_label: str = "the round") -> tuple[DecisionLog | None, list[LogError], list[str]]:
+             round_label: str = "the round", assigned: Sequence[float] | np.ndarray | None = None,
+             ) -> tuple[DecisionLog | None, list[LogError], list[str]]:
     """Check every row of ``table`` against ``spec`` and the round's participant ``slots``.
 
     Returns ``(log, errors, warnings)``; ``log`` is None when there is any error. ``errors`` lists
     the first :data:`MAX_ERRORS` bad cells and rows by line (their ``total`` counts all); see the
     module docstring for the rules. Linear in the number of rows (a sort of the keys aside).
+    ``assigned (NUM_ACTIONS,)``: the round's fixed randomisation (the MRT's), against which each
+    logged ``probability`` is checked; None for a round whose policy sets it participant by participant.
     """
     problems = _Problems()
     lines = table.lines
@@ -616,6 +622,9 @@ def validate(table: LogTable, spec: LogSpec, slots: range, allow_missing: bool =
     probability = take(PROBABILITY, _probabilities(cols.get(PROBABILITY), table.num_rows))
     disengaged = take(DISENGAGED, _flags(cols.get(DISENGAGED), table.num_rows)).astype(bool)
 
+    if assigned is not None and PROBABILITY in cols:
+        _check_assigned(probability, action, good[PROBABILITY] & good[ACTION], np.asarray(assigned, dtype=float),
+                        lines, cols[PROBABILITY], round_label, problems)
     keyed = good[PARTICIPANT] & good[DAY]
     order = np.lexsort((day, slot))
     _check_duplicates(slot[order], day[order], lines[order], keyed[order], problems)
@@ -655,6 +664,19 @@ def _probabilities(cells: Sequence[str] | None, n: int) -> tuple[np.ndarray, Bad
     outside = np.nonzero(~bad.mask & ~np.isnan(values) & ((values < 0) | (values > 1)))[0]
     bad.add_many(outside, lambda i: f"probability {cells[i].strip()} outside [0, 1]")
     return values, bad
+
+
+def _check_assigned(probability: np.ndarray, action: np.ndarray, ok: np.ndarray, assigned: np.ndarray,
+                    lines: np.ndarray, cells: Sequence[str], round_label: str, problems: _Problems) -> None:
+    """Rows whose logged probability is not the round's randomisation of the action taken (beyond rounding)."""
+    rows = np.flatnonzero(ok & ~np.isnan(probability))
+    expected = assigned[np.clip(action[rows], 0, assigned.size - 1)]
+    wrong = rows[np.abs(probability[rows] - expected) > PROBABILITY_TOLERANCE]
+    problems.add_rows(wrong, lines, PROBABILITY,
+                      lambda k: (f"probability {cells[k].strip()} is not the randomisation of {round_label}: action "
+                                 f"{action[k]} is assigned with probability {assigned[action[k]]:g} (a logged value "
+                                 f"may differ by at most {PROBABILITY_TOLERANCE:g}, for rounding); log the probability "
+                                 "the app assigned, or leave the cell empty"))
 
 
 def _flags(cells: Sequence[str] | None, n: int) -> tuple[np.ndarray, BadCells]:

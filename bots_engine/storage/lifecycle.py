@@ -290,8 +290,9 @@ def _refusal(store: StudyStore, target: RoundRow | None, replace: bool) -> str |
     src_text = f"{src.file_name!r} (sha256 {src.sha256[:12]}..., recorded {src.recorded})" if src else "a log"
     if not replace:
         return (f"round {target.round_index} is already recorded from {src_text}; this file is different. To "
-                f"replace round {target.round_index}'s data use --replace (replace=True); only the last recorded "
-                "round can be replaced")
+                f"replace round {target.round_index}'s data, record it again with replacing on (`bots study record "
+                "--replace`; on the dashboard's Run a study page, tick \"Replace the last recorded round\"); only the "
+                "last recorded round can be replaced")
     last = store.last_recorded_round()
     if last is not None and last.round_index != target.round_index:
         return (f"round {target.round_index} cannot be replaced: only the last recorded round (round "
@@ -354,7 +355,8 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
                       warnings: list[str], data: bytes, name: str, sha: str, allow_missing: bool) -> IngestReport:
     spec = LogSpec.from_config(info.config)
     i = target.round_index
-    log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}")
+    log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}",
+                                 assigned=store.proposal(i).action_probabilities)
     total = error_total(structure_errors) + error_total(errors)
     errors = first_errors(structure_errors + errors, total)
     if errors or log is None:
