@@ -152,8 +152,13 @@ def gp_section(config: StudyConfig, views: list[V.RoundView], key: str, final_gp
     note = f"Other parameters ({', '.join(other)}) held at the best point. " if other else ""
     if view is not None and view.trust_region is None and get_method(config.optimiser.method).trust_region:
         note += "This round was proposed globally (no trust region yet). "
-    st.caption(note + "Dots: evaluated participants, coloured by round; crosses: the batch proposed in this round; red "
-                      "box: the TuRBO trust region the batch was drawn from.")
+    legend = ["dots: evaluated participants, coloured by round"]  # only what this chart draws
+    if proposed is not None:
+        legend.append("crosses: the batch proposed in this round")
+    if region is not None:
+        legend.append("red box and star: the TuRBO trust region the batch was drawn from, and its centre")
+    text = "; ".join(legend)
+    st.caption(note + text[0].upper() + text[1:] + ".")
 
 
 def trust_region_section(config: StudyConfig, views: list[V.RoundView], key: str) -> None:

@@ -96,6 +96,9 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     want = record(probe, bad, source_name="round2.csv")
     assert not want.ok and want.errors
     at.file_uploader(key="upload.log").set_value(("round2.csv", bad, "text/csv"))
+    at.button(key="btn.study_check").click().run()  # checking only gives the same report, and records nothing
+    assert not at.exception
+    assert want.message in texts(at.error) and metric(at, "Rounds recorded") == "2 of 4"
     at.button(key="btn.study_record").click().run()
     assert not at.exception
     assert want.message in texts(at.error)
@@ -111,6 +114,9 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     at.select_slider(key="study.gp_round").set_value("round 2").run()
     contour = trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 2)"))
     assert "trust region" in contour
+    legend = next(c for c in texts(at.caption) if "Dots: evaluated participants" in c)
+    assert ("red box and star" in legend) == ("trust region" in contour)  # the caption names only what is drawn
+    assert ("crosses" in legend) == ("proposed in this round" in contour)
 
 
 def test_upload_toml_and_errors(monkeypatch, tmp_path):

@@ -65,6 +65,13 @@ def test_cli_record_errors_and_replace(db, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "60 problem(s); nothing was recorded" in err and "... and 10 more error(s)" in err
     assert err.count("not a number (got 'oops')") + err.count("action 9 out of range 0..3") == 50
+    gaps = tmp_path / "gaps.csv"
+    gaps.write_bytes(_csv([r for r in _rows(range(4)) if not (r[0] == "1" and r[1] == "4")]))
+    assert main(["study", "record", "--db", str(db), str(gaps), "--check"]) == 0  # checked, not recorded
+    out = capsys.readouterr().out
+    assert "warning: participant 1: no rows for day(s) 4" in out and "nothing was recorded yet" in out
+    assert main(["study", "record", "--db", str(db), str(good), "--check"]) == 0
+    assert "are a valid log of round 0" in capsys.readouterr().out
     assert main(["study", "record", "--db", str(db), str(good)]) == 0
     assert main(["study", "record", "--db", str(db), str(good)]) == 0
     assert "nothing changed" in capsys.readouterr().out

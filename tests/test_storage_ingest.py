@@ -179,8 +179,14 @@ def test_gaps_warn_and_missing_participants_need_the_flag(db):
     rows = [r for r in rows if r[0] != "3"]
     report = _record_rows(db, rows)
     assert report.status == "rejected" and report.errors[0].reason.startswith("no rows for participant(s) 3")
+    before = _fingerprint(db)
+    checked = _record_rows(db, rows, allow_missing=True, check_only=True)  # named before anything is recorded
+    assert checked.status == "checked" and checked.ok and "nothing was recorded yet" in checked.message
+    assert any("participant 1: no rows for day(s) 2-3" in w for w in checked.warnings)
+    assert _fingerprint(db) == before
+    assert _record_rows(db, rows, check_only=True).status == "rejected"  # the errors recording would give
     report = _record_rows(db, rows, allow_missing=True)
-    assert report.status == "recorded"
+    assert report.status == "recorded" and report.warnings == checked.warnings
     assert any("participant 1: no rows for day(s) 2-3" in w for w in report.warnings)
     assert any("participant(s) 3 have no rows" in w for w in report.warnings)
     with StudyStore.open(db) as store:

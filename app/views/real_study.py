@@ -145,7 +145,7 @@ def _simulate(db: Path, pending: int | None) -> None:
         _say("error", state.one_line(exc))
 
 
-def _record(db: Path) -> None:
+def _record(db: Path, check_only: bool = False) -> None:
     up = st.session_state.get("upload.log")
     if up is None:
         _say("error", "Choose the decision-log CSV file first.")
@@ -155,7 +155,8 @@ def _record(db: Path) -> None:
         return
     try:
         report = workers.run_sync(record, db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
-                        allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name)
+                        allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name,
+                        check_only=check_only)
         st.session_state[REPORT_KEY] = (str(db), report)
     except (StoreError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
@@ -401,7 +402,7 @@ if db is not None and db.is_file():
                                     "participants": f"{r['slots'][0]}-{r['slots'][1]}", "status": r["status"],
                                     "mean return": r["mean_return"], "log file": r["source"],
                                     "proposed": r["proposed"], "recorded": r["recorded"]} for r in info["rounds"]]),
-                     hide_index=True, key="df.study.rounds", use_container_width=True,
+                     hide_index=True, key="df.study.rounds", width="stretch",
                      column_config={"mean return": st.column_config.NumberColumn(format="%.1f"),
                                     "log file": st.column_config.TextColumn(width="medium"),
                                     "proposed": st.column_config.TextColumn(width="medium"),
@@ -456,7 +457,14 @@ if db is not None and db.is_file():
                     help="record a corrected log for the last recorded round instead of the pending one")
         o2.checkbox("Allow participants without rows", key="study.allow_missing",
                     help="a participant who never started is recorded with return 0")
-        if st.button("Record this log", key="btn.study_record", type="primary"):
+        b1, b2 = st.columns(2)
+        if b1.button("Check this log", key="btn.study_check",
+                     help="every error and warning (days not logged, participants without rows) as recording would "
+                          "give them; nothing is recorded"):
+            with st.spinner("Checking the log ..."):
+                _record(db, check_only=True)
+            st.rerun()
+        if b2.button("Record this log", key="btn.study_record", type="primary"):
             with st.spinner("Checking and recording the log ..."):
                 _record(db)
             st.rerun()

@@ -100,7 +100,8 @@ def cmd_next(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    return _print_report(record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing))
+    return _print_report(record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing,
+                                check_only=args.check))
 
 
 def cmd_simulate_round(args: argparse.Namespace) -> int:
@@ -221,6 +222,9 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     p.add_argument("--replace", action="store_true", help="replace the data of the last recorded round")
     p.add_argument("--allow-missing", action="store_true",
                    help="record participants without any rows with return 0 (default: an error)")
+    p.add_argument("--check", action="store_true",
+                   help="check the log as recording would (errors, missing days, participants without rows) and "
+                        "record nothing")
     p = command("status", cmd_status, "rounds done, participants used, best parameters so far, next step")
     p.add_argument("--json", action="store_true", help="print the status as JSON")
     command("simulate-round", cmd_simulate_round, "stand in simulated participants for the pending round")

@@ -773,9 +773,10 @@ class IngestReport:
     """The result of recording one decision log.
 
     ``status``: ``recorded`` (new round data), ``replaced`` (a recorded round's data replaced),
-    ``unchanged`` (the identical file was already recorded: nothing written) or ``rejected``
-    (nothing written; see ``errors``). ``errors`` are ``(line, column, reason)`` tuples (line and
-    column None for file-level problems), at most :data:`MAX_ERRORS` of ``error_count``.
+    ``unchanged`` (the identical file was already recorded: nothing written), ``checked`` (valid,
+    checked only: nothing written) or ``rejected`` (nothing written; see ``errors``). ``errors`` are
+    ``(line, column, reason)`` tuples (line and column None for file-level problems), at most
+    :data:`MAX_ERRORS` of ``error_count``.
     """
 
     status: str

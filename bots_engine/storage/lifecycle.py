@@ -301,8 +301,12 @@ def _refusal(store: StudyStore, target: RoundRow | None, replace: bool) -> str |
 
 
 def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, allow_missing: bool = False,
-           source_name: str | None = None) -> IngestReport:
+           source_name: str | None = None, check_only: bool = False) -> IngestReport:
     """Validate a decision log and record it as the data of its round; one transaction.
+
+    ``check_only``: validate it exactly as recording would - every error, and every warning (the
+    days a participant did not log, participants without rows) - and write nothing (status
+    ``checked``), so a coordinator sees them before the round's data are recorded.
 
     ``log`` is a CSV path or the file's bytes (then ``source_name`` names it, e.g. an upload's
     name; it is reduced to a safe base name). Rules: see :mod:`.ingest` (validation) and this
@@ -333,7 +337,8 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
                 [LogError(None, None, refusal)], refusal, name, sha, None if target is None else target.round_index)
         try:
             target = cast(RoundRow, target)  # _refusal refuses a log without a target round
-            return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing)
+            return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing,
+                                     check_only)
         except StoreError:
             found = _recorded_meanwhile(store, sha, name)
             if found is None:
@@ -352,7 +357,8 @@ def _recorded_meanwhile(store: StudyStore, sha: str, name: str) -> IngestReport 
 
 
 def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table, structure_errors: list[LogError],
-                      warnings: list[str], data: bytes, name: str, sha: str, allow_missing: bool) -> IngestReport:
+                      warnings: list[str], data: bytes, name: str, sha: str, allow_missing: bool,
+                      check_only: bool = False) -> IngestReport:
     spec = LogSpec.from_config(info.config)
     i = target.round_index
     log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}",
@@ -363,6 +369,13 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
         return _rejected(errors, f"{name}: {total:,} problem(s); nothing was recorded", name, sha, i,
                          error_count=total, warnings=warnings)
     replacing = target.status == STATUS_RECORDED
+    if check_only:
+        n = int(np.unique(log.slot).size)
+        return IngestReport("checked", round_index=i, rows=log.num_rows, participants=n, warnings=warnings + more,
+                            source_name=name, sha256=sha,
+                            message=f"{name}: {log.num_rows:,} rows of {n} participants are a valid log of round {i}"
+                                    f"{' (it would replace the recorded data)' if replacing else ''}"
+                                    f"{'; see the warnings below' if warnings + more else ''}; nothing was recorded yet")
     study = _study_at(store, info, i)
     outcome = log.outcome(target.slots, spec.episode_length)
     try:
