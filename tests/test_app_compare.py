@@ -90,6 +90,8 @@ def test_comparison_downloads_csv_and_html_report(monkeypatch, tmp_path, downloa
     assert csv["study-average return"].tolist() == pytest.approx(table["study-average return"].tolist())
     assert csv["method"].tolist() == ["TS(Fixed)", "TS(Update)"]
     html = downloads["comparison.html"].decode("utf-8")
+    for share in table["disengagement"]:  # shares read as percentages in the report, as on the page
+        assert f"<td>{share:.1%}</td>" in html
 
     class Check(HTMLParser):
         tags: list[str] = []

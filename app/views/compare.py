@@ -21,7 +21,7 @@ from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.simulation.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
 from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings
-from bots_engine.study.summary import StudySummary, format_number
+from bots_engine.study.summary import StudySummary, format_number, format_percent
 
 CURRENT = "current design (Design & simulate page)"
 
@@ -132,8 +132,8 @@ TABLE_FORMAT = {c: NUMBER(format="%.1f") for c in ("study-average return", "SE",
                                                      "post-MRT average", "recommended-parameter return",
                                                      "recommended SE", "optimal ceiling", "class ceiling",
                                                      "class bound")}
-TABLE_FORMAT |= {"disengagement": NUMBER(format="percent"), "s per study": NUMBER(format="%.2f"),
-                 "share of bound": NUMBER(format="percent")}
+PERCENT = ("disengagement", "share of bound")
+TABLE_FORMAT |= {"s per study": NUMBER(format="%.2f")} | {c: NUMBER(format="percent") for c in PERCENT}
 
 
 def _figure_points(table: pd.DataFrame) -> list[dict]:
@@ -147,10 +147,11 @@ def _figure_points(table: pd.DataFrame) -> list[dict]:
 def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
     shown = table.copy()
     for c in shown.columns:
-        if c in TABLE_FORMAT and c != "disengagement":
+        if c in PERCENT:  # shares as percentages, as the page shows them
+            shown[c] = shown[c].map(format_percent)
+        elif c in TABLE_FORMAT:
             digits = 2 if c == "s per study" else 1
             shown[c] = shown[c].map(lambda v, d=digits: format_number(v, d))
-    shown["disengagement"] = table["disengagement"].map(lambda v: f"{v:.1%}")
     configs = "\n\n".join(f"# {c['source']} with {c['method']} ({c['reps']} repetitions, seed {c['config'].seed})\n"
                           + c["config"].to_toml() for c in combos)
     return html_report("BOTS study designer: comparison", [
