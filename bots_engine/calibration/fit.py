@@ -598,8 +598,8 @@ class _Leaving:
         days_in = (self.stay | self.leave).sum(axis=1)
         who: slice | np.ndarray = everyone
         if days_in.sum() > SEARCH_ROWS:
-            order = rng.permutation(days_in.size)
-            who = np.sort(order[:int(np.searchsorted(np.cumsum(days_in[order]), SEARCH_ROWS)) + 1])
+            drawn = rng.permutation(days_in.size)
+            who = np.sort(drawn[:int(np.searchsorted(np.cumsum(days_in[drawn]), SEARCH_ROWS)) + 1])
         axes = [np.linspace(lo, hi, SEARCH_GRID) for lo, hi in zip(lows, highs)]
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
         coarse = loglik(mesh, SEARCH_BINS, who).reshape((SEARCH_GRID,) * dim)
@@ -619,7 +619,6 @@ class _Leaving:
         for x, value in found:
             if value >= found[0][1] - MODE_GAP and all(np.abs((x - m) / (highs - lows)).max() > 0.02 for m in modes):
                 modes.append(x)
-        self.modes = len(modes)
         # one component per mode: the normal approximation there, twice as wide, as a t
         step = 1e-3 * (highs - lows)
         floor = 1.0 / (0.25 * (highs - lows).max()) ** 2  # a free direction: spread a quarter of the range
@@ -673,7 +672,6 @@ class _Leaving:
                 means.append(mj)
                 covs.append(1.5 * (dev * wj[:, None]).T @ dev + np.diag((1e-3 * (highs - lows)) ** 2))
             mix = share[keep] / share[keep].sum()
-        self.effective_samples = ess
         # the estimate: the likelihood's maximum (the best point seen, polished); the interval: the profile
         # likelihood's, the extent of the region within PROFILE_DROP of the maximum
         cloud = np.concatenate([xs, np.array(modes)])
