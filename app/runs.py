@@ -81,6 +81,41 @@ def estimate_seconds(config: StudyConfig, repetitions: int | None = None) -> flo
     return study_seconds_model(config) * reps * pace
 
 
+REFERENCE = "ts-update"  # the verdict's comparator on Design & simulate: run at every repetition, paired
+
+
+def _with_method(config: StudyConfig, method: str) -> StudyConfig:
+    return config.with_overrides(optimiser={"method": method})
+
+
+def design_run_costs(config: StudyConfig) -> list[float]:
+    """Model seconds of each step of a :class:`DesignRun`: the rounds of repetition 0 (the last one with the scoring
+    and the TS baselines), then each further repetition with its paired TS(Update) study.
+
+    The split of a study's model time over its rounds follows :func:`study_seconds_model`'s terms.
+    """
+    from bots_engine.methods import get_method
+
+    s = config.schedule
+    whole = study_seconds_model(config)
+    per_round = [0.0009 * b * s.episode_length / 50 for b in s.batch_sizes]
+    if get_method(config.optimiser.method).family == "bots":
+        dims = {"beta": 1.0, "beta+sigma": 1.1, "beta+sigma_a": 1.25}[config.policy.space]
+        per_round = [c + dims * (0.09 + 0.0055 * b) for c, b in zip(per_round, s.batch_sizes)]
+    rest = max(0.0, whole - sum(per_round))
+    per_round = [c + rest / len(per_round) for c in per_round]
+    paired = 0.0 if config.optimiser.method == REFERENCE else study_seconds_model(_with_method(config, REFERENCE))
+    per_round[-1] += study_seconds_model(_with_method(config, "ts-fixed")) + study_seconds_model(
+        _with_method(config, REFERENCE))
+    return per_round + [whole + paired] * max(0, config.repetitions - 1)
+
+
+def design_run_seconds(config: StudyConfig) -> float:
+    """Seconds for a whole Design & simulate run here: every repetition and the TS runs it is compared with."""
+    pace = float(np.median(_PACE[-20:])) if _PACE else 1.0
+    return sum(design_run_costs(config)) * pace
+
+
 def record_pace(config: StudyConfig, seconds_per_study: float) -> None:
     """Learn how fast this server is from a study it has just run."""
     if seconds_per_study > 0:
@@ -99,7 +134,7 @@ class DesignRun(Job):
     """
 
     published = ("rounds", "result", "rep_results", "summary", "references", "optimal", "final_gp", "interval",
-                 "seconds")
+                 "seconds", "reference_returns")
 
     kind: str = "design"
     config: StudyConfig | None = None
@@ -110,6 +145,7 @@ class DesignRun(Job):
     rep_results: list = field(default_factory=list)  # StudyResult of repetitions 1..reps-1
     summary: StudySummary | None = None
     references: dict = field(default_factory=dict)  # label -> study-average return of the TS baselines
+    reference_returns: list = field(default_factory=list)  # TS(Update)'s study average at repetition 0, 1, ... (paired)
     optimal: float | None = None
     final_gp: object | None = None
     interval: object | None = None  # ReturnInterval of the first repetition's recommendation
@@ -144,15 +180,44 @@ class DesignRun(Job):
         if stepper.study is not None and result.recommendation is not None:
             self.interval = stepper.study.recommendation_interval(result.recommendation)
         self.references = baseline_levels(self.config)
+        paired = self.config.optimiser.method != REFERENCE
+        if paired:
+            self.reference_returns.append(self.references["TS(Update) study average"])
         self.optimal = optimal_for(self.config)
         self.seconds, self.result = result.wall_seconds, result
+        reference = _with_method(self.config, REFERENCE)
         for r in range(1, self.reps):
             self.checkpoint()
-            self.detail = f"repetition {r + 1} of {self.reps} (repetition 1 ran round by round)"
-            self.rep_results.append(run_study(self.config, r))
+            self.detail = f"repetition {r + 1} of {self.reps} and its TS(Update) pair (repetition 1 ran round by round)"
+            res = run_study(self.config, r)
+            if paired:  # the same repetition: the same MRT cohort and random streams (common random numbers)
+                self.reference_returns.append(float(run_study(reference, r).metrics["study_average_return"]))
+            self.rep_results.append(res)
             self.done = n + len(self.rep_results)
         if self.reps > 1:
             self.summary = summarise(self.config, [result, *self.rep_results], self.elapsed)
+
+    def eta_seconds(self) -> float | None:
+        """Seconds left: the model's cost of the steps left, scaled by how the finished steps compared with it."""
+        if not self.running or self.done <= 0:
+            return None
+        costs = design_run_costs(self.config)
+        done = sum(costs[:self.done])
+        return self.elapsed / done * sum(costs[self.done:]) if done > 0 else None
+
+    def verdict(self, margin: float = 0.0, half_width: float | None = None):
+        """The paired verdict of the finished repetitions against TS(Update) (None: the design is TS(Update), or
+        repetition 0 has not finished)."""
+        from bots_engine.export.verdict import paired_verdict
+        from bots_engine.methods import get_method
+
+        results = [r for r in [self.result, *self.rep_results] if r is not None]
+        k = min(len(results), len(self.reference_returns))
+        if k == 0:
+            return None
+        return paired_verdict(get_method(self.config.optimiser.method).label,
+                              [float(r.metrics["study_average_return"]) for r in results[:k]],
+                              get_method(REFERENCE).label, self.reference_returns[:k], margin, half_width)
 
     def partial_result(self):
         """The finished result of repetition 0, or its rounds so far as a StudyResult without recommendation."""

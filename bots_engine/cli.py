@@ -67,8 +67,21 @@ def _check_workers(args: argparse.Namespace) -> None:
         raise ArgumentError([f"--workers: must be 1 or more, got {args.workers} (the default is one per core)"])
 
 
+def _check_verdict_args(args: argparse.Namespace) -> None:
+    import math
+
+    problems = []
+    if not (math.isfinite(args.margin) and 0.0 <= args.margin <= 1e9):
+        problems.append(f"--margin {args.margin}: give a gain in return units from 0 to 1e9 (0: any gain)")
+    if args.half_width is not None and not (math.isfinite(args.half_width) and 0.0 < args.half_width <= 1e9):
+        problems.append(f"--half-width {args.half_width}: give a half-width in return units above 0 and at most 1e9")
+    if problems:
+        raise ArgumentError(problems)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     _check_workers(args)
+    _check_verdict_args(args)
     from .export.tables import write_outputs
     from .numerics import use_engine_threads_in_process
     from .simulation.parallel import run_repetitions
@@ -98,6 +111,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     rows = summary.table_rows()
     width = max(len(k) for k, _ in rows)
     print("\n".join(f"{k:<{width}}  {v}" for k, v in rows))
+    versus = None if args.versus == "none" else args.versus
+    if versus is not None and versus != cfg.optimiser.method and args.episodes is None:
+        from .export.verdict import paired_verdict
+        from .methods import get_method
+
+        print(f"running {get_method(versus).label} at the same {reps} repetition(s) for the paired verdict "
+              f"(--versus none skips it) ...", flush=True)
+        ref = run_repetitions(cfg.with_overrides(optimiser={"method": versus}), reps, workers=args.workers)
+        v = paired_verdict(get_method(cfg.optimiser.method).label,
+                           [r.metrics["study_average_return"] for r in results], get_method(versus).label,
+                           [r.metrics["study_average_return"] for r in ref], args.margin, args.half_width)
+        print(f"verdict: {v.headline()}")
+        warning = v.warning()
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr)
+        summary.extra["verdict"] = v.to_dict()
     if args.out:
         paths = write_outputs(cfg, results, summary, args.out)
         print(f"wrote {', '.join(p.name for p in paths)} to {args.out}")
@@ -261,6 +290,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: one per core; never more than the cores or the repetitions)")
     r.add_argument("--out", help="directory for summary.json and the CSV files")
+    r.add_argument("--versus", default="ts-update", choices=[*METHOD_NAMES, "none"], metavar="METHOD",
+                   help="the method the verdict pairs with at the same repetitions (default ts-update; none: skip)")
+    r.add_argument("--margin", type=float, default=0.0,
+                   help="the gain that matters, in return units: the verdict reports P(gain > margin) (default 0)")
+    r.add_argument("--half-width", type=float, default=None,
+                   help="the 95%% interval half-width a decision needs (default: 2%% of the reference's mean return)")
     r.add_argument("--ceiling", action="store_true",
                    help="also estimate the class ceiling (bots ceiling) and put it in the table and summary.json")
     r.set_defaults(func=cmd_run)

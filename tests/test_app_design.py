@@ -198,17 +198,43 @@ def test_exception_in_a_round_is_one_readable_line(monkeypatch, tmp_path):
     assert any("failed in round 3: the GP fit did not converge" in e for e in errors), errors
 
 
-def test_repetitions_summary_matches_engine(monkeypatch, tmp_path):
+def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch, tmp_path):
+    """The verdict after a 3-repetition run: the paired gain over TS(Update) at the same repetitions, its 95% interval,
+    the win share, P(gain > margin), the repetitions needed and the Monte Carlo warning - the engine's numbers."""
+    from scipy import stats
+
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
-    at.number_input(key="cfg.repetitions").set_value(2).run()
+    at.number_input(key="cfg.repetitions").set_value(3).run()
     _run(at)
-    cfg = tiny_config().with_overrides(repetitions=2)
-    s = summarise(cfg, run_repetitions(cfg, 2, workers=1))
+    cfg = tiny_config().with_overrides(repetitions=3)
+    results = run_repetitions(cfg, 3, workers=1)
+    s = summarise(cfg, results)
     want = f"{s.study_average_return.mean:,.1f} ± {s.study_average_return.se:,.1f}"
     assert metric(at, "Study-average return (mean ± SE)") == want
-    assert metric(at, "Study-average return (first repetition)") == fmt(s.study_average_return.values[0])
+    assert metric(at, "Study-average return (mean of 3 repetitions)") == want  # the headline tile: the mean, not rep 1
     assert _run_of(at).summary.study_average_return == s.study_average_return
+    ts = [run_study(cfg.with_overrides(optimiser={"method": "ts-update"}), r).metrics["study_average_return"]
+          for r in range(3)]
+    diff = np.array([r.metrics["study_average_return"] for r in results]) - np.array(ts)
+    se = diff.std(ddof=1) / np.sqrt(3)
+    half = stats.t.ppf(0.975, 2) * se
+    assert metric(at, "Paired gain over TS(Update)") == f"{diff.mean():+,.1f}"
+    assert metric(at, "Repetitions won") == f"{np.mean(diff > 0):.0%} of 3"
+    assert metric(at, "P(gain > 0)") == f"{stats.t.sf(-diff.mean() / se, 2):.1%}"
+    headline = [t for t in texts([*at.success, *at.warning, *at.error]) if "TS(Update): paired gain" in t]
+    assert headline and f"{diff.mean() - half:+,.1f} to {diff.mean() + half:+,.1f}" in headline[0], headline
+    from bots_engine.export.verdict import reps_for_half_width
+
+    assert metric(at, f"Repetitions for ± {0.02 * np.mean(ts):,.1f}") == \
+        f"{reps_for_half_width(diff.std(ddof=1), 0.02 * np.mean(ts)):,}"
+    assert any(t.startswith("Monte Carlo error:") for t in texts(at.warning)) == (_run_of(at).verdict().warning()
+                                                                                 is not None)
+    # a margin the designer sets moves P(gain > margin)
+    at.number_input(key="design.margin").set_value(50.0).run()
+    assert metric(at, "P(gain > 50)") == f"{stats.t.sf((50 - diff.mean()) / se, 2):.1%}"
+    assert chart_titled(at, "The paired gain over TS(Update) as repetitions accumulate") is not None
+    assert not at.exception
 
 
 @pytest.mark.parametrize("method, reason", [("reinforce", "Deep-RL baselines"), ("ts-update", "TS baselines")])

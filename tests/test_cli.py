@@ -15,6 +15,7 @@ import pytest
 from bots_engine.cli import main
 from bots_engine.config import DynamicsConfig, StudyConfig
 from bots_engine.environment.oracle import optimal_return
+from bots_engine.simulation import run_study
 
 SUMMARY_KEYS = {"method", "space", "schedule", "reps", "study_average_return", "final_round_return",
                 "recommended_return", "optimal_return", "wall_seconds"}
@@ -67,6 +68,16 @@ def test_run_in_process(tiny_toml, tmp_path, capsys):
     cfg = StudyConfig.from_toml(tiny_toml).with_overrides(repetitions=2)
     summary = _check_run_outputs(out, cfg, 2)
     assert summary["method"] == "turbo-qei"
+    # the paired verdict against TS(Update) at the same repetitions, printed and kept in summary.json
+    ts = [run_study(cfg.with_overrides(optimiser={"method": "ts-update"}), r).metrics["study_average_return"]
+          for r in range(2)]
+    diffs = [a - b for a, b in zip(summary["study_average_return"]["per_rep"], ts)]
+    verdict = summary["verdict"]
+    assert verdict["differences"] == pytest.approx(diffs) and verdict["reference"] == "TS(Update)"
+    assert verdict["gain"] == pytest.approx(sum(diffs) / 2) and verdict["margin"] == 0.0
+    assert "verdict: TuRBO(qEI) " in printed and f"paired gain {sum(diffs) / 2:+,.1f}" in printed
+    assert main(["run", str(tiny_toml), "--reps", "1", "--margin", "-5"]) == 2
+    assert "--margin -5.0: give a gain in return units from 0 to 1e9" in capsys.readouterr().err
 
 
 def test_run_overrides(tiny_toml, tmp_path):

@@ -117,8 +117,10 @@ with b3:
     st.button("Clear results", key="btn.clear", on_click=state.clear_run, disabled=run is None or running)
 with b4:
     if config is not None and not running:
-        st.caption(f"Takes about {jobs.format_duration(runs.estimate_seconds(config))} on this machine "
-                   f"({config.repetitions} repetition{'s' if config.repetitions > 1 else ''}).")
+        paired = "" if config.optimiser.method == runs.REFERENCE else ", each paired with a TS(Update) run"
+        st.caption(f"Takes about {jobs.format_duration(runs.design_run_seconds(config))} on this machine "
+                   f"({config.repetitions} repetition{'s' if config.repetitions > 1 else ''}{paired}, and the TS "
+                   "baselines).")
 
 
 def _status_line(run: runs.DesignRun) -> str:
@@ -211,10 +213,62 @@ def _repetitions_tab(run: runs.DesignRun) -> None:
             ("Disengagement rate", format_percent(s.disengagement_rate.mean), None)])
     else:
         st.warning(f"{len(results)} of {run.reps} repetitions finished; the summary needs all of them.")
+    v = run.verdict(float(st.session_state.get("design.margin") or 0.0),
+                    float(st.session_state.get("design.half_width") or 0.0) or None)
+    if v is not None and v.n > 1:
+        st.plotly_chart(charts.gain_convergence({v.design: v.convergence()}, v.margin,
+                                                title="The paired gain over TS(Update) as repetitions accumulate"),
+                        key="chart.design.convergence")
+        for r, ref in zip(rows, run.reference_returns):
+            r["TS(Update), same repetition"] = ref
+            r["paired gain"] = r["study-average return"] - ref
     st.dataframe(pd.DataFrame(rows), hide_index=True, key="df.design.reps",
-                 column_config={c: st.column_config.NumberColumn(format="%.1f") for c in rows[0] if "return" in c}
+                 column_config={c: st.column_config.NumberColumn(format="%.1f") for c in rows[0]
+                                if "return" in c or "TS" in c or "gain" in c}
                  | {"disengagement rate": st.column_config.NumberColumn(format="percent"),
                     "seconds": st.column_config.NumberColumn(format="%.1f")})
+
+
+def _verdict_panel(run: runs.DesignRun) -> None:
+    """Does this design beat TS(Update), by how much, and how sure is that (paired repetitions)."""
+    if run.config.optimiser.method == runs.REFERENCE:
+        st.info("This design runs TS(Update) itself, the reference the verdict compares with: choose another method to "
+                "see whether it beats standard Thompson sampling.")
+        return
+    state.init_defaults({"design.margin": 0.0, "design.half_width": 0.0})
+    with st.container(border=True):
+        st.markdown("**Verdict: does this design beat standard Thompson sampling, TS(Update)?**")
+        c1, c2, _ = st.columns([2, 2, 3])
+        c1.number_input("Margin that matters (return units)", key="design.margin", min_value=0.0, max_value=1e6,
+                        step=10.0, help="the gain over TS(Update) worth having: P(gain > margin) is reported; 0 = any "
+                                        "gain")
+        c2.number_input("Target ± width (0 = 2% of TS(Update))", key="design.half_width", min_value=0.0, max_value=1e6,
+                        step=5.0, help="the 95% interval half-width a decision needs: the repetitions that reach it "
+                                       "are estimated from the observed spread")
+        width = float(st.session_state.get("design.half_width") or 0.0) or None
+        v = run.verdict(float(st.session_state.get("design.margin") or 0.0), width)
+        if v is None:
+            st.caption("The verdict appears once the first repetition and its TS(Update) pair have finished.")
+            return
+        show = {"better": st.success, "worse": st.error}.get(v.status, st.warning)
+        show(state.md(v.headline()))
+        ci = v.interval
+        panels.summary_metrics(st.columns(4), [
+            ("Paired gain over TS(Update)", f"{v.gain:+,.1f}",
+             "this design's study-average return minus TS(Update)'s at the same repetition (the same MRT cohort and "
+             "random streams), averaged over repetitions" + (f"; 95% interval {ci[0]:+,.1f} to {ci[1]:+,.1f} "
+                                                            "(Student's t)" if ci else "")),
+            ("Repetitions won", f"{v.win_share:.0%} of {v.n}", "share of repetitions in which this design did better"),
+            (f"P(gain > {v.margin:,.0f})", "n/a" if v.n < 2 else f"{v.p_above_margin:.1%}",
+             "probability that the mean gain exceeds the margin, under the flat-prior posterior of the mean (Student's "
+             "t with n-1 degrees of freedom)"),
+            (f"Repetitions for ± {v.width:,.1f}", "n/a" if v.reps_needed is None else f"{v.reps_needed:,}",
+             "repetitions the 95% interval needs to be this narrow, from the spread observed so far")])
+        warning = v.warning()
+        if warning:
+            st.warning(state.md(warning))
+        st.caption(f"Paired by repetition: repetition r of this design and of TS(Update) meet the same MRT cohort "
+                   f"(seed {run.config.seed}). The Repetitions tab shows how the estimate settled.")
 
 
 if run is not None and not running:
@@ -236,23 +290,30 @@ if run is not None and not running:
         result = run.result
         many = run.reps > 1
         optimal = runs.optimal_for(run.config)
+        s = run.summary
+        over = f" (mean of {s.reps} repetitions)" if s is not None else (" (first repetition)" if many else "")
         cols = [*st.columns(3), *st.columns(3)]
         panels.summary_metrics(cols, [
-            ("Study-average return" + (" (first repetition)" if many else ""), format_number(m["study_average_return"]),
-             "mean return (total daily step count over the episode) over every participant of the study so far, MRT "
-             "and Sobol included"),
-            ("Final-round mean return", format_number(m["final_round_return"]),
+            ("Study-average return" + over, s.study_average_return.format() if s else
+             format_number(m["study_average_return"]),
+             "mean return (total daily step count over the episode, in the model's units) over every participant of "
+             "the study, MRT and Sobol included" + ("; ± one standard error over repetitions" if s else "")),
+            ("Final-round mean return" + over, s.final_round_return.format() if s else format_number(m["final_round_return"]),
              f"mean return of the last round run (round {rounds[-1].round_index})"),
-            ("Recommended-parameter return", format_number(result.recommended_return) if result else "n/a",
+            ("Recommended-parameter return" + over, s.recommended_return.format() if s else
+             (format_number(result.recommended_return) if result else "n/a"),
              "mean return of the final recommendation on fresh simulated participants (after the last round)"),
-            ("Disengagement rate", format_percent(m["disengagement_rate"]), "share of participants who left the study"),
+            ("Disengagement rate" + over, format_percent(s.disengagement_rate.mean if s else m["disengagement_rate"]),
+             "share of participants who left the study"),
             ("Optimal ceiling", format_number(optimal),
              "exact optimum of these dynamics with C observed (n/a where not defined)"),
-            ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end"),
+            ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end, the TS runs it is compared with included"),
         ])
+        _verdict_panel(run)
         if result is not None and result.recommendation is not None:
             panels.recommendation_caption(run.config, result.recommendation, run.interval)
-        panels.class_ceiling_line(run.config, "design", m["study_average_return"] if result is not None else None)
+        panels.class_ceiling_line(run.config, "design", (s.study_average_return.mean if s else m["study_average_return"])
+                                  if result is not None else None)
         views = V.round_views(rounds)
         tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants",
                         "Distributions", "Repetitions"])

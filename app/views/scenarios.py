@@ -19,8 +19,17 @@ import tomli_w
 from app import jobs, runs, state, workers
 from bots_engine.config import ConfigError
 from bots_engine.methods import METHOD_NAMES, get_method
-from bots_engine.sweeps.analysis import summary_table
-from bots_engine.sweeps.report import build_report, heatmap_figures, load_sweep, report_table
+from bots_engine.sweeps.analysis import design_picks, summary_table
+from bots_engine.sweeps.report import (
+    PICKS_NOTE,
+    build_report,
+    heatmap_figures,
+    load_sweep,
+    mc_warnings,
+    picks_table,
+    report_table,
+    verdict_table,
+)
 from bots_engine.sweeps.scenarios import list_scenarios, load_scenario, presets_dir
 from bots_engine.sweeps.spec import sweep_from_dict
 from bots_engine.sweeps.store import DB_NAME
@@ -78,10 +87,37 @@ def _sweep_folders() -> list[str]:
 
 
 names = state.preset_names()
+FOLDER_PARAM = "sweepdir"  # the URL names the open sweep folder too: a reload or a link reopens its results
+
+
+def _restore_followed() -> None:
+    """A reload or a ``?sweep=`` link in a new browser: fill the form from the followed sweep, once per job."""
+    job = state.job_of(state.SWEEP_KEY, "sweep")
+    if job is None or st.session_state.get("_sweep_restored") == job.id:
+        return
+    st.session_state["_sweep_restored"] = job.id
+    spec = job.sweep.spec
+    st.session_state["sweep.designs"] = [CURRENT if d.config is not None else d.preset for d in spec.designs
+                                         if d.config is not None or d.preset in names]
+    st.session_state["sweep.scenarios"] = list(spec.scenarios)
+    st.session_state["sweep.methods"] = list(spec.methods)
+    st.session_state["sweep.spaces"] = list(spec.spaces)
+    st.session_state["sweep.reps"], st.session_state["sweep.seed"] = int(spec.repetitions), int(spec.seed)
+    st.session_state["sweep.reference"] = spec.reference or "ts-update"
+    st.session_state["sweep.margin"] = float(spec.margin)
+    st.session_state["sweep.half_width"] = float(spec.half_width or 0.0)
+    st.session_state["sweep.name"] = spec.name
+    st.session_state["sweep.open"] = Path(job.folder).name
+
+
+_restore_followed()
+if "sweep.open" not in st.session_state and st.query_params.get(FOLDER_PARAM):
+    st.session_state["sweep.open"] = st.query_params.get(FOLDER_PARAM)
 state.init_defaults({"sweep.designs": [n for n in names if n in ("figure1-r4b60.toml", "figure1-r14b10.toml")]
                      or names[:1], "sweep.scenarios": ["default", "fast-habituation", "noisy-context"],
                      "sweep.methods": ["bots-budget", "turbo-qei"], "sweep.spaces": ["beta"], "sweep.reps": 3, "sweep.seed": 0,
-                     "sweep.reference": "ts-update", "sweep.where": LOCAL, "sweep.name": "my-sweep", "sweep.open": ""})
+                     "sweep.reference": "ts-update", "sweep.margin": 0.0, "sweep.half_width": 0.0,
+                     "sweep.where": LOCAL, "sweep.name": "my-sweep", "sweep.open": ""})
 FITTED = "fitted"  # the Calibrate page's fitted worlds and their draws, in the sweeps folder
 
 
@@ -121,6 +157,12 @@ with c2:
     st.selectbox("Reference for paired gains", list(METHOD_NAMES), key="sweep.reference",
                  format_func=lambda m: get_method(m).display, help="every method is compared with it, repetition by "
                                                                    "repetition (it is run too)")
+    m1, m2 = st.columns(2)
+    m1.number_input("Margin (return units)", key="sweep.margin", min_value=0.0, max_value=1e6, step=10.0,
+                    help="the gain over the reference that matters: the verdict gives P(gain > margin); 0 = any gain")
+    m2.number_input("Target ± width (0 = 2% of the reference)", key="sweep.half_width", min_value=0.0, max_value=1e6,
+                    step=5.0, help="the 95% interval half-width a decision needs: the verdict says how many "
+                                   "repetitions reach it, from the observed spread")
 with st.expander("What the chosen scenarios assume", expanded=False):
     for name in st.session_state.get("sweep.scenarios", []):
         try:
@@ -151,10 +193,13 @@ def _sweep():
     data = {"name": st.session_state.get("sweep.name") or "sweep", "seed": int(st.session_state.get("sweep.seed", 0)),
             "repetitions": int(st.session_state.get("sweep.reps", 1)),
             "reference": st.session_state.get("sweep.reference"), "methods": list(st.session_state.get("sweep.methods", [])),
+            "margin": float(st.session_state.get("sweep.margin") or 0.0),
             "spaces": list(st.session_state.get("sweep.spaces", [])) or ["beta"],
             "scenarios": list(st.session_state.get("sweep.scenarios", [])),
             "designs": [{"name": "current design", "config": state.design_config().to_dict()} if n == CURRENT else
                         {"name": n.removesuffix(".toml"), "preset": n} for n in st.session_state.get("sweep.designs", [])]}
+    if float(st.session_state.get("sweep.half_width") or 0.0) > 0:
+        data["half_width"] = float(st.session_state["sweep.half_width"])
     text = "# made on the Scenarios page; `bots sweep THIS.toml --out DIR` runs it from the command line\n"
     return sweep_from_dict(data, presets_dir(), "the sweep", text + tomli_w.dumps(data), max_tasks=PAGE_MAX_TASKS)
 
@@ -224,6 +269,8 @@ if folders:
     st.selectbox("Open a sweep folder", folders, key="sweep.open",
                  help=f"the sweep folders in {_root()}: written by this page or by `bots sweep SWEEP.toml --out "
                       f"{_root()}/NAME`")
+    if st.query_params.get(FOLDER_PARAM) != st.session_state.get("sweep.open"):
+        st.query_params[FOLDER_PARAM] = st.session_state["sweep.open"]
 
 
 def _results(folder: Path) -> None:
@@ -237,13 +284,21 @@ def _results(folder: Path) -> None:
     done = sum(r["status"] == "done" for r in rows.values())
     st.markdown(f"**{state.md(sweep.spec.name)}** ({state.md(folder)}): {done} of {len({t.key for t in sweep.tasks})} "
                 "distinct tasks done.")
-    st.dataframe(report_table(summary), hide_index=True, key="df.sweep.summary")
-    figs = heatmap_figures(summary, sweep.spec)
+    if sweep.spec.reference:
+        st.markdown(f"**Verdict against {state.md(get_method(sweep.spec.reference).label)}** (paired by repetition; "
+                    f"margin {sweep.spec.margin:,.1f})")
+        st.dataframe(verdict_table(summary), hide_index=True, key="df.sweep.verdict")
+        for w in mc_warnings(summary)[:8]:
+            st.warning(state.md("Monte Carlo error: " + w))
+    with st.expander("All operating characteristics", expanded=False):
+        st.dataframe(report_table(summary), hide_index=True, key="df.sweep.summary")
+    picks = design_picks(sweep, rows, summary)
+    figs = heatmap_figures(summary, sweep.spec, picks)
     for k, fig in enumerate(figs):
         st.plotly_chart(fig, key=f"chart.sweep.heat.{k}")
     if figs:
-        st.caption("★ marks the best design in each scenario; '◆ robust' marks the design whose worst scenario is "
-                   "best (max-min).")
+        st.caption(state.md(PICKS_NOTE))
+        st.dataframe(picks_table(picks, summary), hide_index=True, key="df.sweep.picks")
     d1, d2, _ = st.columns([1, 1, 3])
     d1.download_button("Summary (CSV)", summary.to_csv(index=False).encode("utf-8"), file_name=f"{sweep.spec.name}.csv",
                        mime="text/csv", key="dl.sweep.csv")

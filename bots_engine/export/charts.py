@@ -404,25 +404,36 @@ def _as_date(x) -> dt.date:
 
 # ----------------------------------------------------------------------------- scenario studies
 def robustness_heatmap(z: np.ndarray, designs: Sequence[str], scenarios: Sequence[str],
-                       text: Sequence[Sequence[str]] | None = None, best: Sequence[int] | None = None,
-                       robust: int | None = None, title: str = "Share of each scenario's ceiling") -> go.Figure:
+                       text: Sequence[Sequence[str]] | None = None, best: Sequence[int | None] | None = None,
+                       robust: int | None = None, title: str = "Share of each scenario's ceiling",
+                       tied: Sequence[Sequence[int]] | None = None, row_marks: Mapping[int, str] | None = None,
+                       zrange: tuple[float, float] | None = None) -> go.Figure:
     """Design (rows) × scenario (columns) heatmap of ``z`` (e.g. the share of the scenario's ceiling reached).
 
     ``text``: each cell's label; ``best[j]``: the row of the best design in scenario ``j`` (its cell
-    gets a star); ``robust``: the max-min robust design's row ("◆ robust" in its label).
+    gets a ★), None where no design is separated from the others; ``tied[j]``: the rows that cannot
+    be told apart from the leader of scenario ``j`` (their cells get ≈); ``robust``: the max-min
+    robust design's row ("◆ robust" in its label); ``row_marks``: further marks after a row's label;
+    ``zrange``: the colour scale's ends (one scale for several heatmaps), else this one's range.
     """
     z = np.asarray(z, dtype=float)
-    labels = [f"{d}  ◆ robust" if k == robust else d for k, d in enumerate(designs)]
-    if text is not None and best is not None:
+    marks = dict(row_marks or {})
+    if robust is not None:
+        marks[robust] = ("◆ robust " + marks.get(robust, "")).strip()
+    labels = [f"{d}  {marks[k]}" if k in marks else d for k, d in enumerate(designs)]
+    if text is not None:
         rows: list[list[str]] = [list(row) for row in text]
-        for j, i in enumerate(best):
-            if i is not None:
-                rows[i][j] = f"★ {rows[i][j]}"
+        for j, group in enumerate(tied or []):
+            if len(group) > 1:
+                for i in group:
+                    rows[i][j] = f"≈ {rows[i][j]}"
+        for j, star in enumerate(best or []):
+            if star is not None:
+                rows[star][j] = f"★ {rows[star][j]}"
         text = rows
     finite = z[np.isfinite(z)]
-    fig = go.Figure(go.Heatmap(z=z, x=list(scenarios), y=labels, colorscale="Viridis",
-                               zmin=float(finite.min()) if finite.size else 0.0,
-                               zmax=float(finite.max()) if finite.size else 1.0,
+    lo, hi = zrange if zrange is not None else ((float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0))
+    fig = go.Figure(go.Heatmap(z=z, x=list(scenarios), y=labels, colorscale="Viridis", zmin=lo, zmax=hi,
                                colorbar=dict(title="share", tickformat=".0%"),
                                text=text, texttemplate="%{text}" if text is not None else None,
                                hovertemplate="%{y}<br>%{x}: %{z:.1%}<extra></extra>"))
@@ -450,6 +461,32 @@ def convergence(series: Mapping[str, Sequence[float]], title: str = "Monte Carlo
                                  legendgroup=name, hovertemplate=f"{name}, %{{x}} reps: %{{y:,.1f}}<extra></extra>"))
     fig.update_xaxes(title="repetitions", dtick=1 if max((len(v) for v in series.values()), default=0) <= 20 else None)
     fig.update_yaxes(title="study-average return estimate (± 1 SE)")
+    return _layout(fig, title, legend="right", height=420)
+
+
+def gain_convergence(series: Mapping[str, Sequence[Mapping]], margin: float = 0.0,
+                     title: str = "Monte Carlo convergence of the paired gain") -> go.Figure:
+    """The paired gain's estimate and 95% band after each repetition, per series, with the margin as a dashed line.
+
+    ``series``: label -> rows with ``reps``, ``gain``, ``lo95``, ``hi95`` (:meth:`Verdict.convergence`).
+    """
+    fig = go.Figure()
+    for k, (name, rows) in enumerate(series.items()):
+        if not rows:
+            continue
+        n = np.array([r["reps"] for r in rows])
+        lo, hi = np.array([r["lo95"] for r in rows]), np.array([r["hi95"] for r in rows])
+        color = PALETTE[k % len(PALETTE)]
+        fig.add_trace(go.Scatter(x=np.concatenate([n, n[::-1]]), y=np.concatenate([hi, lo[::-1]]), fill="toself",
+                                 fillcolor=_rgba(color, 0.15), line=dict(width=0), hoverinfo="skip", showlegend=False,
+                                 legendgroup=name))
+        fig.add_trace(go.Scatter(x=n, y=[r["gain"] for r in rows], mode="lines+markers", name=name,
+                                 line=dict(color=color), legendgroup=name,
+                                 hovertemplate=f"{name}, %{{x}} reps: %{{y:+,.1f}}<extra></extra>"))
+    fig.add_hline(y=margin, line=dict(color="black", dash="dash", width=1),
+                  annotation_text="margin" if margin else "no gain", annotation_position="bottom right")
+    fig.update_xaxes(title="repetitions")
+    fig.update_yaxes(title="paired gain over the reference (95% interval)")
     return _layout(fig, title, legend="right", height=420)
 
 

@@ -23,6 +23,7 @@ table.data th, table.data td { border: 1px solid #ddd; padding: 4px 8px; text-al
 table.data th { background: #f5f5f5; }
 pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.85em; }
 .note { color: #555; font-size: 0.9em; }
+.scroll { overflow-x: auto; max-width: 100%; }
 """
 
 
@@ -60,7 +61,8 @@ def html_report(title: str, sections: list[Section], subtitle: str = "", with_ve
     for sec in all_sections:
         parts.append(f"<h2>{_text(sec.heading)}</h2>{_paragraphs(sec.text)}")
         for table in sec.tables:
-            parts.append(table.to_html(index=False, classes="data", border=0, na_rep="", escape=True))
+            parts.append("<div class='scroll'>" + table.to_html(index=False, classes="data", border=0, na_rep="",
+                                                               escape=True) + "</div>")
         for fig in sec.figures:
             parts.append(fig.to_html(full_html=False, include_plotlyjs=not js_done, config={"displaylogo": False}))
             js_done = True

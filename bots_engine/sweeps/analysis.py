@@ -28,6 +28,7 @@ import pandas as pd
 
 from ..config import DynamicsConfig
 from ..environment.ceiling import Ceiling, ceiling
+from ..export.verdict import Pick, Verdict, separated_best
 from ..study.summary import MeanSE
 from .spec import Sweep, Task
 from .store import SweepResults, write_atomic
@@ -158,7 +159,7 @@ def summary_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
         rec["ceiling"], rec["ceiling_se"], rec["ceiling_method"] = ceil.value, ceil.se, ceil.method
         rec["share_of_ceiling"] = rec["study_average_return"] / ceil.value if len(ok) else np.nan
         rec["gap_to_ceiling"] = ceil.value - rec["study_average_return"] if len(ok) else np.nan
-        rec |= _paired(done, design, scenario, method, space, reference)
+        rec |= _paired(done, design, scenario, method, space, reference, sweep.spec.margin, sweep.spec.half_width)
         out.append(rec)
     return pd.DataFrame(out)
 
@@ -170,24 +171,49 @@ def _mean_columns(name: str, m: MeanSE | None) -> dict:
     return {name: m.mean, f"{name}_se": m.se, f"{name}_lo95": ci[0], f"{name}_hi95": ci[1]}
 
 
-def _paired(done: pd.DataFrame, design: str, scenario: str, method: str, space: str, reference: str | None) -> dict:
-    """Method minus reference, repetition by repetition, at the same design point and scenario."""
-    empty = {"gain_over_reference": np.nan, "gain_se": np.nan, "gain_lo95": np.nan, "gain_hi95": np.nan,
-             "win_share": np.nan, "paired_reps": 0}
-    if reference is None or method == reference:
-        return empty
+VERDICT_COLUMNS = ("gain_over_reference", "gain_se", "gain_lo95", "gain_hi95", "win_share", "paired_reps", "margin",
+                   "p_gain_above_margin", "target_half_width", "reps_needed", "reps_to_separate", "verdict")
+
+
+def paired_values(done: pd.DataFrame, design: str, scenario: str, method: str, space: str,
+                  reference: str) -> tuple[pd.Series, pd.Series]:
+    """The study-average returns of a row and of the reference at the same design point and scenario, on the
+    repetitions both finished (indexed by repetition, in order)."""
     mine = done[(done["design"] == design) & (done["scenario"] == scenario) & (done["method"] == method)
                 & (done["space"] == space)].set_index("rep")["study_average_return"]
     ref = done[(done["design"] == design) & (done["scenario"] == scenario) & (done["method"] == reference)]
     ref = ref.groupby("rep")["study_average_return"].first()
-    common = mine.index.intersection(ref.index)
-    if not len(common):
+    common = mine.index.intersection(ref.index).sort_values()
+    return mine.loc[common], ref.loc[common]
+
+
+def verdict_of(done: pd.DataFrame, design: str, scenario: str, method: str, space: str, reference: str,
+               margin: float = 0.0, half_width: float | None = None) -> Verdict | None:
+    """The :class:`~bots_engine.export.verdict.Verdict` of a row against the reference (None: nothing paired)."""
+    from ..methods import get_method
+
+    mine, ref = paired_values(done, design, scenario, method, space, reference)
+    if not len(mine):
+        return None
+    label = get_method(method).label + ("" if space == "-" else f", {space}")
+    return Verdict(f"{design}: {label}", get_method(reference).label,
+                   tuple(float(x) for x in (mine - ref).to_numpy(dtype=float)), float(ref.mean()), margin, half_width)
+
+
+def _paired(done: pd.DataFrame, design: str, scenario: str, method: str, space: str, reference: str | None,
+            margin: float = 0.0, half_width: float | None = None) -> dict:
+    """Method minus reference, repetition by repetition, at the same design point and scenario (the verdict's columns)."""
+    empty = dict.fromkeys(VERDICT_COLUMNS, np.nan) | {"paired_reps": 0, "margin": margin, "verdict": ""}
+    if reference is None or method == reference:
         return empty
-    diff = (mine.loc[common] - ref.loc[common]).to_numpy(dtype=float)
-    m = MeanSE.of(diff)
-    ci = m.ci95 or (np.nan, np.nan)
-    return {"gain_over_reference": m.mean, "gain_se": m.se, "gain_lo95": ci[0], "gain_hi95": ci[1],
-            "win_share": float(np.mean(diff > 0)), "paired_reps": int(len(common))}
+    v = verdict_of(done, design, scenario, method, space, reference, margin, half_width)
+    if v is None:
+        return empty
+    ci = v.interval or (np.nan, np.nan)
+    return {"gain_over_reference": v.gain, "gain_se": v.se if v.n > 1 else 0.0, "gain_lo95": ci[0], "gain_hi95": ci[1],
+            "win_share": v.win_share, "paired_reps": v.n, "margin": margin, "p_gain_above_margin": v.p_above_margin,
+            "target_half_width": v.width, "reps_needed": np.nan if v.reps_needed is None else v.reps_needed,
+            "reps_to_separate": np.nan if v.reps_to_separate is None else v.reps_to_separate, "verdict": v.status}
 
 
 def per_round_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
@@ -216,3 +242,81 @@ def write_tables(sweep: Sweep, results: SweepResults, folder: str | Path) -> lis
                         ("per_round", per_round_table(sweep, rows))):
         paths.append(write_atomic(folder / f"{name}.csv", lambda f, t=table: t.to_csv(f, index=False)))
     return paths
+
+
+# ----------------------------------------------------------------------------- picks that respect uncertainty
+ROBUST_QUANTILE = 0.25  # the robust pick's lower quantile over repetitions and scenarios (the Oralytics criterion)
+BOOTSTRAP_DRAWS = 1000
+
+
+def _share_by_rep(done: pd.DataFrame, summary: pd.DataFrame, method: str, space: str) -> dict[str, dict[str, dict]]:
+    """design -> scenario -> {repetition: share of the scenario's ceiling} for one method and space."""
+    ceilings = dict(zip(summary["scenario"], summary["ceiling"]))
+    sub = done[(done["method"] == method) & (done["space"] == space)]
+    out: dict[str, dict[str, dict]] = {}
+    for (design, scenario), g in sub.groupby(["design", "scenario"], sort=False):
+        out.setdefault(design, {})[scenario] = dict(zip(g["rep"].astype(int), g["study_average_return"]
+                                                        / float(ceilings[scenario])))
+    return out
+
+
+def _quantile_pick(values: dict[str, dict[str, dict]], scenarios: list[str], seed: int = 0) -> tuple[Pick | None, dict]:
+    """The design with the largest 25th percentile of its shares over repetitions × scenarios, and whether a paired
+    bootstrap over repetitions separates it from each rival (returns the pick and each design's quantile)."""
+    complete = {d: v for d, v in values.items() if all(s in v for s in scenarios)}
+    q = {d: float(np.quantile([x for s in scenarios for x in v[s].values()], ROBUST_QUANTILE)) for d, v in
+         complete.items()}
+    if not q:
+        return None, q
+    leader = max(q, key=lambda d: q[d])
+    reps = sorted(set.intersection(*[set(v[s]) for v in complete.values() for s in scenarios]))
+    tied = [leader]
+    if len(q) == 1:
+        return Pick(leader, leader, (leader,)), q
+    if len(reps) < 2:
+        return Pick(None, leader, tuple(q)), q
+    idx = np.random.default_rng(seed).integers(0, len(reps), size=(BOOTSTRAP_DRAWS, len(reps)))
+
+    def boot(design: str) -> np.ndarray:  # (draws,): the quantile of each resample of the repetitions
+        table = np.array([[complete[design][s][r] for r in reps] for s in scenarios])  # (scenarios, reps)
+        return np.quantile(table[:, idx].transpose(1, 0, 2).reshape(BOOTSTRAP_DRAWS, -1), ROBUST_QUANTILE, axis=1)
+
+    lead = boot(leader)
+    for rival in q:
+        if rival != leader and np.quantile(lead - boot(rival), 0.025) <= 0:
+            tied.append(rival)
+    return Pick(leader if len(tied) == 1 else None, leader, tuple(tied)), q
+
+
+def design_picks(sweep: Sweep, rows: dict[str, dict], summary: pd.DataFrame | None = None) -> list[dict]:
+    """Per method and space (not the reference's where others ran): the best design in each scenario, the max-min
+    robust design and the lower-quantile robust design - each starred only where paired 95% intervals separate it
+    from every rival, else the designs it cannot be told from (:func:`~bots_engine.export.verdict.separated_best`).
+
+    Each entry: ``method``, ``space``, ``scenarios``, ``designs``, ``best`` (scenario -> Pick), ``maxmin`` (Pick),
+    ``worst`` (design -> its worst scenario's mean share), ``quantile`` (Pick or None), ``q25`` (design -> its
+    25th percentile over repetitions × scenarios).
+    """
+    summary = summary_table(sweep, rows) if summary is None else summary
+    tasks = tasks_table(sweep, rows)
+    done = tasks[tasks["status"] == "done"]
+    spec = sweep.spec
+    out = []
+    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
+        if method == spec.reference and len(spec.all_methods) > 1:
+            continue
+        values = _share_by_rep(done, summary, method, space)
+        if not values:
+            continue
+        scenarios = [s for s in dict.fromkeys(summary["scenario"]) if any(s in v for v in values.values())]
+        designs = [d for d in dict.fromkeys(summary["design"]) if d in values]
+        best = {s: separated_best({d: values[d][s] for d in designs if s in values[d]}) for s in scenarios}
+        complete = [d for d in designs if all(s in values[d] for s in scenarios)]
+        mean_of = {d: {s: float(np.mean(list(values[d][s].values()))) for s in scenarios} for d in complete}
+        worst_of = {d: min(scenarios, key=mean_of[d].__getitem__) for d in complete}
+        worst = {d: float(np.mean(list(values[d][worst_of[d]].values()))) for d in complete}
+        maxmin = separated_best({d: values[d][worst_of[d]] for d in complete})
+        quantile, q25 = _quantile_pick({d: values[d] for d in complete}, scenarios, seed=spec.seed)
+        out.append({"method": method, "space": space, "scenarios": scenarios, "designs": designs, "best": best,
+                    "maxmin": maxmin, "worst": worst, "quantile": quantile, "q25": q25})
+    return out

@@ -149,6 +149,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
              f"({outcome.failed} failed; workers busy {busy:.0%} of the time)")
     _say(f"wrote {', '.join(p.name for p in outcome.tables)} to {args.out}; report: bots report {args.out} --out "
          f"{args.out}/report.html")
+    if sweep.spec.reference:
+        from .analysis import summary_table
+        from .report import load_sweep
+
+        _say("verdicts against the reference (paired by repetition):")
+        _print_verdicts(summary_table(*load_sweep(args.out, max_tasks=None)))
     return 1 if outcome.failed else 0
 
 
@@ -161,11 +167,27 @@ def cmd_report(args: argparse.Namespace) -> int:
     sweep, rows = load_sweep(args.folder, max_tasks)
     summary = summary_table(sweep, rows)
     print(f"wrote {html} and {csv}: {len(summary)} rows")
-    for _, r in summary.iterrows():
-        gain = "" if r["gain_over_reference"] != r["gain_over_reference"] else f", gain {r['gain_over_reference']:+,.1f}"
-        print(f"  {r['scenario']:<20} {r['design']:<24} {r['method']:<13} {r['space']:<13} "
-              f"{format_number(r['study_average_return'])} ± {format_number(r['study_average_return_se'])}{gain}")
+    _print_verdicts(summary)
     return 0
+
+
+def _print_verdicts(summary) -> None:
+    """One line per row: the return, and the verdict against the reference with its interval; then the MC warnings."""
+    from .report import mc_warnings
+
+    words = {"better": "beats the reference", "worse": "worse than the reference", "undecided": "not distinguishable",
+             "one repetition": "one repetition: no interval"}
+    for _, r in summary.iterrows():
+        verdict = ""
+        if r["verdict"]:
+            ci = "" if r["gain_lo95"] != r["gain_lo95"] else f" ({r['gain_lo95']:+,.1f} to {r['gain_hi95']:+,.1f})"
+            p = "" if r["p_gain_above_margin"] != r["p_gain_above_margin"] else \
+                f", P(gain > {r['margin']:,.0f}) {r['p_gain_above_margin']:.1%}"
+            verdict = f", gain {r['gain_over_reference']:+,.1f}{ci}{p}: {words.get(r['verdict'], r['verdict'])}"
+        print(f"  {r['scenario']:<20} {r['design']:<24} {r['method']:<13} {r['space']:<13} "
+              f"{format_number(r['study_average_return'])} ± {format_number(r['study_average_return_se'])}{verdict}")
+    for w in mc_warnings(summary):
+        print(f"warning: Monte Carlo error: {w}", file=sys.stderr)
 
 
 def add_sweep_commands(sub: argparse._SubParsersAction, guarded) -> None:

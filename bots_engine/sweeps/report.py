@@ -21,10 +21,11 @@ import pandas as pd
 from ..config import ConfigError
 from ..export import charts
 from ..export.report import Section, html_report
+from ..export.verdict import Pick
 from ..methods import get_method
 from ..provenance import engine_fingerprint
 from ..study.summary import format_number
-from .analysis import SHARED_DRAWS, row_checker, summary_table, tasks_table
+from .analysis import SHARED_DRAWS, design_picks, row_checker, summary_table, tasks_table
 from .spec import MAX_TASKS, Sweep, sweep_from_dict
 from .store import DB_NAME, DamagedResults, SweepError, open_results, write_atomic
 
@@ -112,34 +113,119 @@ def report_table(summary: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def heatmap_data(summary: pd.DataFrame, method: str, space: str) -> tuple[np.ndarray, list, list, list, int | None]:
-    """``(z, designs, scenarios, best row per scenario, max-min robust row)`` of one method and space."""
-    sub = summary[(summary["method"] == method) & (summary["space"] == space)]
-    designs = list(dict.fromkeys(sub["design"]))
-    scenarios = list(dict.fromkeys(sub["scenario"]))
-    z = np.full((len(designs), len(scenarios)), np.nan)
-    for _, r in sub.iterrows():
-        z[designs.index(r["design"]), scenarios.index(r["scenario"])] = r["share_of_ceiling"]
-    best = [int(np.nanargmax(z[:, j])) if np.isfinite(z[:, j]).any() else None for j in range(len(scenarios))]
-    complete = np.isfinite(z).all(axis=1)  # only designs measured in every scenario can be the max-min one
-    worst = np.array([z[i].min() if complete[i] else -np.inf for i in range(len(designs))])
-    robust = int(np.argmax(worst)) if complete.any() else None
-    return z, designs, scenarios, best, robust
-
-
-def heatmap_figures(summary: pd.DataFrame, spec) -> list:
-    """One design x scenario heatmap of the ceiling share per method and space (not the reference's, if others ran)."""
+def heatmap_figures(summary: pd.DataFrame, spec, picks: list[dict] | None = None) -> list:
+    """One design × scenario heatmap of the ceiling share per method and space (not the reference's, if others ran),
+    all on one colour scale; ★ only where :func:`~.analysis.design_picks` separates the best design, ≈ on the designs
+    that cannot be told from the leader; ◆ (max-min) and ▲ (25th percentile) after a firm robust pick's label."""
+    picks = picks or []
+    all_z = [summary.loc[(summary["method"] == p["method"]) & (summary["space"] == p["space"]), "share_of_ceiling"]
+             for p in picks]
+    finite = np.array([v for z in all_z for v in z if np.isfinite(v)])
+    zrange = (float(finite.min()), float(finite.max())) if finite.size else None
     figs = []
-    for method, space in dict.fromkeys(zip(summary["method"], summary["space"])):
-        if method == spec.reference and len(spec.all_methods) > 1:
+    for p in picks:
+        sub = summary[(summary["method"] == p["method"]) & (summary["space"] == p["space"])]
+        designs, scenarios = p["designs"], p["scenarios"]
+        z = np.full((len(designs), len(scenarios)), np.nan)
+        for _, r in sub.iterrows():
+            if r["design"] in designs and r["scenario"] in scenarios:
+                z[designs.index(r["design"]), scenarios.index(r["scenario"])] = r["share_of_ceiling"]
+        if not (z.size and np.isfinite(z).any()):
             continue
-        z, designs, scenarios, best, robust = heatmap_data(summary, method, space)
-        if z.size and np.isfinite(z).any():
-            text = [[("-" if not np.isfinite(v) else f"{v:.0%}") for v in row] for row in z]
-            label = get_method(method).label + ("" if space == "-" else f", {space}")
-            figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, robust,
-                                                  title=f"{label}: share of each scenario's ceiling"))
+        text = [[("-" if not np.isfinite(v) else f"{v:.1%}") for v in row] for row in z]
+        best = [designs.index(p["best"][s].best) if p["best"][s].best is not None else None for s in scenarios]
+        tied = [[designs.index(d) for d in p["best"][s].tied] if p["best"][s].best is None else [] for s in scenarios]
+        marks: dict[int, str] = {}
+        for pick, mark in ((p["maxmin"], "◆ max-min"), (p["quantile"], "▲ 25th pct")):
+            if pick is not None and pick.best is not None:
+                k = designs.index(pick.best)
+                marks[k] = f"{marks.get(k, '')} {mark}".strip()
+        label = get_method(p["method"]).label + ("" if p["space"] == "-" else f", {p['space']}")
+        figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, None,
+                                              title=f"{label}: share of each scenario's ceiling", tied=tied,
+                                              row_marks=marks, zrange=zrange))
     return figs
+
+
+PICKS_NOTE = ("★ marks the best design in a scenario only where the paired 95% interval of its difference to every "
+              "other design lies above 0 (repetitions paired by common random numbers); otherwise the tied designs are "
+              "marked ≈ and named 'not distinguishable'. ◆ max-min: the design whose worst scenario (mean share of the "
+              "ceiling) is best; ▲ 25th pct: the design with the best 25th percentile over repetitions × scenarios "
+              "(paired bootstrap of the repetitions). Both are marked only where separated from every rival. "
+              "All heatmaps share one colour scale.")
+
+
+def picks_table(picks: list[dict], summary: pd.DataFrame) -> pd.DataFrame:
+    """Every pick in words, with the study's duration and disengagement beside it."""
+    def where(design: str, scenario: str | None, method: str, space: str) -> dict:
+        sub = summary[(summary["design"] == design) & (summary["method"] == method) & (summary["space"] == space)]
+        if scenario is not None:
+            sub = sub[sub["scenario"] == scenario]
+        return {"days": int(sub["duration_days"].iloc[0]) if len(sub) else None,
+                "disengaged": "-" if not len(sub) else f"{float(sub['disengagement_rate'].mean()):.1%}"}
+
+    rows = []
+    for p in picks:
+        label = get_method(p["method"]).label + ("" if p["space"] == "-" else f", {p['space']}")
+        entries: list[tuple[str, str | None, Pick, dict]] = [(f"best in {s}", s, p["best"][s], {}) for s in p["scenarios"]]
+        entries.append(("max-min (best worst scenario)", None, p["maxmin"], p["worst"]))
+        if p["quantile"] is not None:
+            entries.append(("25th percentile over repetitions × scenarios", None, p["quantile"], p["q25"]))
+        for what, scenario, pick, value_of in entries:
+            if pick.leader is None:
+                continue
+            sub = summary[(summary["design"] == pick.leader) & (summary["method"] == p["method"])
+                          & (summary["space"] == p["space"])]
+            share = (float(sub[sub["scenario"] == scenario]["share_of_ceiling"].iloc[0]) if scenario is not None
+                     else value_of[pick.leader])
+            rows.append({"method": label, "pick": what, "design": pick.best or "not distinguishable: "
+                         + ", ".join(pick.tied), "leader's value (share of ceiling)": f"{share:.1%}"}
+                        | where(pick.leader, scenario, p["method"], p["space"]))
+    return pd.DataFrame(rows)
+
+
+def verdict_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """The verdict of every row against the reference, in words (rows of the reference itself are left out)."""
+    sub = summary[summary["verdict"] != ""]
+    words = {"better": "beats the reference", "worse": "worse than the reference",
+             "undecided": "not distinguishable", "one repetition": "one repetition: no interval"}
+    return pd.DataFrame({
+        "scenario": sub["scenario"], "design": sub["design"],
+        "method": [get_method(m).label for m in sub["method"]], "space": sub["space"],
+        "verdict": [words.get(v, v) for v in sub["verdict"]],
+        "paired gain (95% interval)": [("-" if np.isnan(g) else f"{g:+,.1f}" + ("" if np.isnan(a) else
+                                                                             f" ({_interval(a, b)})"))
+                                       for g, a, b in zip(sub["gain_over_reference"], sub["gain_lo95"],
+                                                          sub["gain_hi95"])],
+        "wins": ["-" if np.isnan(w) else f"{w:.0%}" for w in sub["win_share"]],
+        "P(gain > margin)": ["-" if np.isnan(p) else f"{p:.1%}" for p in sub["p_gain_above_margin"]],
+        "reps": sub["paired_reps"],
+        "reps for ± target": [("-" if np.isnan(n) else f"{int(n):,} (± {w:,.1f})") for n, w in
+                              zip(sub["reps_needed"], sub["target_half_width"])],
+        "reps to separate": ["-" if np.isnan(n) else f"{int(n):,}" for n in sub["reps_to_separate"]],
+    })
+
+
+def mc_warnings(summary: pd.DataFrame) -> list[str]:
+    """One line per row whose interval cannot support a decision (see :meth:`~bots_engine.export.verdict.Verdict.warning`)."""
+    out = []
+    for _, r in summary[summary["verdict"] != ""].iterrows():
+        where = f"{r['scenario']} / {r['design']} / {get_method(r['method']).label}" + (
+            "" if r["space"] == "-" else f", {r['space']}")
+        if r["verdict"] == "one repetition":
+            out.append(f"{where}: one repetition cannot tell designs apart - run at least 3.")
+            continue
+        parts = []
+        if np.isfinite(r["reps_to_separate"]):
+            parts.append(f"the interval contains the margin ({r['margin']:,.1f}); about {int(r['reps_to_separate']):,} "
+                         "repetitions would separate it if the gain is as observed")
+        if np.isfinite(r["reps_needed"]) and r["reps_needed"] > r["paired_reps"]:
+            half = (r["gain_hi95"] - r["gain_lo95"]) / 2
+            parts.append(f"± {half:,.1f} after {int(r['paired_reps'])} repetitions; ± {r['target_half_width']:,.1f} "
+                         f"needs about {int(r['reps_needed']):,}")
+        if parts:
+            out.append(f"{where}: " + "; ".join(parts) + ".")
+    return out
 
 
 def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: tuple | None = None) -> str:
@@ -158,6 +244,19 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
         f"Gains are paired against {get_method(spec.reference).label if spec.reference else 'nothing'} at the same "
         f"repetition. Common random numbers: {SHARED_DRAWS}"),
         tables=[pd.DataFrame([{"scenario": s.name, "what it assumes": s.description} for s in sweep.scenarios])])]
+    if spec.reference:
+        warn = mc_warnings(summary)
+        width = ("± the sweep's half_width " + format_number(spec.half_width) if spec.half_width is not None else
+                 "± 2% of the reference's mean return (set half_width in the sweep file)")
+        sections.append(Section(f"Verdict: each design against {get_method(spec.reference).label}", (
+            f"The paired gain over {get_method(spec.reference).label} (same repetition, common random numbers) with its "
+            f"95% interval (Student's t), the share of repetitions it wins, and P(gain > margin): the probability that "
+            f"the mean gain exceeds the margin ({format_number(spec.margin)}; set margin in the sweep file) under the "
+            f"flat-prior posterior of the mean. 'Beats' and 'worse' need the whole interval beyond the margin. The "
+            f"repetitions needed are estimated from the observed spread for an interval {width}.\n\n"
+            + ("Monte Carlo warnings:\n\n" + "\n\n".join(f"- {w}" for w in warn) if warn else
+               "No Monte Carlo warning: every interval supports its verdict at the target width.")),
+            tables=[verdict_table(summary)]))
     sections.append(Section("Operating characteristics", "Mean ± SE over repetitions, the 95% interval of the mean "
                             "(Student's t), the paired gain over the reference with its 95% interval and the share of "
                             "repetitions it wins, and the share of the scenario's ceiling reached.",
@@ -189,20 +288,27 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
                   "mean": r["study_average_return"], "se": r["study_average_return_se"]} for _, r in sub.iterrows()]
         sections.append(Section(f"{entry}: the outcome against {field}", "", figures=[
             charts.axis_curves(rows_, field, f"{entry}: study-average return against {field}")]))
-    heat = heatmap_figures(summary, spec)
+    picks = design_picks(sweep, rows, summary)
+    heat = heatmap_figures(summary, spec, picks)
     sections.append(Section("Which design holds up", "Each cell: the study-average return as a share of that "
-                            "scenario's ceiling. ★ marks the best design in each scenario; '◆ robust' marks the "
-                            "design whose worst scenario is best (max-min).", figures=heat))
+                            "scenario's ceiling. " + PICKS_NOTE, figures=heat,
+                            tables=[picks_table(picks, summary)] if picks else []))
     done = tasks[tasks["status"] == "done"]
-    series = {}
-    for (design, scenario, method, space), g in done.groupby(["design", "scenario", "method", "space"], sort=False):
-        series[f"{design} | {scenario} | {get_method(method).label}{'' if space == '-' else ', ' + space}"] = \
-            g.sort_values("rep")["study_average_return"].tolist()
-    if len(series) > 12:  # the twelve least settled estimates
-        series = dict(sorted(series.items(), key=lambda kv: -np.std(kv[1]) / np.sqrt(max(1, len(kv[1]))))[:12])
-    sections.append(Section("Monte Carlo convergence", "The estimate after each repetition, ± 1 SE: where the lines have "
-                            "settled, more repetitions would not change the conclusions.",
-                            figures=[charts.convergence(series)]))
+    gains = {}
+    if spec.reference:
+        from .analysis import verdict_of
+
+        for _, r in summary[summary["verdict"] != ""].iterrows():
+            v = verdict_of(done, r["design"], r["scenario"], r["method"], r["space"], spec.reference, spec.margin,
+                           spec.half_width)
+            if v is not None and v.n > 1:
+                gains[f"{r['design']} | {r['scenario']} | {_series_label(r)}"] = v.convergence()
+    if len(gains) > 12:  # the twelve least settled estimates
+        gains = dict(sorted(gains.items(), key=lambda kv: -(kv[1][-1]["hi95"] - kv[1][-1]["lo95"]))[:12])
+    sections.append(Section("Monte Carlo convergence", "The paired gain over the reference after each repetition, "
+                            "with its 95% interval: where the bands have settled and stay clear of the margin, more "
+                            "repetitions would not change the conclusion.",
+                            figures=[charts.gain_convergence(gains, spec.margin)] if gains else []))
     failed = tasks[tasks["status"] == "failed"]
     sections.append(Section("Failed tasks", "None." if failed.empty else f"{len(failed)} task(s) raised; the sweep went "
                             "on without them and they are run again the next time the sweep runs.",

@@ -7,6 +7,8 @@ A sweep file (TOML)::
     seed = 0                      # every task of repetition r uses (seed, r): common random numbers
     repetitions = 10
     reference = "ts-update"       # paired gains are against this method (added to the methods if missing)
+    margin = 0.0                  # optional: the gain that matters, for P(gain > margin) (return units)
+    half_width = 30.0             # optional: the interval half-width a decision needs (default 2% of the reference)
     methods = ["turbo-qei"]
     spaces = ["beta", "beta+sigma_a"]
     scenarios = ["default", "fast-habituation"]      # names in presets/scenarios/ or TOML files
@@ -96,6 +98,11 @@ class SweepSpec(BaseModel):
     seed: int = Field(0, ge=0, le=2**63 - 1)
     repetitions: int = Field(..., ge=1, le=10_000)
     reference: str | None = Field("ts-update", description="the method paired gains are measured against")
+    margin: float = Field(0.0, ge=0.0, le=1e9, description="the gain over the reference that matters, in return units "
+                                                          "(the verdict's P(gain > margin); 0: any gain)")
+    half_width: float | None = Field(None, gt=0.0, le=1e9,
+                                     description="the 95% interval half-width a decision needs, in return units "
+                                                 "(default: 2% of the reference's mean return)")
     methods: list[str] = Field(..., min_length=1)
     spaces: list[str] = Field(["beta"], min_length=1)
     scenarios: list[str] = Field(["default"], min_length=1)
