@@ -128,8 +128,26 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"warning: {warning}", file=sys.stderr)
         summary.extra["verdict"] = v.to_dict()
     if args.out:
+        import shlex
+
+        from .export.protocol import design_summary, manifest
+
         paths = write_outputs(cfg, results, summary, args.out)
-        print(f"wrote {', '.join(p.name for p in paths)} to {args.out}")
+        command = shlex.join(["bots", "run", str(Path(args.out) / "config.toml"), "--reps", str(reps), "--seed",
+                              str(cfg.seed), "--versus", args.versus, "--margin", f"{args.margin:g}"])
+        verdict = None
+        if "verdict" in summary.extra:
+            from .export.verdict import Verdict
+
+            vd = summary.extra["verdict"]
+            verdict = Verdict(vd["design"], vd["reference"], tuple(vd["differences"]), vd["reference_mean"],
+                              vd["margin"], args.half_width)
+        protocol = Path(args.out) / "protocol.md"
+        protocol.write_text(design_summary(cfg, summary, verdict, command), encoding="utf-8")
+        man = Path(args.out) / "manifest.json"
+        man.write_text(json.dumps(manifest(cfg, reps, command, {"verdict": summary.extra.get("verdict")}), indent=1),
+                       encoding="utf-8")
+        print(f"wrote {', '.join(p.name for p in [*paths, protocol, man])} to {args.out}")
     return 0
 
 

@@ -17,8 +17,12 @@ from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings, toy_mdp_demo
 from bots_engine.study.summary import summarise
 
 
-def _table(at):
-    return table_with(at, "study-average return")
+def _table(at, reference: bool = False):
+    """The results table; without the TS(Update) rows the page adds as the verdict's reference unless asked."""
+    table = table_with(at, "study-average return")
+    if reference:
+        return table
+    return table[~table["method"].str.endswith("(reference, added)")].reset_index(drop=True)
 
 
 def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
@@ -27,13 +31,13 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
     at.multiselect(key="cmp.methods").set_value(["turbo-qei", "ts-fixed"])
     at.multiselect(key="cmp.priors").set_value(["fixed"])
     at.number_input(key="cmp.reps").set_value(2).run()
-    assert any("2 combinations × 2 repetitions: 0 already in the cache" in c for c in texts(at.caption)), \
+    assert any("3 combinations × 2 repetitions: 0 already in the cache" in c for c in texts(at.caption)), \
         texts(at.caption)
     at.button(key="btn.cmp_run").click().run()
     finish_jobs(at)
     assert not at.error, texts(at.error)
     table = _table(at)
-    assert table["source"].tolist() == ["computed", "computed"]
+    assert table["source"].tolist() == ["computed", "computed"]  # (TS(Update), the added reference, too)
     cache = tmp_path / "cache"
     for k, method in enumerate(["turbo-qei", "ts-fixed"]):
         cfg = tiny_config().with_overrides(optimiser={"method": method}, repetitions=2)
@@ -44,7 +48,23 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
         assert (table["95% low"][k], table["95% high"][k]) == pytest.approx(s.study_average_return.ci95)
         stored = json.loads(cache_path(cfg, 2, cache).read_text())
         assert stored["summary"]["study_average_return"]["per_rep"] == list(s.study_average_return.values)
-    assert len(list(cache.glob("*.json"))) == 2
+    assert len(list(cache.glob("*.json"))) == 3  # and TS(Update), the verdict's reference, added for the design
+    # the paired verdict against TS(Update) at the same repetitions
+    full = _table(at, reference=True)
+    ref_cfg = tiny_config().with_overrides(optimiser={"method": "ts-update"}, repetitions=2)
+    ref = summarise(ref_cfg, run_repetitions(ref_cfg, 2, workers=1)).study_average_return.values
+    added = full[full["method"] == "TS(Update) (reference, added)"]
+    assert len(added) == 1 and added["verdict"].iloc[0] == "reference"
+    turbo = summarise(tiny_config().with_overrides(repetitions=2),
+                      run_repetitions(tiny_config().with_overrides(repetitions=2), 2, workers=1))
+    diffs = [a - b for a, b in zip(turbo.study_average_return.values, ref)]
+    assert table["gain over TS(Update)"][0] == pytest.approx(sum(diffs) / 2)
+    assert table["wins"][0] == pytest.approx(sum(d > 0 for d in diffs) / 2)
+    assert table["verdict"][0] in ("beats TS(Update)", "worse than TS(Update)", "not distinguishable")
+    assert any(t.startswith(f"tiny-demo with TuRBO(qEI): {table['verdict'][0]} - paired gain") for t in
+               texts(at.markdown))
+    assert any("fewer than 3 repetitions" in w for w in texts(at.warning))
+    assert {"space", "participants", "episode days", "study days"} <= set(table.columns)
     chart = chart_titled(at, "Study-average return by schedule")
     assert {"TuRBO(qEI)", "TS(Fixed)", "optimal ceiling"} <= set(trace_names(chart))
 
@@ -55,7 +75,7 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
     again = _table(at)
     assert again["source"].tolist() == ["cached", "cached"]
     assert again["study-average return"].tolist() == table["study-average return"].tolist()
-    assert "2 results: 2 cached, 0 computed now." in texts(at.success)
+    assert "3 results: 3 cached, 0 computed now." in texts(at.success)
     assert {p: p.stat().st_mtime_ns for p in cache.glob("*.json")} == mtimes
 
 
@@ -207,4 +227,4 @@ def test_presets_that_differ_only_in_name_are_one_cached_result(monkeypatch, tmp
     assert table["design"].tolist() == ["default", "figure1-r14b10"]
     assert table["source"].tolist() == ["computed", "cached"]
     assert table["study-average return"][0] == table["study-average return"][1]
-    assert len(list((tmp_path / "cache").glob("*.json"))) == 1
+    assert len(list((tmp_path / "cache").glob("*.json"))) == 2  # and TS(Update), the verdict's reference

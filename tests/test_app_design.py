@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -198,7 +199,7 @@ def test_exception_in_a_round_is_one_readable_line(monkeypatch, tmp_path):
     assert any("failed in round 3: the GP fit did not converge" in e for e in errors), errors
 
 
-def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch, tmp_path):
+def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch, tmp_path, downloads):
     """The verdict after a 3-repetition run: the paired gain over TS(Update) at the same repetitions, its 95% interval,
     the win share, P(gain > margin), the repetitions needed and the Monte Carlo warning - the engine's numbers."""
     from scipy import stats
@@ -235,6 +236,17 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
     assert metric(at, "P(gain > 50)") == f"{stats.t.sf((50 - diff.mean()) / se, 2):.1%}"
     assert chart_titled(at, "The paired gain over TS(Update) as repetitions accumulate") is not None
     assert not at.exception
+    # the protocol-ready summary states the numbers the page states
+    words = downloads["tiny-demo-protocol.md"].decode("utf-8")
+    assert f"Study-average return {want} (mean ± SE over 3 simulated studies, seed 0" in words
+    assert f"paired gain {diff.mean():+,.1f} (95% interval {diff.mean() - half:+,.1f} to {diff.mean() + half:+,.1f})" \
+        in words
+    assert "## Schedule and calendar" in words and "first cohort starts on 2027-01-04" in words
+    manifest = json.loads(downloads["tiny-demo-manifest.json"])
+    assert manifest["repetitions"] == [0, 1, 2] and manifest["command"].startswith("bots run tiny-demo.toml --reps 3")
+    assert StudyConfig.from_toml_text(manifest["config_toml"], "manifest") == cfg
+    assert manifest["verdict"]["differences"] == pytest.approx(diff.tolist())
+    assert "<h2>" in downloads["tiny-demo-protocol.html"].decode("utf-8")
 
 
 @pytest.mark.parametrize("method, reason", [("reinforce", "Deep-RL baselines"), ("ts-update", "TS baselines")])

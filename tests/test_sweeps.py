@@ -226,7 +226,14 @@ def test_report_is_html_that_holds_the_table(reference_run, tmp_path):
         if r["method"] == "turbo-qei":
             assert f"{r['gain_over_reference']:+,.1f}" in html
     for heading in ("Operating characteristics", "Which design holds up", "Monte Carlo convergence", "Reproduce",
-                    "Each scenario's ceiling", "Versions"):
+                    "Each scenario's ceiling", "Versions", "Protocol summary", "Verdict: each design against TS(Update)"):
         assert heading in html
+    # the protocol summary beside the report states the table's verdicts
+    words = html_path.with_suffix(".md").read_text(encoding="utf-8")
+    for _, r in summary[summary["method"] == "turbo-qei"].iterrows():
+        assert f"gain {r['gain_over_reference']:+,.1f} (95% interval {r['gain_lo95']:+,.1f} to {r['gain_hi95']:+,.1f})" \
+            in words
+        assert f"{r['scenario']}, tiny, TuRBO(qEI), beta: " in words
+    assert "## Which design to pick" in words and "## Monte Carlo caveats" in words
     assert 'preset = "tiny-demo.toml"' in html and "[dynamics]" in html  # the sweep file and the resolved configs
     assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "r.html")]) == 2

@@ -24,6 +24,7 @@ from bots_engine.simulation.toy_mdp_demo import ToyDemoSettings
 from bots_engine.study.summary import StudySummary, format_number, format_percent
 
 CURRENT = "current design (Design & simulate page)"
+REFERENCE = runs.REFERENCE  # every design is also run with TS(Update), the verdict's reference
 
 st.title("Compare methods and schedules")
 st.caption("Run several designs and methods under the same participants and rounds, with repeated simulated studies. "
@@ -31,7 +32,7 @@ st.caption("Run several designs and methods under the same participants and roun
            "daily step count over the episode.")
 
 state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["bots-budget", "turbo-qei", "ts-update"],
-                     "cmp.reps": 3,
+                     "cmp.reps": 3, "cmp.margin": 0.0,
                      "cmp.priors": ["fixed", "update"],
                      "toy.mdp": 2, "toy.episodes": 50, "toy.reps": 2, "toy.seed": 0,
                      "toy.q_decay": QLearningConfig().epsilon_decay_rate})
@@ -78,6 +79,11 @@ def _combos() -> tuple[list[dict], list[str]]:
                     cfg = cfg.with_overrides(policy={"prior_mode": mode})
                 combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"),
                                "method": m, "config": cfg, "reps": reps})
+        if REFERENCE not in methods and methods:  # the verdict's reference, run for every design (cheap)
+            cfg = base.with_overrides(optimiser={"method": REFERENCE}, repetitions=reps)
+            combos.append({"source": "current design" if src == CURRENT else src.removesuffix(".toml"),
+                           "method": REFERENCE, "config": cfg.with_overrides(policy={"prior_mode": effective_prior_mode(
+                               cfg)}), "reps": reps, "added": True})
     return combos, problems
 
 
@@ -110,15 +116,44 @@ def _ceiling_columns(config, s: StudySummary) -> dict:
     return {"class ceiling": c.value, "class bound": bound, "share of bound": s.study_average_return.mean / bound}
 
 
-def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFrame:
-    """One row per combination, every figure a number (mean, SE, 95% interval over the repetitions)."""
+def _verdict_columns(combo: dict, s: StudySummary, reference: StudySummary | None, margin: float) -> dict:
+    """The paired verdict of a combination against TS(Update) on the same design (same seeds, same repetitions)."""
+    from bots_engine.export.verdict import paired_verdict
+
+    empty = {"gain over TS(Update)": None, "gain 95% low": None, "gain 95% high": None, "wins": None,
+             "P(gain > margin)": None, "verdict": "reference" if combo["method"] == REFERENCE else ""}
+    if reference is None or combo["method"] == REFERENCE:
+        return empty
+    k = min(len(s.study_average_return.values), len(reference.study_average_return.values))
+    if k == 0:
+        return empty
+    v = paired_verdict(s.label, s.study_average_return.values[:k], reference.label,
+                       reference.study_average_return.values[:k], margin)
+    ci = v.interval or (None, None)
+    words = {"better": "beats TS(Update)", "worse": "worse than TS(Update)", "undecided": "not distinguishable",
+             "one repetition": "one repetition: no interval"}
+    return {"gain over TS(Update)": v.gain, "gain 95% low": ci[0], "gain 95% high": ci[1], "wins": v.win_share,
+            "P(gain > margin)": None if v.n < 2 else v.p_above_margin, "verdict": words[v.status]}
+
+
+def results_table(results: list[tuple[dict, StudySummary, bool]], margin: float = 0.0) -> pd.DataFrame:
+    """One row per combination, every figure a number (mean, SE, 95% interval over the repetitions), the design columns
+    that tell designs apart (space, budget, schedule, episode, calendar) and the paired verdict against TS(Update)."""
+    reference = {combo["source"]: s for combo, s, _ in results if combo["method"] == REFERENCE}
     rows = []
     for combo, s, cached in results:
         ci = s.study_average_return.ci95 or (float("nan"), float("nan"))
-        rows.append({"design": combo["source"], "schedule": s.schedule, "rounds": combo["config"].schedule.num_rounds,
-                     "method": s.label, "prior mode": s.prior_mode, "reps": s.reps,
+        cfg = combo["config"]
+        rows.append({"design": combo["source"], "schedule": s.schedule, "rounds": cfg.schedule.num_rounds,
+                     "space": cfg.policy.space if get_method(cfg.optimiser.method).family == "bots" else "-",
+                     "participants": cfg.schedule.total_participants, "episode days": cfg.schedule.episode_length,
+                     "study days": cfg.schedule.duration_days,
+                     "method": s.label + (" (reference, added)" if combo.get("added") else ""),
+                     "prior mode": s.prior_mode, "reps": s.reps,
                      "study-average return": s.study_average_return.mean, "SE": s.study_average_return.se,
-                     "95% low": ci[0], "95% high": ci[1], "post-MRT average": s.post_mrt_average_return.mean,
+                     "95% low": ci[0], "95% high": ci[1],
+                     **_verdict_columns(combo, s, reference.get(combo["source"]), margin),
+                     "post-MRT average": s.post_mrt_average_return.mean,
                      "recommended-parameter return": s.recommended_return.mean,
                      "recommended SE": s.recommended_return.se, "disengagement": s.disengagement_rate.mean,
                      "optimal ceiling": s.optimal_return, **_ceiling_columns(combo["config"], s),
@@ -129,16 +164,20 @@ def results_table(results: list[tuple[dict, StudySummary, bool]]) -> pd.DataFram
 
 NUMBER = st.column_config.NumberColumn
 TABLE_FORMAT = {c: NUMBER(format="%.1f") for c in ("study-average return", "SE", "95% low", "95% high",
+                                                     "gain over TS(Update)", "gain 95% low", "gain 95% high",
                                                      "post-MRT average", "recommended-parameter return",
                                                      "recommended SE", "optimal ceiling", "class ceiling",
                                                      "class bound")}
-PERCENT = ("disengagement", "share of bound")
+PERCENT = ("disengagement", "share of bound", "wins", "P(gain > margin)")
 TABLE_FORMAT |= {"s per study": NUMBER(format="%.2f")} | {c: NUMBER(format="percent") for c in PERCENT}
 
 
 def _figure_points(table: pd.DataFrame) -> list[dict]:
+    """Points of the schedule chart: a line joins the schedules of one method only across designs that share the
+    budget and the episode length (the Figure-1 question); designs that differ in them are separate series."""
     by_prior = table.groupby("method")["prior mode"].nunique().gt(1).any()  # both prior modes: one line each
-    by_design = table.duplicated(["method", "prior mode", "schedule"]).any()  # one schedule from two designs
+    by_design = (table.duplicated(["method", "prior mode", "schedule"]).any()  # one schedule from two designs
+                 or table[["participants", "episode days"]].drop_duplicates().shape[0] > 1)
     return [{"method": r["method"] + (f", {r['prior mode']} prior" if by_prior else "")
              + (f" [{r['design']}]" if by_design else ""), "schedule": r["schedule"], "rounds": r["rounds"],
              "mean": r["study-average return"], "se": r["SE"]} for _, r in table.iterrows()]
@@ -157,7 +196,11 @@ def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
     return html_report("BOTS study designer: comparison", [
         Section("Results", "Study-average return over all participants of the study (MRT and Sobol included), mean "
                 "over repetitions with its standard error and 95% interval (Student's t). Returns are a participant's "
-                "total daily step count over the episode. Every repetition index gives every method the same seed.",
+                "total daily step count over the episode, in the model's units. Every repetition index gives every "
+                "method the same seed, so the gain over TS(Update) is paired repetition by repetition: its 95% "
+                "interval (Student's t), the share of repetitions won and P(gain > margin), the probability that the "
+                "mean gain exceeds the margin under the flat-prior posterior of the mean. 'Beats' needs the whole "
+                "interval above the margin; otherwise the design is 'not distinguishable' from TS(Update).",
                 tables=[shown]),
         Section("By schedule", "Schedules ordered by their number of rounds; bars are ± 1 SE.", figures=[figure]),
         Section("The exact configs", "Each combination as `bots run` takes it: `bots run FILE --reps N` reproduces "
@@ -180,6 +223,9 @@ with tab_cmp:
                        help="each design is run with each method, with its other settings unchanged")
         st.number_input("Repetitions", key="cmp.reps", step=1, min_value=1, max_value=1000,
                         help="independent simulated studies per design and method (the paper uses 10)")
+        st.number_input("Margin that matters (return units)", key="cmp.margin", min_value=0.0, max_value=1e6,
+                        step=10.0, help="the gain over TS(Update) worth having: the table gives P(gain > margin); 0 = "
+                                        "any gain. TS(Update) runs with every design as the reference.")
         st.multiselect("Prior modes", ["fixed", "update"], key="cmp.priors",
                        help="fixed: every round starts from the MRT prior (the paper's Figure-1 presets); update: the "
                             "prior is refitted to all data before each round - worth 100-400 per participant in the "
@@ -204,8 +250,10 @@ with tab_cmp:
         with b3:
             what = (f"all {len(cached)} already in the cache" if not todo else
                     f"{len(cached)} already in the cache, the rest ≈ {jobs.format_duration(seconds)} on this machine")
+            added = sum(bool(c.get("added")) for c in combos)
             st.caption(f"{len(combos)} combination{'s' if len(combos) != 1 else ''} × {combos[0]['reps']} repetitions: "
-                       f"{what}.")
+                       f"{what}." + (f" ({added} of them TS(Update), added as the reference every design is compared "
+                                     "with.)" if added else ""))
         st.caption(f"The cache ({default_cache_dir()}; set BOTS_CACHE_DIR for another folder) keeps every summary, keyed "
                    "on the settings that change a result and the engine's version: designs that differ only in their "
                    "name or calendar share results, and a changed engine never reuses old ones.")
@@ -221,10 +269,19 @@ with tab_cmp:
         for w in job.warnings[:10]:
             st.warning(state.md(w))
         if job.results:
-            table = results_table(job.results)
+            table = results_table(job.results, float(st.session_state.get("cmp.margin") or 0.0))
             n_cached = int((table["source"] == "cached").sum())
             st.success(f"{len(table)} result{'s' if len(table) != 1 else ''}: {n_cached} cached, "
                        f"{len(table) - n_cached} computed now.")
+            for _, r in table[table["verdict"].isin(["beats TS(Update)", "worse than TS(Update)",
+                                                     "not distinguishable"])].iterrows():
+                st.markdown(state.md(f"{r['design']} with {r['method']}: {r['verdict']} - paired gain "
+                                     f"{r['gain over TS(Update)']:+,.1f} (95% interval {r['gain 95% low']:+,.1f} to "
+                                     f"{r['gain 95% high']:+,.1f}), wins {r['wins']:.0%} of {r['reps']} repetitions"))
+            if int(table["reps"].min()) < 3:
+                st.warning("Monte Carlo error: with fewer than 3 repetitions the intervals are missing or very wide "
+                           "and the designs cannot be told apart; the Design & simulate page's verdict says how many "
+                           "repetitions a decision needs.")
             st.dataframe(table.drop(columns=["rounds"]), hide_index=True, key="df.cmp.table", column_config=TABLE_FORMAT)
             optimal = next((v for v in table["optimal ceiling"] if v is not None and v == v), None)
             fig = charts.schedule_comparison(_figure_points(table), optimal)

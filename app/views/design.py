@@ -271,6 +271,37 @@ def _verdict_panel(run: runs.DesignRun) -> None:
                    f"(seed {run.config.seed}). The Repetitions tab shows how the estimate settled.")
 
 
+def _protocol_downloads(run: runs.DesignRun) -> None:
+    """The protocol-ready summary (Markdown, and HTML with the convergence chart) and the manifest of this run."""
+    from bots_engine.export.protocol import design_summary, manifest, markdown_html
+    from bots_engine.export.report import Section, html_report
+    from bots_engine.study.summary import summarise
+
+    summary = run.summary or summarise(run.config, [run.result], run.elapsed)
+    v = run.verdict(float(st.session_state.get("design.margin") or 0.0),
+                    float(st.session_state.get("design.half_width") or 0.0) or None)
+    text = design_summary(run.config, summary, v)
+    figures = [charts.gain_convergence({v.design: v.convergence()}, v.margin)] if v is not None and v.n > 1 else []
+    page = html_report(f"Protocol summary: {run.config.name}", [
+        Section("Summary", html=markdown_html(text.split("\n", 2)[2])),
+        Section("Monte Carlo convergence", "The paired gain over TS(Update) after each repetition, with its 95% "
+                "interval." if figures else "One repetition: no convergence to show.", figures=figures),
+        Section("The design", "The whole config: `bots run` takes it.", code=run.config.to_toml())])
+    extra = {"verdict": None if v is None else v.to_dict(), "summary": summary.to_dict()}
+    name = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in run.config.name) or "design"
+    st.markdown("**For the protocol**: a summary in words of the design, its schedule and calendar, the method and "
+                "why, the operating characteristics with their intervals and the verdict; the manifest holds the "
+                "config, seeds, versions and the command that reproduces it.")
+    d1, d2, d3, _ = st.columns([1, 1, 1, 2])
+    d1.download_button("Protocol summary (Markdown)", text.encode("utf-8"), file_name=f"{name}-protocol.md",
+                       mime="text/markdown", key="dl.design.protocol_md")
+    d2.download_button("Protocol summary (HTML)", page.encode("utf-8"), file_name=f"{name}-protocol.html",
+                       mime="text/html", key="dl.design.protocol_html")
+    d3.download_button("Manifest (JSON)", json.dumps(manifest(run.config, summary.reps, extra=extra), indent=1,
+                                                     default=str).encode("utf-8"),
+                       file_name=f"{name}-manifest.json", mime="application/json", key="dl.design.manifest")
+
+
 if run is not None and not running:
     st.subheader("Results")
     label = run.label()
@@ -331,6 +362,8 @@ if run is not None and not running:
             panels.distributions_chart(views, "design")
         with tabs[6]:
             _repetitions_tab(run)
+        if result is not None:
+            _protocol_downloads(run)
         if get_method(run.config.optimiser.method).family == "rl" and result is not None:
             st.caption("Deep-RL baselines: the 'recommended' return is the frozen final agent on fresh participants.")
     else:

@@ -27,6 +27,7 @@ from bots_engine.sweeps.report import (
     load_sweep,
     mc_warnings,
     picks_table,
+    protocol_summary,
     report_table,
     verdict_table,
 )
@@ -299,9 +300,12 @@ def _results(folder: Path) -> None:
     if figs:
         st.caption(state.md(PICKS_NOTE))
         st.dataframe(picks_table(picks, summary), hide_index=True, key="df.sweep.picks")
-    d1, d2, _ = st.columns([1, 1, 3])
+    d1, d2, d3, _ = st.columns([1, 1, 1, 2])
     d1.download_button("Summary (CSV)", summary.to_csv(index=False).encode("utf-8"), file_name=f"{sweep.spec.name}.csv",
                        mime="text/csv", key="dl.sweep.csv")
+    d3.download_button("Protocol summary (Markdown)", protocol_summary(sweep, summary, picks).encode("utf-8"),
+                       file_name=f"{sweep.spec.name}-summary.md", mime="text/markdown", key="dl.sweep.md",
+                       help="the study in words: designs, scenarios, verdicts with intervals, picks, caveats")
     if d2.button("Make the report", key="btn.sweep_report", help="one HTML file that opens offline"):
         st.session_state["_sweep_report"] = (str(folder), done, build_report(folder).encode("utf-8"))
     prepared = st.session_state.get("_sweep_report")

@@ -36,6 +36,7 @@ class Section:
     figures: list[go.Figure] = field(default_factory=list)
     tables: list[pd.DataFrame] = field(default_factory=list)
     code: str | None = None  # preformatted text (a config, a command)
+    html: str | None = None  # HTML made (and escaped) by this package, e.g. :func:`.protocol.markdown_html`
 
 
 def _text(text: str) -> str:
@@ -60,6 +61,8 @@ def html_report(title: str, sections: list[Section], subtitle: str = "", with_ve
                                     tables=[pd.DataFrame(sorted(versions().items()), columns=["package", "version"])]))
     for sec in all_sections:
         parts.append(f"<h2>{_text(sec.heading)}</h2>{_paragraphs(sec.text)}")
+        if sec.html:
+            parts.append(f"<div class='summary'>{sec.html}</div>")
         for table in sec.tables:
             parts.append("<div class='scroll'>" + table.to_html(index=False, classes="data", border=0, na_rep="",
                                                                escape=True) + "</div>")

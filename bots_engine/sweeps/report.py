@@ -155,6 +155,9 @@ PICKS_NOTE = ("★ marks the best design in a scenario only where the paired 95%
               "All heatmaps share one colour scale.")
 
 
+LEADER_VALUE = "leader's value (share of ceiling)"
+
+
 def picks_table(picks: list[dict], summary: pd.DataFrame) -> pd.DataFrame:
     """Every pick in words, with the study's duration and disengagement beside it."""
     def where(design: str, scenario: str | None, method: str, space: str) -> dict:
@@ -179,7 +182,7 @@ def picks_table(picks: list[dict], summary: pd.DataFrame) -> pd.DataFrame:
             share = (float(sub[sub["scenario"] == scenario]["share_of_ceiling"].iloc[0]) if scenario is not None
                      else value_of[pick.leader])
             rows.append({"method": label, "pick": what, "design": pick.best or "not distinguishable: "
-                         + ", ".join(pick.tied), "leader's value (share of ceiling)": f"{share:.1%}"}
+                         + ", ".join(pick.tied), "leader": pick.leader, LEADER_VALUE: f"{share:.1%}"}
                         | where(pick.leader, scenario, p["method"], p["space"]))
     return pd.DataFrame(rows)
 
@@ -228,13 +231,62 @@ def mc_warnings(summary: pd.DataFrame) -> list[str]:
     return out
 
 
+def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> str:
+    """The sweep in words a protocol can quote (Markdown): what was run, what each scenario assumes, each design's
+    verdict against the reference with its interval, the picks and what they were picked on, the Monte Carlo caveats,
+    and how to reproduce it. Every number is read from the summary table."""
+    from ..export.protocol import UNITS, schedule_words
+
+    spec = sweep.spec
+    ref = get_method(spec.reference).label if spec.reference else None
+    lines = [f"# Scenario study: {spec.name}", "", (spec.description + " ") if spec.description else "",
+             f"{len(sweep.points)} design(s) × {len(sweep.scenarios)} scenario(s), {spec.repetitions} simulated "
+             f"studies (repetitions) each, seed {spec.seed}; returns in {UNITS}.", "", "## Designs", ""]
+    for point in sweep.points:
+        lines.append(f"- {point.label}: " + " ".join(schedule_words(point.config)))
+    lines += ["", "## Scenarios (the dynamics each assumes)", ""]
+    lines += [f"- {sc.name}: {sc.description or 'no description'}" for sc in sweep.scenarios]
+    if ref:
+        words = {"better": "beats", "worse": "does worse than", "undecided": "is not distinguishable from",
+                 "one repetition": "has one repetition against"}
+        lines += ["", f"## Verdict against {ref}", "",
+                  f"Paired by repetition (common random numbers); margin {format_number(spec.margin)}; 95% intervals "
+                  "(Student's t); P(gain > margin) under the flat-prior posterior of the mean.", ""]
+        for _, r in summary[summary["verdict"] != ""].iterrows():
+            ci = "" if np.isnan(r["gain_lo95"]) else f" (95% interval {r['gain_lo95']:+,.1f} to {r['gain_hi95']:+,.1f})"
+            p = "" if np.isnan(r["p_gain_above_margin"]) else f"; P(gain > margin) {r['p_gain_above_margin']:.1%}"
+            lines.append(f"- {r['scenario']}, {r['design']}, {_series_label(r)}: {words.get(r['verdict'], '')} {ref}, "
+                         f"gain {r['gain_over_reference']:+,.1f}{ci}, better in {r['win_share']:.0%} of "
+                         f"{int(r['paired_reps'])} repetitions{p}; {r['share_of_ceiling']:.1%} of the scenario's "
+                         f"ceiling, {r['disengagement_rate']:.1%} disengaged, {int(r['duration_days'])} days.")
+    if picks:
+        lines += ["", "## Which design to pick", "", PICKS_NOTE, ""]
+        for _, r in picks_table(picks, summary).iterrows():
+            value = r[LEADER_VALUE]
+            lines.append(f"- {r['method']}, {r['pick']}: {r['design']} ({'' if r['design'] == r['leader'] else 'leader '}"
+                         f"{r['leader']}: {value} of the ceiling; {r['days']} days, "
+                         f"{r['disengaged']} disengaged).")
+    warn = mc_warnings(summary) if ref else []
+    lines += ["", "## Monte Carlo caveats", ""] + ([f"- {w}" for w in warn] or
+                                                   ["- None: every interval supports its verdict at the target width."])
+    lines += ["", "## Reproduce", "", "- `bots sweep SWEEP.toml --out DIR` with the sweep file in the report's "
+              f"Reproduce section reruns every task; engine {engine_fingerprint()}.", ""]
+    return "\n".join(lines)
+
+
 def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: tuple | None = None) -> str:
     """The HTML report of the sweep in ``folder`` (see the module docstring); ``loaded``: :func:`load_sweep`'s result."""
     sweep, rows = loaded if loaded is not None else load_sweep(folder, max_tasks)
     summary = summary_table(sweep, rows)
     tasks = tasks_table(sweep, rows)
     spec = sweep.spec
-    sections = [Section("What was run", (
+    picks = design_picks(sweep, rows, summary)
+    from ..export.protocol import markdown_html
+
+    words = protocol_summary(sweep, summary, picks)
+    sections = [Section("Protocol summary", "The study in words; the Markdown file beside this report holds the same "
+                        "text.", html=markdown_html(words.split("\n", 2)[2]))]
+    sections.append(Section("What was run", (
         f"{spec.description}\n\n" if spec.description else "") + (
         f"{len(sweep.points)} design point(s) × {len(sweep.scenarios)} scenario(s) × {len(spec.all_methods)} method(s) "
         f"× {len(spec.spaces)} space(s), {spec.repetitions} repetition(s) each, seed {spec.seed}: {len(tasks)} tasks, "
@@ -243,7 +295,7 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
         f"over the episode; the study-average return is over every participant, MRT and Sobol included. "
         f"Gains are paired against {get_method(spec.reference).label if spec.reference else 'nothing'} at the same "
         f"repetition. Common random numbers: {SHARED_DRAWS}"),
-        tables=[pd.DataFrame([{"scenario": s.name, "what it assumes": s.description} for s in sweep.scenarios])])]
+        tables=[pd.DataFrame([{"scenario": s.name, "what it assumes": s.description} for s in sweep.scenarios])]))
     if spec.reference:
         warn = mc_warnings(summary)
         width = ("± the sweep's half_width " + format_number(spec.half_width) if spec.half_width is not None else
@@ -288,7 +340,6 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
                   "mean": r["study_average_return"], "se": r["study_average_return_se"]} for _, r in sub.iterrows()]
         sections.append(Section(f"{entry}: the outcome against {field}", "", figures=[
             charts.axis_curves(rows_, field, f"{entry}: study-average return against {field}")]))
-    picks = design_picks(sweep, rows, summary)
     heat = heatmap_figures(summary, spec, picks)
     sections.append(Section("Which design holds up", "Each cell: the study-average return as a share of that "
                             "scenario's ceiling. " + PICKS_NOTE, figures=heat,
@@ -330,7 +381,8 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
 
 
 def write_report(folder: str | Path, out: str | Path, max_tasks: int | None = MAX_TASKS) -> tuple[Path, Path]:
-    """Write the HTML report to ``out`` and the formatted table beside it as CSV; returns both paths.
+    """Write the HTML report to ``out``, its protocol summary beside it as Markdown (``.md``) and the table as CSV;
+    returns the HTML's and the CSV's paths.
 
     Both are built before anything is written, then written under unique temporary names and moved
     into place: a failed write (a full disk: :class:`~.store.DiskFull`) leaves nothing behind.
@@ -339,7 +391,9 @@ def write_report(folder: str | Path, out: str | Path, max_tasks: int | None = MA
     loaded = load_sweep(folder, max_tasks)
     html = build_report(folder, loaded=loaded)
     summary = summary_table(*loaded)
+    words = protocol_summary(loaded[0], summary, design_picks(*loaded, summary))
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, lambda f: f.write(html))
+    write_atomic(out.with_suffix(".md"), lambda f: f.write(words))
     csv = write_atomic(out.with_suffix(".csv"), lambda f: summary.to_csv(f, index=False))
     return out, csv
