@@ -10,7 +10,9 @@ sweep folder. The *truth* is their mean over all 400 repetitions.
 * **Coverage.** The repetitions are cut, in order, into 40 disjoint subsamples of 10 (0-9, 10-19, ...);
   the verdict's 95% interval (Student's t, 9 degrees of freedom) of each is checked for covering the
   truth. Goal: 90-98% in every cell. The Monte Carlo error of a coverage from 40 subsamples is
-  sqrt(p (1 - p) / 40), about 3.4 points at 95%.
+  sqrt(p (1 - p) / 40), about 3.4 points at 95%: 40 of 40 happens with probability 0.95^40 = 13%
+  even for an exact interval. So the same interval is also applied to 4,000 random 10-subsets of
+  the 400 (overlapping): a precise estimate of each cell's coverage (error about 0.35 points).
 * **Repetitions needed.** For target half-widths ``w`` that the full data say need about 20 and 40
   repetitions (``w = 1.96 sd / sqrt(n)`` with the 400-repetition sd), and for the verdict's default
   (2% of TS(Update)'s mean return) where it needs at most 400, the *observed requirement* is the
@@ -31,6 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -78,8 +81,18 @@ def cell(d: np.ndarray, ref_mean: float, rng: np.random.Generator) -> dict:
                        "share_within_1.5": None if required is None else
                        float(np.mean([1 / 1.5 <= e / required <= 1.5 for e in estimates])),
                        "goal_met": None if required is None else bool(1 / 1.5 <= med / required <= 1.5)}
-    return {"reps": int(d.size), "truth_gain": truth, "sd": sd, "coverage": p,
+    # the same interval on 4,000 random 10-subsets: the cell's coverage with a small Monte Carlo error (the
+    # subsets overlap, so this is a precise estimate of the coverage, not 4,000 independent checks)
+    idx = np.array([rng.choice(d.size, size=SUBSAMPLE, replace=False) for _ in range(RESAMPLES)])
+    sub = d[idx]
+    half = float(stats.t.ppf(0.975, SUBSAMPLE - 1)) * sub.std(axis=1, ddof=1) / math.sqrt(SUBSAMPLE)
+    random_cov = float(np.mean(np.abs(sub.mean(axis=1) - truth) <= half))
+    return {"reps": int(d.size), "truth_gain": truth, "sd": sd, "skewness": float(stats.skew(d)),
+            "excess_kurtosis": float(stats.kurtosis(d)), "coverage": p,
             "coverage_mc_se": math.sqrt(p * (1 - p) / SUBSAMPLES), "coverage_goal_met": bool(0.90 <= p <= 0.98),
+            "chance_of_this_many_under_95": float(stats.binom.pmf(int(round(p * SUBSAMPLES)), SUBSAMPLES, 0.95)),
+            "random_subset_coverage": random_cov,
+            "random_subset_coverage_mc_se": math.sqrt(random_cov * (1 - random_cov) / RESAMPLES),
             "median_half_width_10": float(np.median([v.half_width for v in verdicts])),
             "p_gain_above_0_median": float(np.median([v.p_above_margin for v in verdicts])),
             "reps_needed": needs}
@@ -109,8 +122,11 @@ def main() -> None:
                 res = cell(d, float(ref.mean()), rng)
                 key = f"{design} | {scenario} | {method}, {space}"
                 cells[key] = res
-                print(f"{key}: gain {res['truth_gain']:+,.1f} (sd {res['sd']:,.1f}); coverage of 40 x 10 "
-                      f"{res['coverage']:.0%} ± {res['coverage_mc_se']:.0%}")
+                print(f"{key}: gain {res['truth_gain']:+,.1f} (sd {res['sd']:,.1f}, skewness {res['skewness']:.2f}, "
+                      f"excess kurtosis {res['excess_kurtosis']:.1f}); coverage of 40 x 10 {res['coverage']:.0%} ± "
+                      f"{res['coverage_mc_se']:.0%} (P(exactly this) at 95%: {res['chance_of_this_many_under_95']:.0%}); "
+                      f"of 4,000 random 10-subsets {res['random_subset_coverage']:.1%} ± "
+                      f"{res['random_subset_coverage_mc_se']:.1%}")
                 for name, r in res["reps_needed"].items():
                     print(f"    {name}: observed requirement {r['observed_requirement']}, median estimate "
                           f"{r['median_estimate']:.0f} (quartiles {r['estimate_quartiles'][0]:.0f}-"
@@ -121,6 +137,8 @@ def main() -> None:
               "cells": cells, "pooled_coverage": pooled,
               "pooled_coverage_mc_se": math.sqrt(pooled * (1 - pooled) / (SUBSAMPLES * max(1, len(cells)))),
               "goals": {"coverage 90-98% in every cell": all(c["coverage_goal_met"] for c in cells.values()),
+                        "random-subset coverage 90-98% in every cell": all(
+                            0.90 <= c["random_subset_coverage"] <= 0.98 for c in cells.values()),
                         "median estimate within 1.5x for every target": all(
                             r["goal_met"] for c in cells.values() for r in c["reps_needed"].values()
                             if r["goal_met"] is not None)},

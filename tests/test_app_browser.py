@@ -126,14 +126,23 @@ def test_dashboard_in_browser(server):
             page.get_by_role("button", name="Load preset").click()
             page.get_by_text("Loaded preset tiny-demo.toml").wait_for(timeout=30_000)
             page.get_by_text("Valid design: TuRBO(qEI), 4 rounds (R4B3)").wait_for(timeout=30_000)
+            _tab(page, "Method & parameters")
+            _fill(page, "Repetitions", "3")  # three repetitions: the verdict against TS(Update) with an interval
+            page.get_by_text("4 rounds (R4B3), 14 participants, 10-day episodes, 3 repetitions").wait_for(timeout=30_000)
             t1 = time.perf_counter()
             page.get_by_role("button", name="Run simulated study").click()
-            page.get_by_text("Simulated study finished: rounds 0-3").wait_for(timeout=120_000)
-            timings["tiny_study_ui_s"] = round(time.perf_counter() - t1, 2)
+            page.get_by_text("Simulated study finished: rounds 0-3, 3 repetitions").wait_for(timeout=180_000)
+            timings["tiny_study_3reps_ui_s"] = round(time.perf_counter() - t1, 2)
             _idle(page)
             _no_errors(page)
-            _visible(page.locator('[data-testid="stMetric"]', has_text="Study-average return"))
-            assert page.locator('[data-testid="stMetric"]', has_text="Study-average return").count() == 1
+            tile = page.locator('[data-testid="stMetric"]', has_text="Study-average return (mean of 3 repetitions)")
+            _visible(tile)
+            assert tile.count() == 1
+            # the verdict: does the design beat TS(Update), by how much, how sure - with the Monte Carlo caveat
+            _visible(page.get_by_text("Verdict: does this design beat standard Thompson sampling, TS(Update)?"))
+            _visible(page.get_by_text("TS(Update): paired gain"))
+            _visible(page.locator('[data-testid="stMetric"]', has_text="P(gain > 0)"))
+            _visible(page.get_by_role("button", name="Protocol summary (Markdown)"))
             _visible(page.locator('[data-testid="stPlotlyChart"]'))
             assert "run=" in page.url and "design=" in page.url
             _screenshot(page, "01-design-results")
@@ -149,6 +158,8 @@ def test_dashboard_in_browser(server):
             _screenshot(page, "03-design-participants")
 
             # a reload in the middle of a run: the run and its design are still there, and it finishes
+            _tab(page, "Method & parameters")
+            _fill(page, "Repetitions", "1")
             _tab(page, "Schedule")
             _fill(page, "Schedule shorthand", "R12B3")
             page.get_by_text("Valid design: TuRBO(qEI), 12 rounds (R12B3)").wait_for(timeout=30_000)
@@ -207,7 +218,32 @@ def test_dashboard_in_browser(server):
             _idle(page)
             _no_errors(page)
             _visible(page.get_by_text("share of each scenario's ceiling"))
+            _visible(page.get_by_text("Verdict against TS(Update)"))
             _screenshot(page, "09-scenarios")
+            # the inputs and results survive a page switch, a reload, and a ?sweep= link opened in a new browser
+            _go(page, "Method", "Method")
+            _go(page, "Scenarios", "Scenarios: which design holds up?")
+            _visible(_widget(page, "sweep.designs").get_by_text("tiny-demo.toml"))
+            assert _value(page, "sweep.reps") == "1"
+            _visible(page.get_by_text("9 of 9 distinct tasks done"))
+            page.reload()
+            page.get_by_role("heading", name="Scenarios: which design holds up?").wait_for(timeout=90_000)
+            _idle(page)
+            _visible(_widget(page, "sweep.designs").get_by_text("tiny-demo.toml"))
+            _visible(page.get_by_text("9 of 9 distinct tasks done"))
+            link = page.url
+            assert "sweep=" in link and "sweepdir=" in link
+            other = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
+            watch_runs(other)
+            other.goto(link)
+            other.get_by_role("heading", name="Scenarios: which design holds up?").wait_for(timeout=90_000)
+            _idle(other)
+            _visible(_widget(other, "sweep.designs").get_by_text("tiny-demo.toml"))
+            assert _value(other, "sweep.reps") == "1"
+            _visible(other.get_by_text("9 of 9 distinct tasks done"))
+            _visible(other.get_by_text("Verdict against TS(Update)"))
+            _no_errors(other)
+            other.context.close()
 
             _go(page, "Method", "Method")
             _no_errors(page)
@@ -234,4 +270,4 @@ def test_dashboard_in_browser(server):
     (ARTIFACTS / "browser_timings.json").write_text(json.dumps(timings, indent=2))
     print("\nbrowser timings:", timings)
     assert timings["first_render_s"] < 60
-    assert timings["tiny_study_ui_s"] < 120
+    assert timings["tiny_study_3reps_ui_s"] < 180
