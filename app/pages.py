@@ -43,12 +43,13 @@ RUN_JOB, COMPARE_JOB, TOY_JOB, SWEEP_JOB = (JobSlot("run", "design"), JobSlot("c
                                             JobSlot("toy", "toy"), JobSlot("sweep", "sweep"))
 CALIBRATE_JOB, REPLAN_JOB = JobSlot("fit", "calibrate"), JobSlot("replan", "replan")
 MRT_SIZE_JOB = JobSlot("mrtsize", "mrt-size")
+CEILING_JOB, CEILINGS_JOB = JobSlot("ceiling", "ceiling"), JobSlot("ceilings", "ceiling")
 
 PAGES: tuple[PageRecord, ...] = (
     PageRecord("design.py", "Design & simulate", ":material/tune:", "design", PLAN, ("cfg.", "design.", "mrt."),
-               (RUN_JOB, MRT_SIZE_JOB), default=True),
+               (RUN_JOB, MRT_SIZE_JOB, CEILING_JOB), default=True),
     PageRecord("compare.py", "Compare", ":material/compare_arrows:", "compare", PLAN, ("cmp.", "toy."),
-               (COMPARE_JOB, TOY_JOB)),
+               (COMPARE_JOB, TOY_JOB, CEILINGS_JOB)),
     PageRecord("calibrate.py", "Calibrate to data", ":material/query_stats:", "calibrate", PLAN, ("cal.",),
                (CALIBRATE_JOB,)),
     PageRecord("scenarios.py", "Scenarios", ":material/grid_view:", "scenarios", PLAN, ("sweep.",), (SWEEP_JOB,)),

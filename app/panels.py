@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import state, workers
+from app import state
 from bots_engine.config import StudyConfig, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export import views as V
@@ -269,25 +269,34 @@ CEILING_HELP = ("The best mean return per participant that the design's paramete
                 "what the first two rounds cost. Computed once per dynamics, space and prior, then cached.")
 
 
-def class_ceiling_line(config: StudyConfig, key: str, study_average: float | None = None) -> None:
-    """The class ceiling of ``config`` from the cache, or a button that estimates it (a minute or two, once)."""
+def class_ceiling_line(config: StudyConfig, key: str, study_average: float | None = None) -> float | None:
+    """The class ceiling of ``config`` from the cache, or a button that estimates it in the background (progress, ETA,
+    Stop); returns the study-average bound it implies (None while it is not known), for the returns chart."""
     from bots_engine.methods import get_method as _method
     from bots_engine.simulation.cache import cached_class_ceiling
 
     if _method(config.optimiser.method).family == "rl":
-        return
+        return None
     ceiling = cached_class_ceiling(config, compute=False)
     if ceiling is None:
-        if not st.button("Estimate the class ceiling", key=f"btn.{key}.ceiling", help=CEILING_HELP):
-            st.caption("Class ceiling: not estimated yet for these dynamics and this parameter space (about 1-2 "
-                       "minutes, then cached).")
-            return
-        with st.spinner("Searching the parameter space on simulated participants ..."):
-            try:
-                ceiling = workers.run_sync(cached_class_ceiling, config)
-            except (workers.WorkerError, ValueError, OSError) as exc:
-                st.error(f"The class ceiling could not be estimated: {state.md(state.one_line(exc))}")
-                return
+        job = state.job_of(state.CEILING_KEY, "ceiling")
+        mine = job is not None and bool(job.configs) and job.configs[0] == config
+        if mine and job.running:
+            c1, c2 = st.columns([6, 1])
+            with c1:
+                job_progress(state.CEILING_KEY, "ceiling", lambda j: f"Class ceiling: {j.detail or 'starting'}")
+            c2.button("Stop", key=f"btn.{key}.ceiling_stop", on_click=state.stop_job, args=(state.CEILING_KEY, "ceiling"),
+                      disabled=not state.may_stop(job), help="stop the search (nothing is cached until it finishes)")
+            return None
+        if mine and job.status == "stopped":
+            st.warning("The class-ceiling search was stopped before it finished; nothing was cached.")
+        elif mine and job.status == "failed":
+            st.error(f"The class ceiling could not be estimated: {state.md(job.message)}")
+        st.button("Estimate the class ceiling", key=f"btn.{key}.ceiling", help=CEILING_HELP,
+                  on_click=lambda: state.start_job(state.CEILING_KEY, _ceiling_job(config)))
+        st.caption("Class ceiling: not estimated yet for these dynamics and this parameter space (about 1-2 minutes in "
+                   "the background, with progress and Stop; then cached).")
+        return None
     bound = ceiling.study_bound(config.schedule)
     text = (f"**Class ceiling** {format_number(ceiling.value)} ± {format_number(ceiling.se)} per participant from "
             f"the MRT prior; with this schedule's MRT and Sobol rounds the study average is bounded near "
@@ -296,4 +305,11 @@ def class_ceiling_line(config: StudyConfig, key: str, study_average: float | Non
         text += f" - this study reached {study_average / bound:.0%} of that bound"
     if effective_prior_mode(config) == "update":
         text += " (the prior is updated every round here, so later participants can exceed it)"
-    st.markdown(text + ".", help=CEILING_HELP)
+    st.markdown(text + "; the Returns chart draws that bound.", help=CEILING_HELP)
+    return bound
+
+
+def _ceiling_job(config: StudyConfig):
+    from app.runs import CeilingJob
+
+    return CeilingJob(configs=[config])

@@ -255,6 +255,42 @@ class DesignRun(Job):
             record_pace(self.config, self.result.wall_seconds)
 
 @dataclass
+class CeilingJob(Job):
+    """The class ceiling of one or more configs (Design & simulate, Compare): the search's steps as progress, Stop
+    between steps; each finished ceiling is stored in the cache, so a stopped job keeps what it finished."""
+
+    published = ("results",)
+
+    kind: str = "ceiling"
+    configs: list = field(default_factory=list)  # StudyConfig
+    results: list = field(default_factory=list)  # ClassCeiling.to_dict() of each finished config, in order
+
+    def __post_init__(self) -> None:
+        from bots_engine.study.class_ceiling import ceiling_steps
+
+        super().__post_init__()
+        self.total = ceiling_steps() * max(1, len(self.configs))
+
+    def work(self) -> None:
+        from bots_engine.simulation.cache import cached_class_ceiling
+        from bots_engine.study.class_ceiling import ceiling_steps
+
+        per, n = ceiling_steps(), len(self.configs)
+        for k, cfg in enumerate(self.configs):
+            self.checkpoint()
+            which = f"ceiling {k + 1} of {n}: " if n > 1 else ""
+
+            def step(done: int, total: int, k=k, which=which) -> None:
+                self.done = k * per + done
+                self.detail = f"{which}search step {done} of {total} on simulated participants"
+                self.checkpoint()
+
+            self.detail = f"{which}starting the search"
+            self.results.append(cached_class_ceiling(cfg, on_step=step).to_dict())
+            self.done = (k + 1) * per
+
+
+@dataclass
 class CompareJob(Job):
     """Designs × methods, each a set of repetitions read from the result cache or computed (then stored there)."""
 

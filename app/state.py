@@ -30,6 +30,7 @@ LINK_PROBLEM_KEY = "_link_problem"  # why the URL's design could not be opened (
 RUN_KEY, COMPARE_KEY, TOY_KEY, SWEEP_KEY = (pages.RUN_JOB.key, pages.COMPARE_JOB.key, pages.TOY_JOB.key,
                                             pages.SWEEP_JOB.key)
 CALIBRATE_KEY, REPLAN_KEY, MRT_SIZE_KEY = pages.CALIBRATE_JOB.key, pages.REPLAN_JOB.key, pages.MRT_SIZE_JOB.key
+CEILING_KEY, CEILINGS_KEY = pages.CEILING_JOB.key, pages.CEILINGS_JOB.key
 SWEEPS_ENV = "BOTS_SWEEPS_DIR"
 FORM_STORE = "_widget_values"
 WIDGET_PREFIXES = pages.widget_prefixes()  # value widgets only (not buttons, uploads, charts), from the page records

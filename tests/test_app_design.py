@@ -314,3 +314,44 @@ def test_the_budget_aware_settings_are_in_the_form(monkeypatch, tmp_path):
     at.number_input(key="cfg.optimiser.budget_aware.explore_power").set_value(11.0).run()
     shown = " ".join(texts(at.error) + texts(at.warning) + texts(at.markdown))
     assert "Budget-aware BOTS" in shown and "Explore power" in shown and "10" in shown, shown
+
+
+def test_the_class_ceiling_runs_in_the_background_with_progress_and_stop(monkeypatch, tmp_path):
+    """The class ceiling is a background job: progress with the search's steps, Stop; once estimated it is measured on
+    the mean over repetitions and drawn on the Returns chart."""
+    from app import jobs
+    from app_testing import wait_until
+
+    from bots_engine.simulation.cache import cached_class_ceiling
+
+    at = new_app(monkeypatch, tmp_path)
+    at.number_input(key="cfg.repetitions").set_value(1).run()
+    _run(at)  # the default design (R14B10, 50-day episodes): its ceiling search takes a minute or more
+    at.button(key="btn.design.ceiling").click().run()
+    job = jobs.get(at.session_state["ceiling"], "ceiling")
+    assert job is not None and job.total == 12
+    wait_until(lambda: job.done >= 1, "the first search step")
+    at.run()
+    assert not at.button(key="btn.design.ceiling_stop").disabled
+    at.button(key="btn.design.ceiling_stop").click().run()
+    job.join(180)
+    at.run()
+    assert job.status == "stopped", job.status
+    assert "The class-ceiling search was stopped before it finished; nothing was cached." in texts(at.warning)
+
+    # the tiny design's ceiling (seconds): the line uses the mean of the repetitions, and the chart draws the bound
+    load_tiny(at)
+    at.number_input(key="cfg.repetitions").set_value(2).run()
+    _run(at)
+    at.button(key="btn.design.ceiling").click().run()
+    finish_jobs(at)
+    cfg = tiny_config().with_overrides(repetitions=2)
+    ceiling = cached_class_ceiling(cfg, compute=False)
+    assert ceiling is not None
+    bound = ceiling.study_bound(cfg.schedule)
+    mean = _run_of(at).summary.study_average_return.mean
+    lines = [t for t in texts(at.markdown) if "Class ceiling" in t]
+    assert lines, [t for t in texts(at.markdown + at.caption + at.warning + at.error) if "eiling" in t]
+    line = lines[0]
+    assert f"this study reached {mean / bound:.0%} of that bound" in line
+    assert "class-ceiling bound (study average)" in trace_names(chart_titled(at, "Mean return per round"))

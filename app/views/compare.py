@@ -12,7 +12,7 @@ import warnings
 import pandas as pd
 import streamlit as st
 
-from app import jobs, panels, runs, state, workers
+from app import jobs, panels, runs, state
 from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError, effective_prior_mode
 from bots_engine.export import charts
@@ -290,17 +290,25 @@ with tab_cmp:
                        "error over repetitions; the dashed black line is the optimal ceiling of the dynamics.")
             from bots_engine.simulation.cache import cached_class_ceiling
 
-            missing = [c for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"
+            missing = [c["config"] for c in job.combos if get_method(c["config"].optimiser.method).family != "rl"
                        and cached_class_ceiling(c["config"], compute=False) is None]
-            if missing and st.button("Estimate the class ceilings", key="btn.cmp_ceiling", help=panels.CEILING_HELP):
-                try:
-                    with st.spinner("Searching each parameter space on simulated participants ..."):
-                        for c in missing:  # in a worker process, as every computation of the app
-                            workers.run_sync(cached_class_ceiling, c["config"])
-                except (workers.WorkerError, ValueError, OSError) as exc:
-                    st.error(f"The class ceilings could not be estimated: {state.md(state.one_line(exc))}")
-                else:
-                    st.rerun()
+            ceilings = state.job_of(state.CEILINGS_KEY, "ceiling")
+            if ceilings is not None and ceilings.running:
+                c1, c2 = st.columns([6, 1])
+                with c1:
+                    panels.job_progress(state.CEILINGS_KEY, "ceiling", lambda j: f"Class ceilings: {j.detail}")
+                c2.button("Stop", key="btn.cmp_ceiling_stop", on_click=state.stop_job,
+                          args=(state.CEILINGS_KEY, "ceiling"), disabled=not state.may_stop(ceilings),
+                          help="stop after the search step in progress; finished ceilings stay in the cache")
+            elif missing:
+                if ceilings is not None and ceilings.status == "stopped":
+                    st.warning(f"The class-ceiling search was stopped; {len(ceilings.results)} finished and are "
+                               "cached.")
+                elif ceilings is not None and ceilings.status == "failed":
+                    st.error(f"The class ceilings could not be estimated: {state.md(ceilings.message)}")
+                unique = list({c.model_dump_json(): c for c in missing}.values())
+                st.button(f"Estimate the class ceilings ({len(unique)})", key="btn.cmp_ceiling", help=panels.CEILING_HELP,
+                          on_click=lambda: state.start_job(state.CEILINGS_KEY, runs.CeilingJob(configs=unique)))
             st.caption("Class ceiling: the best mean return per participant the design's parameter space reaches from "
                        "the MRT prior; class bound: the study average if every participant after the Sobol round got "
                        "it; share of bound: how much of that the design's study average reached.")

@@ -343,13 +343,14 @@ if run is not None and not running:
         _verdict_panel(run)
         if result is not None and result.recommendation is not None:
             panels.recommendation_caption(run.config, result.recommendation, run.interval)
-        panels.class_ceiling_line(run.config, "design", (s.study_average_return.mean if s else m["study_average_return"])
-                                  if result is not None else None)
+        bound = panels.class_ceiling_line(run.config, "design", (s.study_average_return.mean if s else
+                                                                 m["study_average_return"]) if result is not None else None)
         views = V.round_views(rounds)
         tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants",
                         "Distributions", "Repetitions"])
         with tabs[0]:
-            panels.returns_chart(views, run.references, optimal, "design")
+            panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
+                                                          if bound is not None else {}), optimal, "design")
         with tabs[1]:
             panels.gp_section(run.config, views, "design", run.final_gp)
         with tabs[2]:

@@ -187,17 +187,19 @@ def load_cached_class_ceiling(config: StudyConfig, settings: CeilingSettings | N
 
 
 def cached_class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None,
-                         cache_dir: str | Path | None = None, compute: bool = True) -> ClassCeiling | None:
+                         cache_dir: str | Path | None = None, compute: bool = True,
+                         on_step=None) -> ClassCeiling | None:
     """:func:`~bots_engine.study.class_ceiling.class_ceiling`, stored in the cache folder under its inputs' hash.
 
     With ``compute=False`` only a stored ceiling is returned (None when there is none, or when the
-    stored one is refused), for pages that must not spend minutes unasked.
+    stored one is refused), for pages that must not spend minutes unasked. ``on_step(done, total)``:
+    the search's progress (see :func:`~bots_engine.study.class_ceiling.class_ceiling`).
     """
     settings = settings or CeilingSettings()
     found = load_cached_class_ceiling(config, settings, cache_dir)
     if found is not None or not compute:
         return found
-    result = class_ceiling(config, settings)
+    result = class_ceiling(config, settings, on_step=on_step)
     path = ceiling_path(config, settings, cache_dir)
     data = json.loads(json.dumps(result.to_dict()))
     problems = ceiling_problems(data, config, settings)

@@ -34,6 +34,7 @@ for every later one - what the schedule's first two rounds cost.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import cast
 
@@ -142,13 +143,30 @@ def _first_rounds(config: StudyConfig, repetition: int) -> tuple[GaussianPrior, 
     return cast(GaussianPrior, study.mrt_prior), means[0], means[-1]  # set by round 0, the MRT
 
 
-def class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None) -> ClassCeiling:
+def ceiling_steps(settings: CeilingSettings | None = None) -> int:
+    """How many steps :func:`class_ceiling` reports through ``on_step``: per MRT draw, the search, each refinement
+    step and the fresh evaluation."""
+    s = settings or CeilingSettings()
+    return s.mrt_draws * (s.refine_steps + 2)
+
+
+def class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None,
+                  on_step: Callable[[int, int], None] | None = None) -> ClassCeiling:
     """The class ceiling of ``config``'s parameter space and dynamics (see the module docstring).
 
     Deterministic from ``config.seed``; the method of ``config`` does not matter (the MRT and
-    Sobol rounds are the same for every BOTS method).
+    Sobol rounds are the same for every BOTS method). ``on_step(done, total)`` is called after each
+    of the :func:`ceiling_steps` steps (progress; an exception it raises stops the search).
     """
     s = settings or CeilingSettings()
+    total, done = ceiling_steps(s), 0
+
+    def advance() -> None:
+        nonlocal done
+        done += 1
+        if on_step is not None:
+            on_step(done, total)
+
     space = make_space(config.policy)
     per_draw, fresh_se, mrt, sobol, best_values = [], [], [], [], None
     used = 0
@@ -163,6 +181,7 @@ def class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None) 
         points = sobol_points(s.search_points, space.dim, seed_of(0))
         scores = _evaluate(config, prior, points, s.search_participants, seed_of(1)).mean(axis=1)
         used += points.shape[0] * s.search_participants
+        advance()
         order = np.argsort(-scores, kind="stable")[: s.refine_points]
         parents = points[order]
         rng = np.random.default_rng(seed_of(2))
@@ -173,9 +192,11 @@ def class_ceiling(config: StudyConfig, settings: CeilingSettings | None = None) 
             pool_scores = _evaluate(config, prior, pool, s.refine_participants, seed_of(3 + step)).mean(axis=1)
             used += pool.shape[0] * s.refine_participants
             parents = pool[np.argsort(-pool_scores, kind="stable")[: s.refine_points]]
+            advance()
         best = parents[0]
         fresh = _evaluate(config, prior, best[None], s.evaluation_participants, seed_of(99))[0]
         used += s.evaluation_participants
+        advance()
         per_draw.append(float(fresh.mean()))
         fresh_se.append(float(fresh.std(ddof=1) / np.sqrt(fresh.size)) if fresh.size > 1 else float("nan"))
         if best_values is None:
