@@ -42,7 +42,7 @@ def no_gp_reason(config: StudyConfig, views: list[V.RoundView], final_gp) -> str
 
 # ----------------------------------------------------------------------------- returns
 def returns_chart(views: list[V.RoundView], references: dict | None, optimal: float | None, key: str,
-                  title: str = "Mean return per round") -> None:
+                  title: str = "Mean return per round", unit: str = "model units") -> None:
     done = [v for v in views if v.has_data]
     if not done:
         st.info("No round has data yet.")
@@ -50,7 +50,7 @@ def returns_chart(views: list[V.RoundView], references: dict | None, optimal: fl
     mean = [v.mean_return for v in done]
     se = [float(np.std(v.returns, ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0 for v in done]
     fig = charts.returns_by_round([v.round_index for v in done], mean, se, V.cumulative_average(done),
-                                  [v.phase for v in done], references, optimal, title=title)
+                                  [v.phase for v in done], references, optimal, title=title, unit=unit)
     st.plotly_chart(fig, key=f"chart.{key}.returns")
     text = ("Dots: the round's mean return (± 1 SE over its participants), coloured by phase. Orange: the "
             "study-average return over every participant so far - the primary metric.")
@@ -311,5 +311,6 @@ def class_ceiling_line(config: StudyConfig, key: str, study_average: float | Non
 
 def _ceiling_job(config: StudyConfig):
     from app.runs import CeilingJob
+    from bots_engine.simulation.cache import default_cache_dir
 
-    return CeilingJob(configs=[config])
+    return CeilingJob(configs=[config], cache_dir=str(default_cache_dir()))

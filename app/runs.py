@@ -263,6 +263,7 @@ class CeilingJob(Job):
 
     kind: str = "ceiling"
     configs: list = field(default_factory=list)  # StudyConfig
+    cache_dir: str = ""  # the server's cache folder (a worker process may have started with another environment)
     results: list = field(default_factory=list)  # ClassCeiling.to_dict() of each finished config, in order
 
     def __post_init__(self) -> None:
@@ -286,7 +287,7 @@ class CeilingJob(Job):
                 self.checkpoint()
 
             self.detail = f"{which}starting the search"
-            self.results.append(cached_class_ceiling(cfg, on_step=step).to_dict())
+            self.results.append(cached_class_ceiling(cfg, cache_dir=self.cache_dir or None, on_step=step).to_dict())
             self.done = (k + 1) * per
 
 

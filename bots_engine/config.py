@@ -91,6 +91,18 @@ class DynamicsConfig(_Section):
     stochastic_width: float = Field(0.1, ge=0.0, le=1.0, description="relative half-width a of the uniform noise")
     stochastic_concentration: float = Field(100.0, ge=1e-3, le=1e6, description="Beta concentration kappa")
     step_noise_sd: float = Field(5.0, ge=0.0, le=MAX_STEPS, description="[sigma_s] sd of the Gamma noise on the step count s'")
+    real_unit: str = Field("", max_length=40, description="optional: the real unit a model unit of return stands for, "
+                                                          "e.g. steps (empty: returns stay in model units)")
+    real_per_model_unit: float = Field(1.0, gt=0.0, le=1e6, description="how many real units one model unit of return "
+                                                                        "is (with real_unit; results are not changed)")
+
+    @field_validator("real_unit")
+    @classmethod
+    def _plain_unit(cls, v: str) -> str:
+        v = v.strip()
+        if any(not (ch.isalnum() or ch in " -_/.%()") for ch in v):
+            raise ValueError(f"a unit is letters, digits, spaces and - _ / . % ( ) only, got {v[:40]!r}")
+        return v
 
     @field_validator("baseline_steps")
     @classmethod
@@ -564,9 +576,10 @@ def effective_prior_mode(config: StudyConfig) -> str:
 
 
 COSMETIC: dict[str, tuple[str, ...]] = {"": ("name", "repetitions"),
-                                        "schedule": ("start_date", "days_between_rounds", "budget")}
+                                        "schedule": ("start_date", "days_between_rounds", "budget"),
+                                        "dynamics": ("real_unit", "real_per_model_unit")}
 """Fields that never change a simulated result, by section (``""``: the top level): the name, the repetitions
-field, the calendar (start date, days between rounds) and the budget check."""
+field, the calendar (start date, days between rounds), the budget check and the real unit returns are shown in."""
 
 
 def simulation_settings(config: StudyConfig) -> dict:

@@ -319,9 +319,9 @@ def test_the_budget_aware_settings_are_in_the_form(monkeypatch, tmp_path):
 def test_the_class_ceiling_runs_in_the_background_with_progress_and_stop(monkeypatch, tmp_path):
     """The class ceiling is a background job: progress with the search's steps, Stop; once estimated it is measured on
     the mean over repetitions and drawn on the Returns chart."""
-    from app import jobs
     from app_testing import wait_until
 
+    from app import jobs
     from bots_engine.simulation.cache import cached_class_ceiling
 
     at = new_app(monkeypatch, tmp_path)

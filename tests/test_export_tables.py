@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 from html.parser import HTMLParser
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -209,3 +210,34 @@ def test_the_report_is_well_formed_html_with_the_tables_numbers(run):
     assert ["engine_fingerprint", engine_fingerprint()] in versions_cells
     assert doc.count("plotly.js v") == 1 and doc.count('class="plotly-graph-div"') == 2  # plotly.js embedded once
     assert 'name = "tiny-export"' in doc  # the config, preformatted
+
+
+def test_a_real_unit_is_shown_beside_the_model_units_and_changes_no_result():
+    """dynamics.real_unit / real_per_model_unit: every return can be read in the designer's unit; the simulation,
+    its cache key and the model-unit columns stay as they were."""
+    from bots_engine.config import ConfigError, simulation_settings
+    from bots_engine.export import charts
+    from bots_engine.export.protocol import design_summary
+    from bots_engine.export.tables import rounds_table
+    from bots_engine.export.units import real_reading, unit_label
+    from bots_engine.simulation import run_study
+    from bots_engine.study.summary import summarise
+
+    base = StudyConfig.from_toml(Path(__file__).resolve().parent.parent / "presets" / "tiny-demo.toml")
+    cfg = base.with_overrides(dynamics={"real_unit": "steps", "real_per_model_unit": 2.5})
+    assert simulation_settings(cfg) == simulation_settings(base)
+    res, plain = run_study(cfg, 0), run_study(base, 0)
+    assert res.metrics["study_average_return"] == plain.metrics["study_average_return"]
+    table = rounds_table([res])
+    assert table["mean_return_steps"].tolist() == pytest.approx((table["mean_return"] * 2.5).tolist())
+    assert "mean_return_steps" not in rounds_table([plain]).columns
+    assert unit_label(cfg.dynamics) == "model units (1 = 2.5 steps)" and unit_label(base.dynamics) == "model units"
+    reading = real_reading(cfg.dynamics, 400.0, 10)
+    assert reading == "≈ 1,000 steps per participant over the 10-day episode (100.0 a day)"
+    words = design_summary(cfg, summarise(cfg, [res]))
+    assert "one model unit is taken to be 2.5 steps" in words
+    assert real_reading(cfg.dynamics, res.metrics["study_average_return"], 10) in words
+    fig = charts.returns_by_round([0], [1.0], None, [1.0], ["mrt"], unit=unit_label(cfg.dynamics))
+    assert "model units (1 = 2.5 steps)" in fig.layout.yaxis.title.text
+    with pytest.raises(ConfigError, match="dynamics.real_unit"):
+        base.with_overrides(dynamics={"real_unit": "<script>"})

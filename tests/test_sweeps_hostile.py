@@ -467,7 +467,7 @@ def test_report_never_writes_into_the_folder(good, tmp_path, capsys):
     with open_results(folder) as results:
         with pytest.raises(sqlite3.OperationalError):
             results.conn.execute("CREATE TABLE x (y)")
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("r.")) == ["r.csv", "r.html"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("r.")) == ["r.csv", "r.html", "r.md"]
 
 
 # ----------------------------------------------------------------------------- concurrency, workers, disks, pipes

@@ -29,7 +29,7 @@ REFERENCE = runs.REFERENCE  # every design is also run with TS(Update), the verd
 st.title("Compare methods and schedules")
 st.caption("Run several designs and methods under the same participants and rounds, with repeated simulated studies. "
            "Every result is stored on disk, so nothing is ever computed twice. Returns are a participant's total "
-           "daily step count over the episode.")
+           "daily step count over the episode, in the model's units.")
 
 state.init_defaults({"cmp.presets": [state.DEFAULT_PRESET], "cmp.methods": ["bots-budget", "turbo-qei", "ts-update"],
                      "cmp.reps": 3, "cmp.margin": 0.0,
@@ -308,7 +308,8 @@ with tab_cmp:
                     st.error(f"The class ceilings could not be estimated: {state.md(ceilings.message)}")
                 unique = list({c.model_dump_json(): c for c in missing}.values())
                 st.button(f"Estimate the class ceilings ({len(unique)})", key="btn.cmp_ceiling", help=panels.CEILING_HELP,
-                          on_click=lambda: state.start_job(state.CEILINGS_KEY, runs.CeilingJob(configs=unique)))
+                          on_click=lambda: state.start_job(state.CEILINGS_KEY, runs.CeilingJob(
+                              configs=unique, cache_dir=str(default_cache_dir()))))
             st.caption("Class ceiling: the best mean return per participant the design's parameter space reaches from "
                        "the MRT prior; class bound: the study average if every participant after the Sobol round got "
                        "it; share of bound: how much of that the design's study average reached.")

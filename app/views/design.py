@@ -15,7 +15,7 @@ import streamlit as st
 
 from app import form, jobs, panels, runs, state
 from bots_engine.config import ConfigError, StudyConfig
-from bots_engine.export import charts
+from bots_engine.export import charts, units
 from bots_engine.export import views as V
 from bots_engine.methods import get_method
 from bots_engine.study.summary import format_number, format_percent
@@ -23,7 +23,8 @@ from bots_engine.study.summary import format_number, format_percent
 st.title("Design & simulate a study")
 st.caption("Set up a multi-round study, check it, and simulate it: every round's cohort is simulated with the JITAI "
            "model, the GP and trust region are updated, and the next round is proposed - as in a real study. "
-           "Returns are a participant's total daily step count over the episode.")
+           "Returns are a participant's total daily step count over the episode, in the model's units (a real unit "
+           "and its scale can be set on the Dynamics tab).")
 
 link_problem = st.session_state.pop(state.LINK_PROBLEM_KEY, None)
 if link_problem:
@@ -250,7 +251,7 @@ def _verdict_panel(run: runs.DesignRun) -> None:
         if v is None:
             st.caption("The verdict appears once the first repetition and its TS(Update) pair have finished.")
             return
-        show = {"better": st.success, "worse": st.error}.get(v.status, st.warning)
+        show = st.success if v.status == "better" else st.warning  # a worse design is a finding, not an error
         show(state.md(v.headline()))
         ci = v.interval
         panels.summary_metrics(st.columns(4), [
@@ -340,6 +341,11 @@ if run is not None and not running:
              "exact optimum of these dynamics with C observed (n/a where not defined)"),
             ("Wall time", f"{run.elapsed:,.1f} s", "from Run to the end, the TS runs it is compared with included"),
         ])
+        average = s.study_average_return.mean if s else m["study_average_return"]
+        reading = units.real_reading(run.config.dynamics, average, run.config.schedule.episode_length)
+        st.caption(f"Returns are in {units.unit_label(run.config.dynamics)}: what the dynamics count, not real steps "
+                   + (f"- the study average reads {reading}." if reading else
+                      "until you set a real unit and its scale on the Dynamics tab (real unit, real per model unit)."))
         _verdict_panel(run)
         if result is not None and result.recommendation is not None:
             panels.recommendation_caption(run.config, result.recommendation, run.interval)
@@ -350,7 +356,8 @@ if run is not None and not running:
                         "Distributions", "Repetitions"])
         with tabs[0]:
             panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
-                                                          if bound is not None else {}), optimal, "design")
+                                                          if bound is not None else {}), optimal, "design",
+                                 unit=units.unit_label(run.config.dynamics))
         with tabs[1]:
             panels.gp_section(run.config, views, "design", run.final_gp)
         with tabs[2]:

@@ -43,7 +43,7 @@ st.title("Scenarios: which design holds up?")
 st.caption("Designs × dynamics scenarios × methods, each repeated: the operating characteristics of a design under the "
            "dynamics you consider plausible, with Monte Carlo uncertainty, and its gain over standard TS. Runs on Dask - "
            "this machine by default, or a cluster - and resumes where it stopped. Returns are a participant's total "
-           "daily step count over the episode.")
+           "daily step count over the episode, in the model's units.")
 
 
 @st.cache_resource(show_spinner="Connecting to the Dask scheduler ...")

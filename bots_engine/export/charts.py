@@ -59,11 +59,12 @@ def _rgba(hex_color: str, alpha: float) -> str:
 # ----------------------------------------------------------------------------- returns per round
 def returns_by_round(rounds: Sequence[int], mean: Sequence[float], se: Sequence[float] | None,
                      cumulative: Sequence[float], phases: Sequence[str], references: Mapping[str, float] | None = None,
-                     optimal: float | None = None, title: str = "Mean return per round") -> go.Figure:
+                     optimal: float | None = None, title: str = "Mean return per round",
+                     unit: str = "model units") -> go.Figure:
     """Per-round mean return (± 1 SE over the round's participants), the study average so far, reference lines.
 
     ``references``: label -> level (e.g. the TS(Fixed) study-average return); ``optimal``: the
-    ceiling, omitted when None.
+    ceiling, omitted when None; ``unit``: what the returns are counted in (:func:`.units.unit_label`).
     """
     fig = go.Figure()
     rounds = list(rounds)
@@ -92,7 +93,7 @@ def returns_by_round(rounds: Sequence[int], mean: Sequence[float], se: Sequence[
         fig.update_xaxes(tickmode="array", tickvals=rounds,
                          ticktext=[f"{r}<br>{PHASE_LABELS.get(p, p)}" for r, p in zip(rounds, phases)])
     fig.update_xaxes(title="round (0 = the MRT)")
-    fig.update_yaxes(title="return (total daily step count over the episode)")
+    fig.update_yaxes(title=f"return: total daily steps over the episode, {unit}")
     return _layout(fig, title)
 
 

@@ -19,6 +19,7 @@ from ..methods import get_method
 from ..provenance import engine_fingerprint, versions
 from ..study.summary import StudySummary, format_number, format_percent
 from .tables import schedule_warnings
+from .units import has_real_unit, real_reading
 from .verdict import Verdict
 
 UNITS = "return units of the model: a participant's total daily step count over the episode, as the dynamics define it"
@@ -68,7 +69,9 @@ def design_summary(config: StudyConfig, summary: StudySummary | None, verdict: V
     spec = get_method(config.optimiser.method)
     lines = [f"# Protocol summary: {config.name}", "",
              "This summary was written by the BOTS study designer from a simulation of the design below. Its numbers "
-             f"are simulated operating characteristics under the stated assumptions, in {UNITS}.", "",
+             f"are simulated operating characteristics under the stated assumptions, in {UNITS}"
+             + (f"; one model unit is taken to be {config.dynamics.real_per_model_unit:g} {config.dynamics.real_unit}"
+                if has_real_unit(config.dynamics) else "") + ".", "",
              "## Design and assumptions", ""]
     lines += [f"- {w}" for w in dynamics_words(config)]
     lines += ["", "## Schedule and calendar", ""] + [f"- {w}" for w in schedule_words(config)]
@@ -87,8 +90,9 @@ def design_summary(config: StudyConfig, summary: StudySummary | None, verdict: V
         lines += ["- Not simulated yet: run the design to fill this section.", ""]
     else:
         reps = f"over {summary.reps} simulated studies, seed {summary.seed}"
+        reading = real_reading(config.dynamics, summary.study_average_return.mean, config.schedule.episode_length)
         lines += [f"- Study-average return {summary.study_average_return.format()} (mean ± SE {reps}"
-                  f"{_interval(summary.study_average_return)}).",
+                  f"{_interval(summary.study_average_return)})" + (f"; {reading}" if reading else "") + ".",
                   f"- Return of the recommended parameters on fresh participants "
                   f"{summary.recommended_return.format()} (mean ± SE{_interval(summary.recommended_return)}).",
                   f"- Participants who disengaged: {format_percent(summary.disengagement_rate.mean)}.",

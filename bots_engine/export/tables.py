@@ -14,6 +14,7 @@ from ..optimisation.space import make_space
 from ..study.core import RoundProposal, Study
 from ..study.results import StudyResult
 from ..study.summary import StudySummary
+from .units import has_real_unit, to_real
 
 TWO_YEARS = 730  # days: a study longer than this is warned about
 
@@ -86,6 +87,10 @@ def rounds_table(results: list[StudyResult]) -> pd.DataFrame:
                 "gp_noise_variance": gp.noise_variance if gp else None,
                 "ask_seconds": r.timings["ask"], "simulate_seconds": r.timings["simulate"],
             })
+            d = res.config.dynamics
+            if has_real_unit(d):  # the same returns in the designer's real unit (the model's stay as they are)
+                rows[-1] |= {f"mean_return_{d.real_unit}": to_real(d, r.mean_return),
+                             f"study_average_so_far_{d.real_unit}": to_real(d, r.cumulative_mean_return)}
     return pd.DataFrame(rows)
 
 
