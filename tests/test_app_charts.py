@@ -44,7 +44,7 @@ def test_returns_by_round(tiny_run):
     assert fig.data[4].y[-1] == pytest.approx(run.result.metrics["study_average_return"])
     assert list(fig.data[6].y) == [1251.0, 1251.0]
     assert list(fig.layout.xaxis.ticktext) == ["0<br>MRT", "1<br>Sobol", "2<br>BO", "3<br>BO"]
-    assert "step count" in fig.layout.yaxis.title.text  # what a return is, where returns appear
+    assert "step count" in fig.layout.yaxis.title.text and "model units" in fig.layout.yaxis.title.text  # what a return is
     no_refs = charts.returns_by_round(rounds, [1, 2, 3, 4], None, [1, 2, 3, 4], ["mrt", "sobol", "bo", "bo"])
     assert _names(no_refs) == ["mean return of the round", "MRT round", "Sobol round", "BO round",
                                "study-average return so far"]

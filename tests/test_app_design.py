@@ -26,6 +26,7 @@ from app_testing import (
 )
 
 from bots_engine.config import ConfigError, StudyConfig
+from bots_engine.export.verdict import format_probability
 from bots_engine.simulation import iterate_study, run_repetitions, run_study
 from bots_engine.study.results import study_metrics
 from bots_engine.study.summary import summarise
@@ -222,7 +223,7 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
     half = stats.t.ppf(0.975, 2) * se
     assert metric(at, "Paired gain over TS(Update)") == f"{diff.mean():+,.1f}"
     assert metric(at, "Repetitions won") == f"{np.mean(diff > 0):.0%} of 3"
-    assert metric(at, "P(gain > 0)") == f"{stats.t.sf(-diff.mean() / se, 2):.1%}"
+    assert metric(at, "P(gain > 0)") == format_probability(stats.t.sf(-diff.mean() / se, 2))
     headline = [t for t in texts([*at.success, *at.warning, *at.error]) if "TS(Update): paired gain" in t]
     assert headline and f"{diff.mean() - half:+,.1f} to {diff.mean() + half:+,.1f}" in headline[0], headline
     from bots_engine.export.verdict import reps_for_half_width
@@ -233,7 +234,7 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
                                                                                  is not None)
     # a margin the designer sets moves P(gain > margin)
     at.number_input(key="design.margin").set_value(50.0).run()
-    assert metric(at, "P(gain > 50)") == f"{stats.t.sf((50 - diff.mean()) / se, 2):.1%}"
+    assert metric(at, "P(gain > 50)") == format_probability(stats.t.sf((50 - diff.mean()) / se, 2))
     assert chart_titled(at, "The paired gain over TS(Update) as repetitions accumulate") is not None
     assert not at.exception
     # the protocol-ready summary states the numbers the page states

@@ -118,7 +118,7 @@ def _ceiling_columns(config, s: StudySummary) -> dict:
 
 def _verdict_columns(combo: dict, s: StudySummary, reference: StudySummary | None, margin: float) -> dict:
     """The paired verdict of a combination against TS(Update) on the same design (same seeds, same repetitions)."""
-    from bots_engine.export.verdict import paired_verdict
+    from bots_engine.export.verdict import STATUS_SHORT, paired_verdict
 
     empty = {"gain over TS(Update)": None, "gain 95% low": None, "gain 95% high": None, "wins": None,
              "P(gain > margin)": None, "verdict": "reference" if combo["method"] == REFERENCE else ""}
@@ -130,8 +130,7 @@ def _verdict_columns(combo: dict, s: StudySummary, reference: StudySummary | Non
     v = paired_verdict(s.label, s.study_average_return.values[:k], reference.label,
                        reference.study_average_return.values[:k], margin)
     ci = v.interval or (None, None)
-    words = {"better": "beats TS(Update)", "worse": "worse than TS(Update)", "undecided": "not distinguishable",
-             "one repetition": "one repetition: no interval"}
+    words = {k: w.replace("the reference", "TS(Update)") for k, w in STATUS_SHORT.items()}
     return {"gain over TS(Update)": v.gain, "gain 95% low": ci[0], "gain 95% high": ci[1], "wins": v.win_share,
             "P(gain > margin)": None if v.n < 2 else v.p_above_margin, "verdict": words[v.status]}
 

@@ -17,6 +17,7 @@ from app import form, jobs, panels, runs, state
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts, units
 from bots_engine.export import views as V
+from bots_engine.export.verdict import format_probability
 from bots_engine.methods import get_method
 from bots_engine.study.summary import format_number, format_percent
 
@@ -260,7 +261,7 @@ def _verdict_panel(run: runs.DesignRun) -> None:
              "random streams), averaged over repetitions" + (f"; 95% interval {ci[0]:+,.1f} to {ci[1]:+,.1f} "
                                                             "(Student's t)" if ci else "")),
             ("Repetitions won", f"{v.win_share:.0%} of {v.n}", "share of repetitions in which this design did better"),
-            (f"P(gain > {v.margin:,.0f})", "n/a" if v.n < 2 else f"{v.p_above_margin:.1%}",
+            (f"P(gain > {v.margin:,.0f})", "n/a" if v.n < 2 else format_probability(v.p_above_margin),
              "probability that the mean gain exceeds the margin, under the flat-prior posterior of the mean (Student's "
              "t with n-1 degrees of freedom)"),
             (f"Repetitions for ± {v.width:,.1f}", "n/a" if v.reps_needed is None else f"{v.reps_needed:,}",

@@ -93,7 +93,7 @@ def returns_by_round(rounds: Sequence[int], mean: Sequence[float], se: Sequence[
         fig.update_xaxes(tickmode="array", tickvals=rounds,
                          ticktext=[f"{r}<br>{PHASE_LABELS.get(p, p)}" for r, p in zip(rounds, phases)])
     fig.update_xaxes(title="round (0 = the MRT)")
-    fig.update_yaxes(title=f"return: total daily steps over the episode, {unit}")
+    fig.update_yaxes(title=f"return: total daily step count over the episode, {unit}")
     return _layout(fig, title)
 
 

@@ -35,6 +35,22 @@ from scipy import stats
 DEFAULT_MARGIN = 0.0  # in return units: "any gain"
 DEFAULT_RELATIVE_WIDTH = 0.02  # the default target half-width: 2% of the reference's mean return
 MAX_REPS_NEEDED = 100_000
+STATUS_VERB = {"better": "beats", "worse": "does worse than", "undecided": "is not distinguishable from",
+               "one repetition": "has one repetition against"}
+STATUS_SHORT = {"better": "beats the reference", "worse": "worse than the reference",
+                "undecided": "not distinguishable", "one repetition": "one repetition: no interval"}
+"""A verdict's :attr:`Verdict.status` in words: as the verb of a sentence, and as a table cell."""
+
+
+def format_probability(p: float) -> str:
+    """``97.3%``; ``> 99.9%`` and ``< 0.1%`` where rounding would print a certainty; ``n/a`` for NaN."""
+    if not math.isfinite(p):
+        return "n/a"
+    if p >= 0.9995:
+        return "> 99.9%"
+    if p < 0.0005:
+        return "< 0.1%"
+    return f"{p:.1%}"
 
 
 def t_quantile(n: int) -> float:
@@ -151,10 +167,10 @@ class Verdict:
                     "- one repetition gives no interval and cannot tell the designs apart.")
         lo, hi = self.interval or (float("nan"), float("nan"))
         margin = "any gain" if self.margin == 0 else f"a gain above {self.margin:,.{digits}f}{u}"
-        verb = {"better": "beats", "worse": "does worse than", "undecided": "is not distinguishable from"}[self.status]
+        verb = STATUS_VERB[self.status]
         return (f"{self.design} {verb} {self.reference}: paired gain {self.gain:+,.{digits}f}{u} (95% interval "
                 f"{lo:+,.{digits}f} to {hi:+,.{digits}f}), better in {self.win_share:.0%} of {self.n} repetitions; "
-                f"P({margin}) = {self.p_above_margin:.1%}.")
+                f"P({margin}) {format_probability(self.p_above_margin)}.")
 
     def warning(self, unit: str = "", digits: int = 1) -> str | None:
         """The Monte Carlo warning (None when the interval supports the decision at the target width)."""

@@ -173,16 +173,16 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def _print_verdicts(summary) -> None:
     """One line per row: the return, and the verdict against the reference with its interval; then the MC warnings."""
+    from ..export.verdict import STATUS_SHORT as words
+    from ..export.verdict import format_probability
     from .report import mc_warnings
 
-    words = {"better": "beats the reference", "worse": "worse than the reference", "undecided": "not distinguishable",
-             "one repetition": "one repetition: no interval"}
     for _, r in summary.iterrows():
         verdict = ""
         if r["verdict"]:
             ci = "" if r["gain_lo95"] != r["gain_lo95"] else f" ({r['gain_lo95']:+,.1f} to {r['gain_hi95']:+,.1f})"
             p = "" if r["p_gain_above_margin"] != r["p_gain_above_margin"] else \
-                f", P(gain > {r['margin']:,.0f}) {r['p_gain_above_margin']:.1%}"
+                f", P(gain > {r['margin']:,.0f}) {format_probability(r['p_gain_above_margin'])}"
             verdict = f", gain {r['gain_over_reference']:+,.1f}{ci}{p}: {words.get(r['verdict'], r['verdict'])}"
         print(f"  {r['scenario']:<20} {r['design']:<24} {r['method']:<13} {r['space']:<13} "
               f"{format_number(r['study_average_return'])} ± {format_number(r['study_average_return_se'])}{verdict}")

@@ -21,7 +21,7 @@ import pandas as pd
 from ..config import ConfigError
 from ..export import charts
 from ..export.report import Section, html_report
-from ..export.verdict import Pick
+from ..export.verdict import STATUS_SHORT, STATUS_VERB, Pick, format_probability
 from ..methods import get_method
 from ..provenance import engine_fingerprint
 from ..study.summary import format_number
@@ -86,6 +86,12 @@ def _interval(lo: float, hi: float) -> str:
     return "-" if np.isnan(lo) or np.isnan(hi) else f"{format_number(lo)} to {format_number(hi)}"
 
 
+def _gain_cells(summary: pd.DataFrame) -> list[str]:
+    """``+12.3 (1.2 to 23.4)`` per row: the paired gain over the reference and its 95% interval (``-`` where none)."""
+    return [("-" if np.isnan(g) else f"{g:+,.1f}" + ("" if np.isnan(a) else f" ({_interval(a, b)})"))
+            for g, a, b in zip(summary["gain_over_reference"], summary["gain_lo95"], summary["gain_hi95"])]
+
+
 def report_table(summary: pd.DataFrame) -> pd.DataFrame:
     """The summary as people read it: formatted numbers, one row per scenario × design × method × space."""
     out = pd.DataFrame({
@@ -97,10 +103,7 @@ def report_table(summary: pd.DataFrame) -> pd.DataFrame:
                                                                       summary["reps_done"])],
         "95% interval": [_interval(a, b) for a, b in
                          zip(summary["study_average_return_lo95"], summary["study_average_return_hi95"])],
-        "gain over reference": [("-" if np.isnan(g) else f"{g:+,.1f}" + ("" if np.isnan(a) else
-                                                                          f" ({_interval(a, b)})"))
-                                for g, a, b in zip(summary["gain_over_reference"], summary["gain_lo95"],
-                                                   summary["gain_hi95"])],
+        "gain over reference": _gain_cells(summary),
         "wins": ["-" if np.isnan(w) else f"{w:.0%}" for w in summary["win_share"]],
         "share of ceiling": ["-" if np.isnan(v) else f"{v:.1%}" for v in summary["share_of_ceiling"]],
         "gap to ceiling": [format_number(v) for v in summary["gap_to_ceiling"]],
@@ -190,18 +193,13 @@ def picks_table(picks: list[dict], summary: pd.DataFrame) -> pd.DataFrame:
 def verdict_table(summary: pd.DataFrame) -> pd.DataFrame:
     """The verdict of every row against the reference, in words (rows of the reference itself are left out)."""
     sub = summary[summary["verdict"] != ""]
-    words = {"better": "beats the reference", "worse": "worse than the reference",
-             "undecided": "not distinguishable", "one repetition": "one repetition: no interval"}
     return pd.DataFrame({
         "scenario": sub["scenario"], "design": sub["design"],
         "method": [get_method(m).label for m in sub["method"]], "space": sub["space"],
-        "verdict": [words.get(v, v) for v in sub["verdict"]],
-        "paired gain (95% interval)": [("-" if np.isnan(g) else f"{g:+,.1f}" + ("" if np.isnan(a) else
-                                                                             f" ({_interval(a, b)})"))
-                                       for g, a, b in zip(sub["gain_over_reference"], sub["gain_lo95"],
-                                                          sub["gain_hi95"])],
+        "verdict": [STATUS_SHORT.get(v, v) for v in sub["verdict"]],
+        "paired gain (95% interval)": _gain_cells(sub),
         "wins": ["-" if np.isnan(w) else f"{w:.0%}" for w in sub["win_share"]],
-        "P(gain > margin)": ["-" if np.isnan(p) else f"{p:.1%}" for p in sub["p_gain_above_margin"]],
+        "P(gain > margin)": ["-" if np.isnan(p) else format_probability(p) for p in sub["p_gain_above_margin"]],
         "reps": sub["paired_reps"],
         "reps for ± target": [("-" if np.isnan(n) else f"{int(n):,} (± {w:,.1f})") for n, w in
                               zip(sub["reps_needed"], sub["target_half_width"])],
@@ -247,15 +245,13 @@ def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> 
     lines += ["", "## Scenarios (the dynamics each assumes)", ""]
     lines += [f"- {sc.name}: {sc.description or 'no description'}" for sc in sweep.scenarios]
     if ref:
-        words = {"better": "beats", "worse": "does worse than", "undecided": "is not distinguishable from",
-                 "one repetition": "has one repetition against"}
         lines += ["", f"## Verdict against {ref}", "",
                   f"Paired by repetition (common random numbers); margin {format_number(spec.margin)}; 95% intervals "
                   "(Student's t); P(gain > margin) under the flat-prior posterior of the mean.", ""]
         for _, r in summary[summary["verdict"] != ""].iterrows():
             ci = "" if np.isnan(r["gain_lo95"]) else f" (95% interval {r['gain_lo95']:+,.1f} to {r['gain_hi95']:+,.1f})"
-            p = "" if np.isnan(r["p_gain_above_margin"]) else f"; P(gain > margin) {r['p_gain_above_margin']:.1%}"
-            lines.append(f"- {r['scenario']}, {r['design']}, {_series_label(r)}: {words.get(r['verdict'], '')} {ref}, "
+            p = "" if np.isnan(r["p_gain_above_margin"]) else f"; P(gain > margin) {format_probability(r['p_gain_above_margin'])}"
+            lines.append(f"- {r['scenario']}, {r['design']}, {_series_label(r)}: {STATUS_VERB.get(r['verdict'], '')} {ref}, "
                          f"gain {r['gain_over_reference']:+,.1f}{ci}, better in {r['win_share']:.0%} of "
                          f"{int(r['paired_reps'])} repetitions{p}; {r['share_of_ceiling']:.1%} of the scenario's "
                          f"ceiling, {r['disengagement_rate']:.1%} disengaged, {int(r['duration_days'])} days.")
@@ -267,8 +263,13 @@ def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> 
                          f"{r['leader']}: {value} of the ceiling; {r['days']} days, "
                          f"{r['disengaged']} disengaged).")
     warn = mc_warnings(summary) if ref else []
-    lines += ["", "## Monte Carlo caveats", ""] + ([f"- {w}" for w in warn] or
-                                                   ["- None: every interval supports its verdict at the target width."])
+    done = int(summary["reps_done"].sum())
+    if done == 0:
+        caveat = [f"- No task of this sweep has finished with this engine ({engine_fingerprint()}): results stored by "
+                  "another engine version are not reused. Run `bots sweep` on the folder to compute them."]
+    else:
+        caveat = [f"- {w}" for w in warn] or ["- None: every interval supports its verdict at the target width."]
+    lines += ["", "## Monte Carlo caveats", ""] + caveat
     lines += ["", "## Reproduce", "", "- `bots sweep SWEEP.toml --out DIR` with the sweep file in the report's "
               f"Reproduce section reruns every task; engine {engine_fingerprint()}.", ""]
     return "\n".join(lines)
