@@ -116,6 +116,11 @@ def design_run_seconds(config: StudyConfig) -> float:
     return sum(design_run_costs(config)) * pace
 
 
+def pace_measured() -> bool:
+    """Whether this server has measured its pace on a study it ran (else the estimates use the model as it is)."""
+    return bool(_PACE)
+
+
 def record_pace(config: StudyConfig, seconds_per_study: float) -> None:
     """Learn how fast this server is from a study it has just run."""
     if seconds_per_study > 0:

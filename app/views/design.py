@@ -122,7 +122,8 @@ with b4:
         paired = "" if config.optimiser.method == runs.REFERENCE else ", each paired with a TS(Update) run"
         st.caption(f"Takes about {jobs.format_duration(runs.design_run_seconds(config))} on this machine "
                    f"({config.repetitions} repetition{'s' if config.repetitions > 1 else ''}{paired}, and the TS "
-                   "baselines).")
+                   "baselines)" + ("; the server's first run also loads the engine in its worker processes, about 5 "
+                                   "s more." if not runs.pace_measured() else "; measured on this server's last runs."))
 
 
 def _status_line(run: runs.DesignRun) -> str:
