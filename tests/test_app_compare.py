@@ -61,7 +61,7 @@ def test_comparison_is_cached_on_disk(monkeypatch, tmp_path):
     assert table["gain over TS(Update)"][0] == pytest.approx(sum(diffs) / 2)
     assert table["wins"][0] == pytest.approx(sum(d > 0 for d in diffs) / 2)
     assert table["verdict"][0] in ("beats TS(Update)", "worse than TS(Update)", "not distinguishable")
-    assert any(t.startswith(f"tiny-demo with TuRBO(qEI): {table['verdict'][0]} - paired gain") for t in
+    assert any(t.startswith(f"tiny-demo with TuRBO(qEI) (fixed prior): {table['verdict'][0]} - paired gain") for t in
                texts(at.markdown))
     assert any("fewer than 3 repetitions" in w for w in texts(at.warning))
     assert {"space", "participants", "episode days", "study days"} <= set(table.columns)
@@ -127,6 +127,7 @@ def test_comparison_downloads_csv_and_html_report(monkeypatch, tmp_path, downloa
     assert not parser.sources and len(html) > 1_000_000  # plotly.js is inside the file: it opens offline
     assert f"{table['study-average return'][0]:,.1f}" in html
     assert 'method = "ts-fixed"' in html  # the exact configs that reproduce the rows
+    assert "Monte Carlo convergence of the paired gain" in html  # TS(Fixed) against TS(Update), 2 repetitions
 
 
 def test_both_prior_modes_are_compared_by_default(monkeypatch, tmp_path):

@@ -46,6 +46,33 @@ def test_a_sweep_from_the_page(monkeypatch, tmp_path, downloads):
 
     job = jobs.get(at.session_state["sweep"], "sweep")
     assert job.status == "finished" and job.skipped == 4
+    # the verdict against TS(Update): one repetition cannot decide, and the page says so
+    verdict = table_with(at, "paired gain (95% interval)")
+    assert set(verdict["verdict"]) == {"one repetition: no interval"} and len(verdict) == 2
+    box = [w for w in texts(at.warning) if w.startswith("**Monte Carlo error**")]
+    assert len(box) == 1 and box[0].count("one repetition cannot tell designs apart") == 2
+    assert "One design per method: nothing to pick between; add designs to compare them." in texts(at.caption)
+    assert downloads["page-summary.md"].decode("utf-8").startswith("# Scenario study: page")
+
+
+def test_a_followed_sweep_reopens_its_form_and_results_in_a_new_session(monkeypatch, tmp_path):
+    """A reload or a ?sweep= link: the page fills its form from the followed sweep and opens its folder."""
+    at = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    _tiny(at, tmp_path, reps=2)
+    at.number_input(key="sweep.margin").set_value(25.0).run()
+    at.button(key="btn.sweep_run").click().run()
+    finish_jobs(at)
+    job_id = at.session_state["sweep"]
+    fresh = new_app(monkeypatch, tmp_path, "views/scenarios.py")
+    fresh.query_params["sweep"] = job_id
+    fresh.run()
+    assert not fresh.exception
+    assert fresh.multiselect(key="sweep.designs").value == [TINY_PRESET]
+    assert fresh.multiselect(key="sweep.scenarios").value == ["default", "weak-tailoring"]
+    assert fresh.number_input(key="sweep.reps").value == 2 and fresh.number_input(key="sweep.margin").value == 25.0
+    assert fresh.selectbox(key="sweep.open").value == "page"
+    assert len(table_with(fresh, "share of ceiling")) == 4
+    assert fresh.query_params["sweepdir"] == ["page"] or fresh.query_params["sweepdir"] == "page"
 
 
 def test_a_cli_sweep_folder_opens_on_the_page(monkeypatch, tmp_path):

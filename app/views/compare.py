@@ -182,7 +182,23 @@ def _figure_points(table: pd.DataFrame) -> list[dict]:
              "mean": r["study-average return"], "se": r["SE"]} for _, r in table.iterrows()]
 
 
-def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
+def gain_series(results: list[tuple[dict, StudySummary, bool]]) -> dict:
+    """label -> the paired gain over TS(Update) after each repetition (for the convergence chart)."""
+    from bots_engine.export.verdict import paired_verdict
+
+    reference = {combo["source"]: s for combo, s, _ in results if combo["method"] == REFERENCE}
+    out = {}
+    for combo, s, _ in results:
+        ref = reference.get(combo["source"])
+        k = 0 if ref is None else min(s.reps, ref.reps)
+        if combo["method"] != REFERENCE and k > 1:
+            v = paired_verdict(s.label, s.study_average_return.values[:k], ref.label,
+                               ref.study_average_return.values[:k])
+            out[f"{combo['source']} | {s.label}, {s.prior_mode} prior"] = v.convergence()
+    return out
+
+
+def report_html(table: pd.DataFrame, figure, combos: list[dict], gains: dict | None = None) -> str:
     shown = table.copy()
     for c in shown.columns:
         if c in PERCENT:  # shares as percentages, as the page shows them
@@ -202,6 +218,10 @@ def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
                 "interval above the margin; otherwise the design is 'not distinguishable' from TS(Update).",
                 tables=[shown]),
         Section("By schedule", "Schedules ordered by their number of rounds; bars are ± 1 SE.", figures=[figure]),
+        Section("Monte Carlo convergence", "The paired gain over TS(Update) after each repetition with its 95% "
+                "interval: where a band has settled clear of 0, more repetitions would not change the verdict."
+                if gains else "Fewer than two repetitions: no convergence to show.",
+                figures=[charts.gain_convergence(gains)] if gains else []),
         Section("The exact configs", "Each combination as `bots run` takes it: `bots run FILE --reps N` reproduces "
                 "its row.", code=configs),
     ], subtitle=f"{len(table)} combinations")
@@ -209,7 +229,7 @@ def report_html(table: pd.DataFrame, figure, combos: list[dict]) -> str:
 
 with tab_cmp:
     names = state.preset_names()
-    c1, c2 = st.columns([3, 2])
+    c1, c2 = st.columns(2)  # the Methods box wide enough to show its chips
     with c1:
         st.multiselect("Designs", [CURRENT, *names], key="cmp.presets",
                        help="presets from presets/ (the figure1-* files are the paper's seven schedules) and the design "
@@ -274,7 +294,8 @@ with tab_cmp:
                        f"{len(table) - n_cached} computed now.")
             for _, r in table[table["verdict"].isin(["beats TS(Update)", "worse than TS(Update)",
                                                      "not distinguishable"])].iterrows():
-                st.markdown(state.md(f"{r['design']} with {r['method']}: {r['verdict']} - paired gain "
+                st.markdown(state.md(f"{r['design']} with {r['method']} ({r['prior mode']} prior): {r['verdict']} - "
+                                     "paired gain "
                                      f"{r['gain over TS(Update)']:+,.1f} (95% interval {r['gain 95% low']:+,.1f} to "
                                      f"{r['gain 95% high']:+,.1f}), wins {r['wins']:.0%} of {r['reps']} repetitions"))
             if int(table["reps"].min()) < 3:
@@ -315,7 +336,8 @@ with tab_cmp:
             d1, d2, _ = st.columns([1, 1, 3])
             d1.download_button("Table (CSV)", table.to_csv(index=False).encode("utf-8"), file_name="comparison.csv",
                                mime="text/csv", key="dl.cmp.csv")
-            d2.download_button("Report (HTML)", report_html(table, fig, job.combos).encode("utf-8"),
+            d2.download_button("Report (HTML)", report_html(table, fig, job.combos, gain_series(job.results)).encode(
+                "utf-8"),
                                file_name="comparison.html", mime="text/html", key="dl.cmp.html",
                                help="the table, the chart and the exact configs in one file that opens offline")
 

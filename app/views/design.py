@@ -295,7 +295,7 @@ def _protocol_downloads(run: runs.DesignRun) -> None:
     st.markdown("**For the protocol**: a summary in words of the design, its schedule and calendar, the method and "
                 "why, the operating characteristics with their intervals and the verdict; the manifest holds the "
                 "config, seeds, versions and the command that reproduces it.")
-    d1, d2, d3, _ = st.columns([1, 1, 1, 2])
+    d1, d2, d3 = st.columns(3)
     d1.download_button("Protocol summary (Markdown)", text.encode("utf-8"), file_name=f"{name}-protocol.md",
                        mime="text/markdown", key="dl.design.protocol_md")
     d2.download_button("Protocol summary (HTML)", page.encode("utf-8"), file_name=f"{name}-protocol.html",

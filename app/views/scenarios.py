@@ -289,8 +289,11 @@ def _results(folder: Path) -> None:
         st.markdown(f"**Verdict against {state.md(get_method(sweep.spec.reference).label)}** (paired by repetition; "
                     f"margin {sweep.spec.margin:,.1f})")
         st.dataframe(verdict_table(summary), hide_index=True, key="df.sweep.verdict")
-        for w in mc_warnings(summary)[:8]:
-            st.warning(state.md("Monte Carlo error: " + w))
+        warn = mc_warnings(summary)
+        if warn:  # one box, not one per row
+            more = f"\n- ... and {len(warn) - 8} more (the report lists them all)" if len(warn) > 8 else ""
+            st.warning("**Monte Carlo error** - these rows cannot support a decision yet:\n"
+                       + "\n".join(f"- {state.md(w)}" for w in warn[:8]) + more)
     with st.expander("All operating characteristics", expanded=False):
         st.dataframe(report_table(summary), hide_index=True, key="df.sweep.summary")
     picks = design_picks(sweep, rows, summary)
@@ -299,7 +302,10 @@ def _results(folder: Path) -> None:
         st.plotly_chart(fig, key=f"chart.sweep.heat.{k}")
     if figs:
         st.caption(state.md(PICKS_NOTE))
+    if picks:
         st.dataframe(picks_table(picks, summary), hide_index=True, key="df.sweep.picks")
+    elif figs:
+        st.caption("One design per method: nothing to pick between; add designs to compare them.")
     d1, d2, d3, _ = st.columns([1, 1, 1, 2])
     d1.download_button("Summary (CSV)", summary.to_csv(index=False).encode("utf-8"), file_name=f"{sweep.spec.name}.csv",
                        mime="text/csv", key="dl.sweep.csv")

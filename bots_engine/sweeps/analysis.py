@@ -289,7 +289,8 @@ def _quantile_pick(values: dict[str, dict[str, dict]], scenarios: list[str], see
 
 
 def design_picks(sweep: Sweep, rows: dict[str, dict], summary: pd.DataFrame | None = None) -> list[dict]:
-    """Per method and space (not the reference's where others ran): the best design in each scenario, the max-min
+    """Per method and space with two designs or more (not the reference's where others ran): the best design in each
+    scenario, the max-min
     robust design and the lower-quantile robust design - each starred only where paired 95% intervals separate it
     from every rival, else the designs it cannot be told from (:func:`~bots_engine.export.verdict.separated_best`).
 
@@ -306,7 +307,7 @@ def design_picks(sweep: Sweep, rows: dict[str, dict], summary: pd.DataFrame | No
         if method == spec.reference and len(spec.all_methods) > 1:
             continue
         values = _share_by_rep(done, summary, method, space)
-        if not values:
+        if len(values) < 2:  # a pick needs two designs or more to choose between
             continue
         scenarios = [s for s in dict.fromkeys(summary["scenario"]) if any(s in v for v in values.values())]
         designs = [d for d in dict.fromkeys(summary["design"]) if d in values]

@@ -119,38 +119,50 @@ def report_table(summary: pd.DataFrame) -> pd.DataFrame:
 def heatmap_figures(summary: pd.DataFrame, spec, picks: list[dict] | None = None) -> list:
     """One design × scenario heatmap of the ceiling share per method and space (not the reference's, if others ran),
     all on one colour scale; ★ only where :func:`~.analysis.design_picks` separates the best design, ≈ on the designs
-    that cannot be told from the leader; ◆ (max-min) and ▲ (25th percentile) after a firm robust pick's label."""
-    picks = picks or []
-    all_z = [summary.loc[(summary["method"] == p["method"]) & (summary["space"] == p["space"]), "share_of_ceiling"]
-             for p in picks]
-    finite = np.array([v for z in all_z for v in z if np.isfinite(v)])
-    zrange = (float(finite.min()), float(finite.max())) if finite.size else None
+    that cannot be told from the leader; ◆ (max-min) and ▲ (25th percentile) after a firm robust pick's label. With
+    one design there is nothing to pick: no marks."""
+    by_key = {(p["method"], p["space"]): p for p in (picks or [])}
+    keys = [k for k in dict.fromkeys(zip(summary["method"], summary["space"]))
+            if not (k[0] == spec.reference and len(spec.all_methods) > 1)]
+    shown = summary[[k in keys for k in zip(summary["method"], summary["space"])]]["share_of_ceiling"]
+    finite = shown[np.isfinite(shown)]
+    zrange = (float(finite.min()), float(finite.max())) if len(finite) else None
     figs = []
-    for p in picks:
-        sub = summary[(summary["method"] == p["method"]) & (summary["space"] == p["space"])]
-        designs, scenarios = p["designs"], p["scenarios"]
+    for method, space in keys:
+        sub = summary[(summary["method"] == method) & (summary["space"] == space)]
+        designs, scenarios = list(dict.fromkeys(sub["design"])), list(dict.fromkeys(sub["scenario"]))
         z = np.full((len(designs), len(scenarios)), np.nan)
         for _, r in sub.iterrows():
-            if r["design"] in designs and r["scenario"] in scenarios:
-                z[designs.index(r["design"]), scenarios.index(r["scenario"])] = r["share_of_ceiling"]
+            z[designs.index(r["design"]), scenarios.index(r["scenario"])] = r["share_of_ceiling"]
         if not (z.size and np.isfinite(z).any()):
             continue
         text = [[("-" if not np.isfinite(v) else f"{v:.1%}") for v in row] for row in z]
-        best = [designs.index(p["best"][s].best) if p["best"][s].best is not None else None for s in scenarios]
-        tied = [[designs.index(d) for d in p["best"][s].tied] if p["best"][s].best is None else [] for s in scenarios]
+        p = by_key.get((method, space))
+        best: list[int | None] = [None] * len(scenarios)
+        tied: list[list[int]] = [[] for _ in scenarios]
         marks: dict[int, str] = {}
-        for pick, mark in ((p["maxmin"], "◆ max-min"), (p["quantile"], "▲ 25th pct")):
-            if pick is not None and pick.best is not None:
-                k = designs.index(pick.best)
-                marks[k] = f"{marks.get(k, '')} {mark}".strip()
-        label = get_method(p["method"]).label + ("" if p["space"] == "-" else f", {p['space']}")
+        if p is not None:
+            for j, sc in enumerate(scenarios):
+                pick = p["best"].get(sc)
+                if pick is None or pick.leader is None:
+                    continue
+                if pick.best is not None:
+                    best[j] = designs.index(pick.best)
+                else:
+                    tied[j] = [designs.index(d) for d in pick.tied]
+            for pick, mark in ((p["maxmin"], "◆ max-min"), (p["quantile"], "▲ 25th pct")):
+                if pick is not None and pick.best is not None:
+                    k = designs.index(pick.best)
+                    marks[k] = f"{marks.get(k, '')} {mark}".strip()
+        label = get_method(method).label + ("" if space == "-" else f", {space}")
         figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, None,
                                               title=f"{label}: share of each scenario's ceiling", tied=tied,
                                               row_marks=marks, zrange=zrange))
     return figs
 
 
-PICKS_NOTE = ("★ marks the best design in a scenario only where the paired 95% interval of its difference to every "
+PICKS_NOTE = ("With two designs or more, ★ marks the best design in a scenario only where the paired 95% interval of "
+              "its difference to every "
               "other design lies above 0 (repetitions paired by common random numbers); otherwise the tied designs are "
               "marked ≈ and named 'not distinguishable'. ◆ max-min: the design whose worst scenario (mean share of the "
               "ceiling) is best; ▲ 25th pct: the design with the best 25th percentile over repetitions × scenarios "
@@ -255,7 +267,9 @@ def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> 
                          f"gain {r['gain_over_reference']:+,.1f}{ci}, better in {r['win_share']:.0%} of "
                          f"{int(r['paired_reps'])} repetitions{p}; {r['share_of_ceiling']:.1%} of the scenario's "
                          f"ceiling, {r['disengagement_rate']:.1%} disengaged, {int(r['duration_days'])} days.")
-    if picks:
+    if not picks:
+        lines += ["", "## Which design to pick", "", "One design per method: nothing to pick between."]
+    else:
         lines += ["", "## Which design to pick", "", PICKS_NOTE, ""]
         for _, r in picks_table(picks, summary).iterrows():
             value = r[LEADER_VALUE]
