@@ -117,7 +117,7 @@ def test_a_separated_leader_gets_the_star_and_a_third_option_can_tie_with_it():
 
 
 # ----------------------------------------------------------------------------- picks on a sweep's tables
-def _sweep_with(values: dict[str, list[float]], scenarios=("default",)):
+def _sweep_with(values: dict[str, list[float]], scenarios=("default",), dynamics: dict | None = None):
     """A two-design sweep of the tiny preset whose stored study averages are ``values[design]`` (by repetition)."""
     from bots_engine.sweeps.scenarios import presets_dir
     from bots_engine.sweeps.spec import sweep_from_dict
@@ -125,8 +125,8 @@ def _sweep_with(values: dict[str, list[float]], scenarios=("default",)):
     reps = len(next(iter(values.values())))
     data = {"name": "picks", "seed": 0, "repetitions": reps, "reference": "ts-update", "methods": ["turbo-qei"],
             "spaces": ["beta"], "scenarios": list(scenarios),
-            "designs": [{"name": d, "preset": "tiny-demo.toml", "overrides": {"schedule": {"batch_sizes": d}}}
-                        for d in values]}
+            "designs": [{"name": d, "preset": "tiny-demo.toml", "overrides": {"schedule": {"batch_sizes": d}}
+                         | ({"dynamics": dynamics} if dynamics else {})} for d in values]}
     sweep = sweep_from_dict(data, presets_dir(), "test", "")
     rows = {}
     for t in sweep.tasks:
@@ -177,3 +177,13 @@ def test_a_separated_design_gets_the_star_and_the_verdict_columns():
     assert row["gain_over_reference"] == pytest.approx(diffs.mean())
     assert row["verdict"] == "better" and row["p_gain_above_margin"] > 0.999
     assert row["reps_needed"] == reps_for_half_width(diffs.std(ddof=1), 0.02 * np.mean(300.0 + np.arange(4)))
+
+
+def test_the_sweep_summary_carries_the_designers_real_unit():
+    from bots_engine.sweeps.analysis import summary_table
+
+    sweep, rows = _sweep_with({"R4B3": [800.0, 810.0], "R6B3": [700.0, 705.0]},
+                              dynamics={"real_unit": "steps", "real_per_model_unit": 4.0})
+    summary = summary_table(sweep, rows)
+    assert (summary["real_unit"] == "steps").all()
+    assert summary["study_average_return_real"].tolist() == pytest.approx((summary["study_average_return"] * 4).tolist())

@@ -17,6 +17,7 @@ from bots_engine.baselines.q_learning import QLearningConfig
 from bots_engine.config import ConfigError, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export.report import Section, html_report
+from bots_engine.export.units import has_real_unit, to_real
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.simulation.cache import CacheEntryWarning, cache_path, default_cache_dir, load_cached_summary
 from bots_engine.simulation.toy_mdp_demo import METHOD_NAMES as TOY_METHODS
@@ -151,6 +152,9 @@ def results_table(results: list[tuple[dict, StudySummary, bool]], margin: float 
                      "prior mode": s.prior_mode, "reps": s.reps,
                      "study-average return": s.study_average_return.mean, "SE": s.study_average_return.se,
                      "95% low": ci[0], "95% high": ci[1],
+                     **({f"study-average return ({cfg.dynamics.real_unit})": to_real(cfg.dynamics,
+                                                                                     s.study_average_return.mean)}
+                        if has_real_unit(cfg.dynamics) else {}),
                      **_verdict_columns(combo, s, reference.get(combo["source"]), margin),
                      "post-MRT average": s.post_mrt_average_return.mean,
                      "recommended-parameter return": s.recommended_return.mean,

@@ -28,6 +28,7 @@ import pandas as pd
 
 from ..config import DynamicsConfig
 from ..environment.ceiling import Ceiling, ceiling
+from ..export.units import has_real_unit, to_real
 from ..export.verdict import Pick, Verdict, separated_best
 from ..study.summary import MeanSE
 from .spec import Sweep, Task
@@ -154,6 +155,9 @@ def summary_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
         rec |= _mean_columns("study_average_return", study)
         rec["post_mrt_average_return"] = float(ok["post_mrt_average_return"].mean()) if len(ok) else np.nan
         rec |= _mean_columns("recommended_return", MeanSE.of(ok["recommended_return"].tolist()) if len(ok) else None)
+        if has_real_unit(cfg.dynamics):  # the designer's real unit, beside the model's (the design's own scale)
+            rec["real_unit"] = cfg.dynamics.real_unit
+            rec["study_average_return_real"] = to_real(cfg.dynamics, rec["study_average_return"])
         rec["disengagement_rate"] = float(ok["disengagement_rate"].mean()) if len(ok) else np.nan
         rec["duration_days"] = int(cfg.schedule.duration_days)
         rec["ceiling"], rec["ceiling_se"], rec["ceiling_method"] = ceil.value, ceil.se, ceil.method
