@@ -306,7 +306,7 @@ def _results(folder: Path) -> None:
         st.dataframe(picks_table(picks, summary), hide_index=True, key="df.sweep.picks")
     elif figs:
         st.caption("One design per method: nothing to pick between; add designs to compare them.")
-    d1, d2, d3, _ = st.columns([1, 1, 1, 2])
+    d1, d2, d3 = st.columns(3)
     d1.download_button("Summary (CSV)", summary.to_csv(index=False).encode("utf-8"), file_name=f"{sweep.spec.name}.csv",
                        mime="text/csv", key="dl.sweep.csv")
     d3.download_button("Protocol summary (Markdown)", protocol_summary(sweep, summary, picks).encode("utf-8"),
