@@ -62,6 +62,10 @@ def _app() -> None:
     with st.sidebar:
         st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
                    "studies run in rounds under a participant budget.")
+        if not state.sign_in_configured():
+            st.caption("Local, single-user mode: no sign-in is configured, so this server answers on this computer "
+                       "only (127.0.0.1, set in .streamlit/config.toml). Anyone who can reach it can open every study "
+                       "in its studies folder.")
         followed = state.current_run()
         # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
         (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()

@@ -162,6 +162,14 @@ def keep_job_ids_in_url() -> None:
             st.query_params[key] = job_id
 
 
+def sign_in_configured() -> bool:
+    """Whether an ``[auth]`` section (OpenID Connect sign-in) is in the server's ``.streamlit/secrets.toml``."""
+    try:
+        return "auth" in st.secrets
+    except Exception:  # noqa: BLE001 - no secrets file at all: not configured
+        return False
+
+
 def session_id() -> str:
     """A random id of this browser session (never in the URL): the owner of the jobs it starts."""
     if "_session_id" not in st.session_state:

@@ -173,6 +173,10 @@ def test_damaged_and_altered_study_files_are_messages_and_never_written(monkeypa
     studies = tmp_path / "studies"
     good = studies / "good.db"
     assert any("Audit trail verified" in s for s in texts(at.success))
+    from bots_engine import storage
+
+    head = storage.status(good)["head"]  # the head to keep outside the file, on the page
+    assert any(c.startswith(f"Audit head `{head}`") for c in texts(at.caption)), texts(at.caption)
     # an altered copy: readable, shown as NOT verified, and simulate-round refuses to write to it
     altered = studies / "altered.db"
     shutil.copyfile(good, altered)

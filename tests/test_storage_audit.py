@@ -131,3 +131,77 @@ def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path
     with StudyStore.open(study, readonly=True) as store:
         kinds = [k for (k,) in store.query("SELECT kind FROM events ORDER BY event_id")]
     assert kinds[-2:] == ["migrate", "propose"]
+
+
+# ----------------------------------------------------------------------------- the anchor outside the file
+def _rewrite_whole_chain(db, event_id: int = 1) -> None:
+    """The attack the file alone cannot show: change an event (its time) and recompute every chain hash after it."""
+    from bots_engine.storage import audit
+
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE events SET time = '2020-01-01T00:00:00Z' WHERE event_id = ?", (event_id,))
+        previous = audit.GENESIS
+        for eid, time, kind, rnd, msg, sid, content, src in c.execute(
+                "SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash FROM events "
+                "ORDER BY event_id").fetchall():
+            previous = audit.chain_link(previous, time, kind, rnd, msg, sid, content, src)
+            c.execute("UPDATE events SET chain_hash = ? WHERE event_id = ?", (previous, eid))
+
+
+def test_a_rewrite_with_recomputed_hashes_passes_alone_and_fails_against_the_anchor(study_copy, capsys):
+    anchor = storage.status(study_copy)["head"]
+    events = int(anchor.split(":")[0])
+    assert events >= 5 and storage.verify(study_copy, against=anchor)["ok"]
+    _rewrite_whole_chain(study_copy)
+    alone = storage.verify(study_copy)
+    assert alone["ok"], alone  # the file alone cannot tell
+    against = storage.verify(study_copy, against=anchor)
+    assert not against["ok"] and "was rewritten since the anchor was taken" in against["summary"]
+    assert main(["study", "verify", "--db", str(study_copy), "--against", anchor]) == 1
+    assert "rewritten since the anchor" in capsys.readouterr().out
+
+
+def test_a_cut_back_or_restored_older_file_fails_against_a_later_anchor(study_copy, tmp_path):
+    import shutil
+
+    older = tmp_path / "older.db"
+    shutil.copyfile(study_copy, older)
+    early = storage.status(study_copy)["head"]
+    storage.next_round(study_copy, tmp_path / "r2")
+    assert storage.simulate_round(study_copy).status == "recorded"
+    late = storage.status(study_copy)["head"]
+    assert late != early and int(late.split(":")[0]) > int(early.split(":")[0])
+    assert storage.verify(study_copy, against=early)["ok"]  # the file has grown since: it extends the anchor
+    assert "extends the anchor" in storage.verify(study_copy, against=early)["summary"]
+    cut = storage.verify(older, against=late)
+    assert storage.verify(older)["ok"] and not cut["ok"] and "its last events were removed since" in cut["summary"]
+
+
+def test_every_write_appends_its_head_to_the_head_log_and_verify_reads_it(study_copy, tmp_path, monkeypatch, capsys):
+    log = tmp_path / "heads.log"
+    monkeypatch.setenv("BOTS_AUDIT_HEAD_LOG", str(log))
+    assert main(["study", "next", "--db", str(study_copy), "--out", str(tmp_path / "r2")]) == 0
+    out = capsys.readouterr().out
+    head = storage.status(study_copy)["head"]
+    assert f"audit head: {head}" in out
+    assert main(["study", "simulate-round", "--db", str(study_copy)]) == 0
+    lines = log.read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 2 and all(line.split("\t")[1] == str(study_copy.resolve()) for line in lines)
+    assert lines[0].split("\t")[2] == head and lines[1].split("\t")[2] == storage.status(study_copy)["head"]
+    assert main(["study", "verify", "--db", str(study_copy), "--against", str(log)]) == 0
+    assert "extends the anchor" in capsys.readouterr().out
+    _rewrite_whole_chain(study_copy)
+    assert main(["study", "verify", "--db", str(study_copy), "--against", str(log)]) == 1
+    # a malformed anchor is a message naming the form, not a verdict on the file
+    assert main(["study", "verify", "--db", str(study_copy), "--against", "7:xyz"]) == 2
+    assert "an anchor is <events>:<chain hash>" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="an anchor is"):
+        storage.verify(study_copy, against="not-an-anchor")
+
+
+def test_the_export_manifest_holds_the_head(study_copy, tmp_path):
+    import json
+
+    storage.export(study_copy, tmp_path / "out")
+    manifest = json.loads((tmp_path / "out" / "bundle" / "manifest.json").read_text())
+    assert manifest["audit_head"] == storage.status(study_copy)["head"]

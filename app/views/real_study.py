@@ -17,7 +17,7 @@ from bots_engine.export import views as V
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
 from bots_engine.storage.ingest import MAX_FILE_BYTES
-from bots_engine.storage.store import is_within, study_file_name
+from bots_engine.storage.store import HEAD_LOG_ENV, is_within, study_file_name
 
 MSG_KEY = "real_message"  # (kind, text) shown once after an action
 REPORT_KEY = "real_report"  # (db path, IngestReport) of the last record / simulate
@@ -386,6 +386,10 @@ if db is not None and db.is_file():
                                                    + ("" if info["verified"] else " - the study file may have been "
                                                       "changed outside bots-engine; it is not written to until it "
                                                       "verifies again."))
+    if info.get("head"):
+        st.caption(f"Audit head `{info['head']}`: keep it outside the study file (the protocol log, an e-mail, "
+                   f"${HEAD_LOG_ENV}); `bots study verify --db FILE --against {info['head']}` later detects a rewrite of "
+                   "the whole file or a cut of its last events, which no check of the file alone can.")
     m = st.columns(4)
     m[0].metric("Rounds recorded", f"{info['rounds_recorded']} of {info['rounds_total']}")
     m[1].metric("Participants used", f"{info['participants_used']} of {info['participants_budget']}")

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sqlite3
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -147,6 +148,43 @@ def append_event(c: sqlite3.Connection, time: str, kind: str, round_index: int |
     chain = chain_link(previous, time, kind, round_index, message, source_id, content, src)
     c.execute("INSERT INTO events (time, kind, round_index, message, source_id, content_hash, source_hash, chain_hash) "
               "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (time, kind, round_index, message, source_id, content, src, chain))
+
+
+# ----------------------------------------------------------------------------- the anchor outside the file
+ANCHOR_PATTERN = re.compile(r"^(\d{1,12}):([0-9a-f]{12,64})$")
+
+
+def head(c: sqlite3.Connection) -> str | None:
+    """The chain's head as an anchor, ``<events>:<chain hash of the last event>`` (None: no event yet).
+
+    Kept outside the file (printed after every write, in the export manifest, appended to the head
+    log), it pins the file's history: :func:`check_anchor` finds a later rewrite of the whole file
+    with recomputed hashes, or a cut of its last events, which no check of the file alone can.
+    """
+    row = c.execute("SELECT COUNT(*), (SELECT chain_hash FROM events ORDER BY event_id DESC LIMIT 1) FROM events").fetchone()
+    return None if not row or not row[0] or not row[1] else f"{int(row[0])}:{row[1]}"
+
+
+def parse_anchor(text: str) -> tuple[int, str]:
+    """``(events, hash prefix)`` of an anchor ``N:HASH`` (at least 12 hex digits); ValueError naming the form."""
+    m = ANCHOR_PATTERN.match(str(text).strip().lower())
+    if not m or int(m.group(1)) < 1:
+        raise ValueError(f"an anchor is <events>:<chain hash> as `bots study status` prints it (e.g. 7:3fa9c0d2e81b...), "
+                         f"at least 12 hex digits; got {str(text)[:80]!r}")
+    return int(m.group(1)), m.group(2)
+
+
+def check_anchor(c: sqlite3.Connection, anchor: str) -> list[str]:
+    """What contradicts the anchor (an earlier head of this file kept elsewhere); [] when the file extends it."""
+    n, prefix = parse_anchor(anchor)
+    chain = [h for (h,) in c.execute("SELECT chain_hash FROM events ORDER BY event_id")]
+    if n > len(chain):
+        return [f"the anchor {n}:{prefix[:12]}... was taken after event {n}, but the file holds {len(chain)} event(s): "
+                "its last events were removed since (the file was cut back, or an older copy restored)"]
+    if not (chain[n - 1] or "").startswith(prefix):
+        return [f"event {n}'s chain hash is {(chain[n - 1] or '')[:12]}..., not the anchor's {prefix[:12]}...: the file "
+                "was rewritten since the anchor was taken (its hashes recomputed), or it is another study's file"]
+    return []
 
 
 # ----------------------------------------------------------------------------- checks

@@ -107,6 +107,7 @@ def _bundle_texts(store: StudyStore, info: StudyRow, report: audit_module.Verify
     manifest = {"name": info.name, "seed": info.seed, "repetition": info.repetition, "created": info.created,
                 "created_with_bots_engine": info.package_version, "exported": utc_now(),
                 "store_schema_version": SCHEMA_VERSION, "versions": versions(), "audit": report.summary,
+                "audit_head": store.head(),  # keep it elsewhere: `bots study verify --against` it later
                 "rounds": [{"round": r.round_index, "phase": r.phase, "status": r.status} for r in store.rounds()]}
     events = store.query("SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, "
                          "chain_hash FROM events ORDER BY event_id") if store.version >= 2 else []

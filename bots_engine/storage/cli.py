@@ -6,7 +6,7 @@
     bots study status --db FILE [--json]
     bots study simulate-round --db FILE
     bots study export --db FILE --out DIR
-    bots study verify --db FILE                 # the audit trail, checked in full; exit 1 at the first broken link
+    bots study verify --db FILE [--against N:HASH|HEADLOG]  # the audit trail in full (and against a head kept elsewhere)
     bots study migrate --db FILE                # upgrade an older study file (checked first; an audit event)
     bots study adopt --db FILE --schedule 20,20 [--method M] [--space S] --reason TEXT [--by NAME] [--evidence F]
 
@@ -85,6 +85,7 @@ def cmd_new(args: argparse.Namespace) -> int:
     print(f"created study {st['name']!r} in {args.db}: {st['schedule']}, {st['participants_budget']} participants, "
           f"{st['rounds_total']} rounds, method {st['method']}, seed {st['seed']}")
     print(f"next: {st['next_step']}")
+    _say_head(args.db)
     return 0
 
 
@@ -96,16 +97,25 @@ def cmd_next(args: argparse.Namespace) -> int:
     for p in files.paths:
         print(f"  {p}")
     print(f"when the cohort's episodes end: bots study record --db {args.db} LOG.csv")
+    if not files.reused:
+        _say_head(args.db)
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    return _print_report(record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing,
-                                check_only=args.check))
+    report = record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing, check_only=args.check)
+    code = _print_report(report)
+    if code == 0 and report.status in ("recorded", "replaced"):
+        _say_head(args.db)
+    return code
 
 
 def cmd_simulate_round(args: argparse.Namespace) -> int:
-    return _print_report(simulate_round(args.db))
+    report = simulate_round(args.db)
+    code = _print_report(report)
+    if code == 0 and report.status == "recorded":
+        _say_head(args.db)
+    return code
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -118,6 +128,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     if st["recovered"]:
         print("note: an interrupted write was rolled back when the study was opened; the store is as it was before it")
     print(f"audit trail: {st['audit']}")
+    if st.get("head"):
+        print(f"audit head: {st['head']} (keep it outside the file; `bots study verify --against` it later)")
     print(f"rounds recorded {st['rounds_recorded']} of {st['rounds_total']}; participants used "
           f"{st['participants_used']} of {st['participants_budget']}")
     for r in st["rounds"]:
@@ -140,17 +152,51 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _anchor_of(text: str, db: str) -> str:
+    """``--against``: an anchor ``N:HASH``, or a head log file - its last line for this study file."""
+    from pathlib import Path
+
+    path = Path(text)
+    if ":" in text and not path.is_file():
+        return text
+    if not path.is_file():
+        raise ValueError(f"--against {text[:80]!r}: neither an anchor (<events>:<hash>, as `bots study status` prints "
+                         "it) nor a head log file")
+    target = str(Path(db).resolve())
+    heads = [line.split("\t")[2].strip() for line in path.read_text(encoding="utf-8", errors="replace").splitlines()
+             if line.count("\t") == 2 and line.split("\t")[1] == target]
+    if not heads:
+        raise ValueError(f"--against {text}: the head log holds no line for {target}")
+    return heads[-1]
+
+
+def _say_head(db: str) -> None:
+    head = status(db).get("head")
+    if head:
+        print(f"audit head: {head} (keep it outside the file: `bots study verify --db {db} --against {head}` "
+              "detects a later rewrite or cut of the file)")
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
-    report = verify(args.db)
+    try:
+        against = None if args.against is None else _anchor_of(args.against, args.db)
+        report = verify(args.db, against=against)
+    except ValueError as exc:
+        _err(f"error: {exc}")
+        return 2
     print(f"{args.db}: {report['summary']}")
     for p in report["problems"][1:]:
         print(f"  also: {p}")
+    if report["head"]:
+        print(f"audit head: {report['head']}")
     return 0 if report["ok"] else 1
 
 
 def cmd_migrate(args: argparse.Namespace) -> int:
     result = migrate(args.db)
     print(result["message"])
+    if result["migrated"]:
+        _say_head(args.db)
     return 0 if result["migrated"] or result["verified"] else 1
 
 
@@ -188,6 +234,7 @@ def cmd_adopt(args: argparse.Namespace) -> int:
     print(f"{args.db}: amendment {a.amendment_id} adopted from round {a.from_round}: {a.change} (by {a.adopted_by}); "
           f"schedule now {a.config.schedule.label}, method {a.config.optimiser.method}, space {a.config.policy.space}")
     print(f"next: propose round {a.from_round} with `bots study next --db {args.db} --out DIR`")
+    _say_head(args.db)
     return 0
 
 
@@ -230,7 +277,11 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     command("simulate-round", cmd_simulate_round, "stand in simulated participants for the pending round")
     p = command("export", cmd_export, "write all data and a reproducibility bundle")
     p.add_argument("--out", required=True, metavar="DIR")
-    command("verify", cmd_verify, "check the audit trail in full: every event's hash chain and content")
+    v = command("verify", cmd_verify, "check the audit trail in full: every event's hash chain and content")
+    v.add_argument("--against", metavar="ANCHOR|HEADLOG",
+                   help="an earlier head of this file kept elsewhere (<events>:<hash>, printed after every write and "
+                        "by `status`), or a head log file ($BOTS_AUDIT_HEAD_LOG): the file must extend it - this "
+                        "catches a rewrite of the whole file with recomputed hashes, or a cut of its last events")
     p = command("adopt", cmd_adopt, "adopt a new remaining schedule (and method) between rounds - after `bots study "
                                     "replan`; recorded rounds stay as they happened; an audit event")
     p.add_argument("--schedule", required=True, metavar="SIZES",

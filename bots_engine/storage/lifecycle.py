@@ -426,13 +426,14 @@ def status(db_path: str | Path) -> dict:
     ``interval``: the honest 95% interval of the mean return there, ``Study.recommendation_interval``;
     None before any BO data), ``best_observed`` (highest single return), ``next_step`` (words),
     ``verified`` (the audit trail checked in full: True / False), ``audit`` (what the check found, in
-    words), ``recovered`` (opening it rolled back an interrupted write) and ``amendments`` (the adopted
-    changes of the remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the
-    ones in force).
+    words), ``head`` (the chain's head ``<events>:<hash>``, to keep outside the file), ``recovered``
+    (opening it rolled back an interrupted write) and ``amendments`` (the adopted changes of the
+    remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the ones in force).
     """
     with _open(db_path, readonly=True) as store:
         info = store.study()
         audit = store.verify(full=True)
+        head = store.head()
         recovered = store.recovered
         version = store.version
         with store.reading("its rounds"):
@@ -452,7 +453,7 @@ def status(db_path: str | Path) -> dict:
         "next_step": (f"upgrade the study file first with `bots study migrate --db {db_path}` (it is at store schema "
                       f"version {version}, before the audit trail; no command writes to it until then)"
                       if version < SCHEMA_VERSION else _next_step(db_path, study, pending)),
-        "verified": audit.ok, "audit": audit.summary, "recovered": recovered,
+        "verified": audit.ok, "audit": audit.summary, "head": head, "recovered": recovered,
         "amendments": [amendment_summary(a) for a in info.amendments],
     }
 
@@ -464,16 +465,31 @@ def amendment_summary(a: Amendment) -> dict:
             "method": a.config.optimiser.method}
 
 
-def verify(db_path: str | Path) -> dict:
-    """The whole audit trail checked: ``{"ok", "events", "summary", "problems"}`` (the first broken link first).
+def verify(db_path: str | Path, against: str | None = None) -> dict:
+    """The whole audit trail checked: ``{"ok", "events", "summary", "problems", "head"}`` (the first broken link first).
 
     See :func:`.audit.verify` for what is checked - and for what no check of the file alone can
-    find: a consistent truncation of the tail (the last events removed with exactly the rows they
-    wrote) leaves an earlier, valid store; catching it needs the chain head kept outside the file.
+    find: a rewrite of the whole file with recomputed hashes, or a consistent truncation of the tail
+    (the last events removed with exactly the rows they wrote), leaves a valid-looking store.
+    ``against``: an earlier head of this file kept elsewhere (``<events>:<hash>``, :func:`.audit.head`;
+    printed after every write, in the export manifest, in ``$BOTS_AUDIT_HEAD_LOG``) - the file must
+    extend it, which catches both. A malformed anchor is a ValueError naming the form.
     """
+    from . import audit as audit_module
+
+    if against is not None:
+        audit_module.parse_anchor(against)  # the form first: a typo is not a verdict on the file
     with _open(db_path, readonly=True) as store:
         report = store.verify(full=True)
-    return {"ok": report.ok, "events": report.events, "summary": report.summary, "problems": report.problems}
+        head = store.head()
+        anchored = [] if against is None else audit_module.check_anchor(store.conn, against)
+    problems = list(report.problems) + anchored
+    ok = report.ok and not anchored
+    if ok:
+        summary = report.summary + (f"; it extends the anchor {against.strip()[:24]}..." if against else "")
+    else:
+        summary = "NOT verified: " + problems[0]
+    return {"ok": ok, "events": report.events, "summary": summary, "problems": problems, "head": head}
 
 
 def _round_summaries(store: StudyStore) -> list[dict]:

@@ -81,6 +81,7 @@ from . import audit
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
 
 SCHEMA_VERSION = 3
+HEAD_LOG_ENV = "BOTS_AUDIT_HEAD_LOG"  # an append-only log of every head the study files have had (optional)
 APPLICATION = "bots-study-store"
 APPLICATION_ID = 0x424F5453  # "BOTS"
 STATUS_PROPOSED, STATUS_RECORDED = "proposed", "recorded"
@@ -507,6 +508,7 @@ class StudyStore:
                                      "and restore the file from a backup")
             yield self.conn
             self.conn.execute("COMMIT")
+            self._log_head()
         except BaseException as exc:
             if self.conn.in_transaction:  # SQLite may already have rolled back (e.g. disk full)
                 with contextlib.suppress(sqlite3.Error):
@@ -515,6 +517,35 @@ class StudyStore:
             if isinstance(exc, sqlite3.Error) and (disk_full(exc) or disk_failed(exc)):
                 raise StoreError(disk_message(self.path, exc)) from None
             raise
+
+    def head(self) -> str | None:
+        """The audit chain's head, ``<events>:<hash>`` (:func:`.audit.head`): keep it outside the file."""
+        if self.version < 2:
+            return None
+        with self.reading("its audit chain"):
+            return audit.head(self.conn)
+
+    def _log_head(self) -> None:
+        """After a write: append the new head to the append-only head log named by ``$BOTS_AUDIT_HEAD_LOG``, if set.
+
+        One line per write - ``time<TAB>file<TAB>head`` - opened for appending only, so the log keeps
+        every head the file has had; a log that cannot be written is a StoreError after the write
+        (the write itself stands: the message says so).
+        """
+        target = os.environ.get(HEAD_LOG_ENV)
+        if not target or self.version < 2:
+            return
+        line = f"{utc_now()}\t{Path(self.path).resolve()}\t{audit.head(self.conn)}\n"
+        try:
+            fd = os.open(target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, line.encode("utf-8"))
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise StoreError(f"{self.path}: written, but its new audit head could not be appended to the head log "
+                             f"{target} (${HEAD_LOG_ENV}): {exc.strerror or exc}; note the head from `bots study status "
+                             f"--db {self.path}`") from None
 
     def require_current_schema(self) -> None:
         """:class:`StoreError` (say to run ``bots study migrate``) when the file is at an older schema version."""

@@ -1,0 +1,60 @@
+"""Without sign-in the dashboard answers on 127.0.0.1 only: the project's .streamlit/config.toml, as `streamlit run` reads it."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _listening(port: int) -> list[str]:
+    """The local addresses of the sockets listening on ``port`` (from /proc/net/tcp and tcp6)."""
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            address, hexport = local.split(":")
+            if state == "0A" and int(hexport, 16) == port:  # 0A: LISTEN
+                out.append(address)
+    return out
+
+
+def test_without_sign_in_the_server_listens_on_127_0_0_1_only(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
+                             "--server.port", str(port)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "BOTS_STUDIES_DIR": str(tmp_path / "s"),
+                                 "BOTS_SWEEPS_DIR": str(tmp_path / "w"), "BOTS_CACHE_DIR": str(tmp_path / "c")})
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/_stcore/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            assert proc.poll() is None, proc.stdout.read().decode(errors="replace")[-2000:]
+            assert time.time() < deadline, "the server did not answer within 120 s"
+            time.sleep(0.25)
+        addresses = _listening(port)
+        assert addresses and set(addresses) == {"0100007F"}, addresses  # 127.0.0.1, nothing on 0.0.0.0 or ::
+    finally:
+        proc.terminate()
+        try:
+            out = proc.communicate(timeout=20)[0].decode(errors="replace")
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out = proc.communicate()[0].decode(errors="replace")
+    assert "Network URL" not in out
