@@ -118,6 +118,24 @@ def test_create_simulate_and_record(monkeypatch, tmp_path):
     assert ("red box and star" in legend) == ("trust region" in contour)  # the caption names only what is drawn
     assert ("crosses" in legend) == ("proposed in this round" in contour)
 
+    # replacing the last recorded round's data needs a reason, which the audit trail keeps
+    import sqlite3
+
+    with sqlite3.connect(db) as c:
+        recorded = c.execute("SELECT content FROM sources WHERE round_index = 2 AND active = 1").fetchone()[0]
+    corrected = recorded + b"\n"  # the same rows: a different file
+    at.checkbox(key="study.replace").check().run()
+    at.file_uploader(key="upload.log").set_value(("round2-corrected.csv", corrected, "text/csv"))
+    at.button(key="btn.study_record").click().run()
+    assert any("a replace needs a reason" in e for e in texts(at.error)), texts(at.error)
+    at.text_input(key="study.replace_reason").set_value("the app's export was re-run").run()
+    at.button(key="btn.study_record").click().run()
+    assert not at.exception
+    assert any("replaced the data of round 2" in t for t in texts(at.success)), texts(at.success)
+    with sqlite3.connect(db) as c:
+        (message,) = c.execute("SELECT message FROM events WHERE kind = 'replace'").fetchone()
+    assert message.endswith("; reason: the app's export was re-run")
+
 
 def test_upload_toml_and_errors(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/real_study.py")

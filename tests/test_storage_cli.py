@@ -79,5 +79,5 @@ def test_cli_record_errors_and_replace(db, tmp_path, capsys):
     other.write_bytes(_csv(_rows(range(4), reward="3.0")))
     assert main(["study", "record", "--db", str(db), str(other)]) == 2
     assert "bots study record --replace" in capsys.readouterr().err
-    assert main(["study", "record", "--db", str(db), str(other), "--replace"]) == 0
+    assert main(["study", "record", "--db", str(db), str(other), "--replace", "--reason", "corrected export"]) == 0
     assert "replaced the data of round 0" in capsys.readouterr().out

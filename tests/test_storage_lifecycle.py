@@ -167,8 +167,15 @@ def test_rerecording_is_idempotent_and_replace_rules(db, tmp_path):
     storage.next_round(db, tmp_path / "r1")  # round 1 proposed from the first data: kept as issued
     with StudyStore.open(db) as store:
         issued = store.proposal_json(1)
-    replaced = storage.record(db, second, source_name="b.csv", replace=True)
+    proposed = _fingerprint(db)
+    unexplained = storage.record(db, second, source_name="b.csv", replace=True)  # a replace needs a reason
+    assert unexplained.status == "rejected" and "a replace needs a reason" in unexplained.message
+    assert _fingerprint(db) == proposed  # refused: nothing written
+    replaced = storage.record(db, second, source_name="b.csv", replace=True, reason="corrected export")
     assert replaced.status == "replaced" and "kept as issued" in replaced.message
+    with StudyStore.open(db) as store:
+        (message,) = store.query("SELECT message FROM events WHERE kind = 'replace'")[0]
+    assert message.endswith("; reason: corrected export")  # the audit trail keeps why
     with StudyStore.open(db) as store:
         assert store.proposal_json(1) == issued
         assert [r for (r,) in store.query("SELECT return_value FROM returns ORDER BY slot")] == [200.0] * 4
@@ -180,5 +187,5 @@ def test_rerecording_is_idempotent_and_replace_rules(db, tmp_path):
     assert state == json.loads(json.dumps(fresh.state_dict()))  # replayed from the state before round 0
 
     storage.simulate_round(db)  # round 1 recorded: round 0 is no longer the last recorded round
-    late = storage.record(db, first, source_name="a.csv", replace=True)
+    late = storage.record(db, first, source_name="a.csv", replace=True, reason="corrected export")
     assert late.status == "rejected" and "only the last recorded round (round 1)" in late.message

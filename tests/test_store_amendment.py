@@ -90,7 +90,8 @@ def test_the_last_round_can_still_be_replaced_after_an_amendment(study):
     with StudyStore.open(study, readonly=True) as store:
         log = store.source_content(store.active_source(1).source_id)
     changed = log.replace(b"\n", b"\n", 1)  # the same rows; a different file name makes it a replacement
-    report = storage.record(study, changed + b"\n", replace=True, source_name="round_1_corrected.csv")
+    report = storage.record(study, changed + b"\n", replace=True, source_name="round_1_corrected.csv",
+                            reason="day 9 was missing")
     assert report.ok, report.message
     st = storage.status(study)
     assert st["verified"] and st["schedule"] == "R4[2,4]" and st["rounds_total"] == 4

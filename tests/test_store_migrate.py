@@ -136,7 +136,7 @@ def test_a_replaced_round_migrates(study, recorded, tmp_path):
     cells[header.index("reward")] = "123.25"
     log = tmp_path / "round1.csv"
     log.write_text("\n".join([rows[0], ",".join(cells), *rows[2:]]) + "\n")
-    assert storage.record(study, log, replace=True).status == "replaced"
+    assert storage.record(study, log, replace=True, reason="re-export").status == "replaced"
     _as_schema_1(study)
     assert storage.migrate(study)["migrated"]
     assert storage.verify(study)["ok"]

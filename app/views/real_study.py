@@ -29,7 +29,7 @@ st.caption("A real study, one round at a time: create a study file from a design
            "prior to the study app, then record the cohort's decision log - the next round is proposed from it. The "
            "study file (SQLite) keeps everything; `bots study` on the command line works on the same file.")
 
-state.init_defaults({"study.source": SRC_DESIGN, "study.new_name": "", "study.replace": False,
+state.init_defaults({"study.source": SRC_DESIGN, "study.new_name": "", "study.replace": False, "study.replace_reason": "",
                      "study.allow_missing": False})
 
 
@@ -156,7 +156,7 @@ def _record(db: Path, check_only: bool = False) -> None:
     try:
         report = workers.run_sync(record, db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
                         allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name,
-                        check_only=check_only)
+                        check_only=check_only, reason=str(st.session_state.get("study.replace_reason") or ""))
         st.session_state[REPORT_KEY] = (str(db), report)
     except (StoreError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
@@ -461,6 +461,9 @@ if db is not None and db.is_file():
                     help="record a corrected log for the last recorded round instead of the pending one")
         o2.checkbox("Allow participants without rows", key="study.allow_missing",
                     help="a participant who never started is recorded with return 0")
+        if st.session_state.get("study.replace"):
+            st.text_input("Reason for replacing (kept in the audit trail)", key="study.replace_reason", max_chars=500,
+                          help="why the recorded data are replaced, e.g. 'the study app's export missed day 9'")
         b1, b2 = st.columns(2)
         if b1.button("Check this log", key="btn.study_check",
                      help="every error and warning (days not logged, participants without rows) as recording would "

@@ -2,7 +2,7 @@
 
     bots study new CONFIG.toml --db FILE [--name NAME]
     bots study next --db FILE --out DIR
-    bots study record --db FILE LOG.csv [--replace] [--allow-missing]
+    bots study record --db FILE LOG.csv [--replace --reason TEXT] [--allow-missing]
     bots study status --db FILE [--json]
     bots study simulate-round --db FILE
     bots study export --db FILE --out DIR
@@ -103,7 +103,8 @@ def cmd_next(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    report = record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing, check_only=args.check)
+    report = record(args.db, args.log, replace=args.replace, allow_missing=args.allow_missing, check_only=args.check,
+                    reason=args.reason)
     code = _print_report(report)
     if code == 0 and report.status in ("recorded", "replaced"):
         _say_head(args.db)
@@ -266,7 +267,9 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     p.add_argument("--out", required=True, metavar="DIR", help="folder for assignments.csv and prior.json")
     p = command("record", cmd_record, "validate a round's decision log and record it")
     p.add_argument("log", metavar="LOG.csv")
-    p.add_argument("--replace", action="store_true", help="replace the data of the last recorded round")
+    p.add_argument("--replace", action="store_true", help="replace the data of the last recorded round (with --reason)")
+    p.add_argument("--reason", help="why the recorded data are replaced (required with --replace; kept in the audit "
+                                    "trail)")
     p.add_argument("--allow-missing", action="store_true",
                    help="record participants without any rows with return 0 (default: an error)")
     p.add_argument("--check", action="store_true",

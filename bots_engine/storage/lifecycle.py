@@ -291,7 +291,8 @@ def _refusal(store: StudyStore, target: RoundRow | None, replace: bool) -> str |
     if not replace:
         return (f"round {target.round_index} is already recorded from {src_text}; this file is different. To "
                 f"replace round {target.round_index}'s data, record it again with replacing on (`bots study record "
-                "--replace`; on the dashboard's Run a study page, tick \"Replace the last recorded round\"); only the "
+                "--replace --reason TEXT`; on the dashboard's Run a study page, tick \"Replace the last recorded round\" "
+                "and give the reason); only the "
                 "last recorded round can be replaced")
     last = store.last_recorded_round()
     if last is not None and last.round_index != target.round_index:
@@ -300,9 +301,26 @@ def _refusal(store: StudyStore, target: RoundRow | None, replace: bool) -> str |
     return None
 
 
+MAX_REASON = 500  # characters of a replace's reason
+
+
+def replace_reason_problem(reason: str | None) -> str | None:
+    """Why ``reason`` cannot be a replace's reason (None: it can): it is required, plain text, at most 500 characters."""
+    text = (reason or "").strip()
+    if not text:
+        return ("a replace needs a reason, in words the audit trail can keep (`bots study record --replace --reason "
+                "TEXT`; on the dashboard, the reason field beside \"Replace the last recorded round\")")
+    if len(text) > MAX_REASON or any(ord(ch) < 32 for ch in text):
+        return f"the reason must be one line of plain text of at most {MAX_REASON} characters"
+    return None
+
+
 def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, allow_missing: bool = False,
-           source_name: str | None = None, check_only: bool = False) -> IngestReport:
+           source_name: str | None = None, check_only: bool = False, reason: str | None = None) -> IngestReport:
     """Validate a decision log and record it as the data of its round; one transaction.
+
+    Replacing a recorded round's data needs a ``reason`` (:func:`replace_reason_problem`); the
+    ``replace`` event of the audit trail keeps it.
 
     ``check_only``: validate it exactly as recording would - every error, and every warning (the
     days a participant did not log, participants without rows) - and write nothing (status
@@ -335,10 +353,14 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
         if refusal is not None:
             return _recorded_meanwhile(store, sha, name) or _rejected(
                 [LogError(None, None, refusal)], refusal, name, sha, None if target is None else target.round_index)
+        target = cast(RoundRow, target)  # _refusal refuses a log without a target round
+        why = replace_reason_problem(reason) if target.status == STATUS_RECORDED and not check_only else None
+        if why is not None:
+            return _rejected([LogError(None, None, why)], f"round {target.round_index} was not replaced: {why}", name,
+                             sha, target.round_index)
         try:
-            target = cast(RoundRow, target)  # _refusal refuses a log without a target round
             return _record_validated(store, info, target, table, errors, warnings, data, name, sha, allow_missing,
-                                     check_only)
+                                     check_only, (reason or "").strip())
         except StoreError:
             found = _recorded_meanwhile(store, sha, name)
             if found is None:
@@ -358,7 +380,7 @@ def _recorded_meanwhile(store: StudyStore, sha: str, name: str) -> IngestReport 
 
 def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table, structure_errors: list[LogError],
                       warnings: list[str], data: bytes, name: str, sha: str, allow_missing: bool,
-                      check_only: bool = False) -> IngestReport:
+                      check_only: bool = False, reason: str = "") -> IngestReport:
     spec = LogSpec.from_config(info.config)
     i = target.round_index
     log, errors, more = validate(table, spec, target.slots, allow_missing, round_label=f"round {i}",
@@ -381,7 +403,7 @@ def _record_validated(store: StudyStore, info: StudyRow, target: RoundRow, table
     try:
         study.tell(outcome, proposal=store.proposal(i))  # the parameters the cohort actually ran, never a recomputation
         store.record_round(_recorded_round(i, target, log, outcome.returns, study.state_dict(), data, name, sha),
-                           replace=replacing)
+                           replace=replacing, reason=reason)
     except ValueError as exc:  # numbers the study cannot use (e.g. returns that overflow); nothing was written
         return _rejected([LogError(None, None, str(exc))], f"{name}: {exc}; nothing was recorded", name, sha, i,
                          warnings=warnings)

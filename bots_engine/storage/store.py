@@ -756,11 +756,12 @@ class StudyStore:
                         f"{proposal.first_slot + proposal.size - 1}")
         return self.round(proposal.round_index)  # type: ignore[return-value]
 
-    def record_round(self, rec: RecordedRound, replace: bool) -> None:
+    def record_round(self, rec: RecordedRound, replace: bool, reason: str = "") -> None:
         """Store one round's observations, returns and state snapshot; one transaction.
 
         Without ``replace`` the round must be ``proposed``; with it the round must be ``recorded``
-        and its previous observations and returns are deleted (its source file is kept, inactive).
+        and its previous observations and returns are deleted (its source file is kept, inactive);
+        the ``replace`` event keeps ``reason``.
         """
         with self.transaction() as c:
             self._check_status(c, rec.round_index, STATUS_RECORDED if replace else STATUS_PROPOSED)
@@ -792,7 +793,8 @@ class StudyStore:
             verb = "replaced" if replace else "recorded"
             self._event(c, "replace" if replace else "record", rec.round_index,
                         f"round {rec.round_index} {verb} from {rec.file_name!r} (sha256 {rec.sha256}, "
-                        f"{len(rec.observations)} rows, {len(rec.returns)} participants)", sid)
+                        f"{len(rec.observations)} rows, {len(rec.returns)} participants)"
+                        + (f"; reason: {reason}" if replace and reason else ""), sid)
 
     def add_amendment(self, config: StudyConfig, from_round: int, change: str, reason: str, evidence: dict | None,
                       adopted_by: str) -> Amendment:
