@@ -33,6 +33,12 @@ from typing import ClassVar
 from bots_engine.storage import StoreError
 
 MAX_JOBS = 64  # finished jobs kept per server process (the oldest finished ones are dropped first)
+KEEP_FINISHED_S = 6 * 3600  # a finished job (and its results) is dropped this long after it ended
+MAX_RUNNING_PER_SESSION = 4  # jobs one browser session may have running at once
+
+
+class TooManyJobs(Exception):
+    """A session asked for more running jobs than :data:`MAX_RUNNING_PER_SESSION`; the message says what to do."""
 POLL_S = 0.2  # how often the server reads what a job in a worker has sent
 PUBLISH_EVERY_S = 0.25  # a job in a worker sends its progress at most this often (new results at once)
 
@@ -263,8 +269,22 @@ _JOBS: dict[str, Job] = {}
 
 
 def register(job: Job) -> Job:
-    """Keep ``job`` on the server (dropping the oldest finished jobs beyond :data:`MAX_JOBS`) and start it."""
+    """Keep ``job`` on the server and start it.
+
+    Memory stays bounded over hours of use: finished jobs are dropped :data:`KEEP_FINISHED_S` after
+    they ended, and the oldest finished ones beyond :data:`MAX_JOBS`. A session (``job.owner``) may
+    have at most :data:`MAX_RUNNING_PER_SESSION` jobs running: one more is :class:`TooManyJobs`.
+    """
+    now = time.time()
     with _LOCK:
+        if job.owner:
+            mine = [j for j in _JOBS.values() if j.running and j.owner == job.owner]
+            if len(mine) >= MAX_RUNNING_PER_SESSION:
+                raise TooManyJobs(f"{len(mine)} of your jobs are running ({', '.join(sorted(j.kind for j in mine))}), "
+                                  f"the most one session may have at once; stop one or wait for one to finish")
+        for old in [j for j in _JOBS.values() if not j.running and j.finished_at is not None
+                    and now - j.finished_at > KEEP_FINISHED_S]:
+            _JOBS.pop(old.id, None)
         _JOBS[job.id] = job
         finished = sorted((j for j in _JOBS.values() if not j.running), key=lambda j: j.started)
         for old in finished[: max(0, len(_JOBS) - MAX_JOBS)]:

@@ -47,6 +47,9 @@ def _app() -> None:
     if page.title != design.title:
         form.refresh_schedule_table()  # the table editor restarts from the last edited rows on the next visit
 
+    refused = st.session_state.pop(state.JOB_REFUSED_KEY, None)
+    if refused:
+        st.warning(refused)
     page.run()
     state.remember_widget_state()
     state.keep_job_ids_in_url()

@@ -177,10 +177,20 @@ def session_id() -> str:
     return st.session_state["_session_id"]
 
 
+JOB_REFUSED_KEY = "_job_refused"  # why the last job this session asked for was not started (shown once, any page)
+
+
 def start_job(key: str, job) -> None:
-    """Start ``job`` in the background as this session's (only this session may stop it) and follow it."""
+    """Start ``job`` in the background as this session's (only this session may stop it) and follow it.
+
+    A session with :data:`app.jobs.MAX_RUNNING_PER_SESSION` jobs running gets a message instead
+    (``JOB_REFUSED_KEY``, shown at the top of the page by ``main.py``) and keeps following its jobs.
+    """
     job.owner = session_id()
-    follow(key, jobs.register(job))
+    try:
+        follow(key, jobs.register(job))
+    except jobs.TooManyJobs as exc:
+        st.session_state[JOB_REFUSED_KEY] = f"Not started: {exc}."
 
 
 def may_stop(job) -> bool:

@@ -356,3 +356,16 @@ def test_the_class_ceiling_runs_in_the_background_with_progress_and_stop(monkeyp
     line = lines[0]
     assert f"this study reached {mean / bound:.0%} of that bound" in line
     assert "class-ceiling bound (study average)" in trace_names(chart_titled(at, "Mean return per round"))
+
+
+def test_a_session_over_its_job_limit_gets_a_message_not_a_run(monkeypatch, tmp_path):
+    from app import jobs
+
+    at = new_app(monkeypatch, tmp_path)
+    load_tiny(at)
+    monkeypatch.setattr(jobs, "MAX_RUNNING_PER_SESSION", 0)
+    at.button(key="btn.run").click().run()
+    assert not at.exception
+    assert any(w.startswith("Not started: 0 of your jobs are running") for w in texts(at.warning)), texts(at.warning)
+    assert "run" not in at.session_state or at.session_state["run"] is None  # nothing followed
+    assert not any(j.kind == "design" and j.running for j in jobs.all_jobs())

@@ -130,3 +130,40 @@ def test_a_spawned_worker_that_reimports_the_app_script_draws_nothing():
     done = subprocess.run([sys.executable, "-c", code, str(root / "app" / "main.py")], capture_output=True, text=True,
                           timeout=120, cwd=root)
     assert done.returncode == 0 and done.stdout.strip().endswith("ok True"), done.stderr[-2000:]
+
+
+def test_a_session_may_run_a_few_jobs_at_once_and_finished_jobs_are_dropped_after_a_while(monkeypatch):
+    """Memory stays bounded: a cap on one session's running jobs, and finished jobs dropped after KEEP_FINISHED_S."""
+    import threading
+    import time
+    from dataclasses import dataclass
+
+    import pytest
+
+    from app import jobs
+
+    gate = threading.Event()
+
+    @dataclass
+    class Waiting(jobs.Job):
+        remote = False  # a server thread is enough here: no worker needed to hold a slot
+        kind: str = "waiting"
+
+        def work(self) -> None:
+            gate.wait(30)
+
+    monkeypatch.setattr(jobs, "_JOBS", {})
+    started = [jobs.register(Waiting(owner="alice")) for _ in range(jobs.MAX_RUNNING_PER_SESSION)]
+    with pytest.raises(jobs.TooManyJobs, match="the most one session may have at once"):
+        jobs.register(Waiting(owner="alice"))
+    other = jobs.register(Waiting(owner="bob"))  # another session is not held back by alice's jobs
+    gate.set()
+    for j in [*started, other]:
+        j.join(30)
+        assert j.status == "finished"
+    jobs.register(Waiting(owner="alice")).join(30)  # alice may run again
+    for j in started:
+        j.finished_at = time.time() - jobs.KEEP_FINISHED_S - 1  # ended long ago
+    jobs.register(Waiting(owner="carol")).join(30)
+    assert all(jobs.get(j.id) is None for j in started)  # dropped, with their results
+    assert jobs.get(other.id) is other  # ended recently: still there
