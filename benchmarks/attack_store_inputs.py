@@ -6,7 +6,7 @@
 calls it. An outcome starting with "DEFECT" is a bug: a traceback, a hang (every case that could
 hang runs under a time limit), a silent wrong result, a silent migration, or saved data changed
 by a refused command. An outcome starting with "LIMIT" is what the file alone cannot show and the
-docs say so (a consistent truncation of the audit chain's tail: issue 20's outside anchor).
+docs say so (a consistent truncation of the audit chain's tail: caught only against the head kept outside the file).
 
 Categories:
 
@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from bots_engine import storage  # noqa: E402
 from bots_engine.config import StudyConfig  # noqa: E402
-from bots_engine.storage.store import StoreError, StudyStore  # noqa: E402
+from bots_engine.storage.store import SCHEMA_VERSION, StoreError, StudyStore  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from store_attack import call  # noqa: E402 - bots ARGS in this process, as every category runs it
@@ -95,7 +95,8 @@ def sql(db: Path, *statements: str) -> None:
 
 
 def drop_chain(db: Path, header: bool) -> None:
-    sql(db, *(f"ALTER TABLE events DROP COLUMN {c}" for c in ("source_id", "content_hash", "source_hash", "chain_hash")),
+    sql(db, "DROP TABLE amendments",  # a schema-1 file had neither the chain, nor amendments, nor actors
+        *(f"ALTER TABLE events DROP COLUMN {c}" for c in ("actor", "source_id", "content_hash", "source_hash", "chain_hash")),
         "UPDATE meta SET value = '1' WHERE key = 'schema_version'", *(["PRAGMA user_version = 1"] if header else []))
 
 
@@ -196,11 +197,11 @@ def attack_migration(tmp: Path) -> list[dict]:
     ok = storage.verify(db)["ok"]
     if isinstance(code, str) or "Traceback" in out + err:
         outcome = f"DEFECT {code}"
-    elif code != 0 or not ok or last[0] != "migrate" or "from schema version 1 to 2" not in last[1]:
+    elif code != 0 or not ok or last[0] != "migrate" or f"from schema version 1 to {SCHEMA_VERSION}" not in last[1]:
         outcome = f"DEFECT not migrated cleanly (exit {code}, verified {ok}, last event {last[0]!r})"
     else:
         rep = storage.simulate_round(db)
-        outcome = ("migrated, a 'migrate' event (1 -> 2), verified; the study goes on" if rep.status == "recorded"
+        outcome = (f"migrated, a 'migrate' event (1 -> {SCHEMA_VERSION}), verified; the study goes on" if rep.status == "recorded"
                    and storage.verify(db)["ok"] else "DEFECT the migrated study does not go on")
     case("migrate: a genuine schema-1 file", outcome)
     before = sha(db)
@@ -273,15 +274,17 @@ def attack_quiet(tmp: Path) -> list[dict]:
     # the documented limit: a consistent truncation of the tail
     db = tmp / "quiet-case.db"
     shutil.copyfile(base, db)
+    anchor = storage.status(db)["head"]  # the head kept outside the file before the attack
     sql(db, *TRUNCATE_RECORD)
     code, out, err = call(["study", "verify", "--db", str(db)])
-    if isinstance(code, str) or "Traceback" in out + err:
-        outcome = f"DEFECT {code}"
+    code_a, out_a, err_a = call(["study", "verify", "--db", str(db), "--against", anchor])
+    if isinstance(code, str) or isinstance(code_a, str) or "Traceback" in out + err + out_a + err_a:
+        outcome = f"DEFECT {code} / {code_a}"
+    elif code == 0 and code_a == 1 and "removed since" in out_a:
+        outcome = ("the file alone verifies (documented in audit.verify); `verify --against` the head kept outside "
+                   "the file: NOT verified, its last events were removed")
     elif code == 0:
-        rep = storage.simulate_round(db)
-        outcome = ("LIMIT a consistent truncation of the tail verifies and the round can be recorded again - "
-                   "detecting it needs the chain head kept outside the file (issue 20); documented in "
-                   f"audit.verify (re-recorded: {rep.status})")
+        outcome = f"DEFECT verify --against did not catch the truncation (exit {code_a})"
     else:
         outcome = "NOT verified (stricter than documented)"
     cases.append({"category": "quiet paths", "case": "the last record removed with exactly its rows (a consistent "

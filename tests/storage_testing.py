@@ -95,3 +95,30 @@ def mrt_study(folder: Path, toml: str = TINY_STUDY, name: str = "pilot", record:
     if record:
         assert main(["study", "simulate-round", "--db", str(db)]) == 0
     return db
+
+
+def strip_actors(db: Path) -> None:
+    """The file as a bots-engine before schema 4 wrote it: its events without the actor column, their chain hashes
+    without the actor (everything else as it is)."""
+    import sqlite3
+
+    from bots_engine.storage import audit
+
+    with sqlite3.connect(db) as c:
+        previous = audit.GENESIS
+        for eid, time, kind, rnd, msg, sid, content, src in c.execute(
+                "SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash FROM events "
+                "ORDER BY event_id").fetchall():
+            previous = audit.chain_link(previous, time, kind, rnd, msg, sid, content, src)
+            c.execute("UPDATE events SET chain_hash = ? WHERE event_id = ?", (previous, eid))
+        c.execute("ALTER TABLE events DROP COLUMN actor")
+
+
+def as_schema_3(db: Path) -> None:
+    """The file as schema 3 (no actors) - what a study made by the previous bots-engine looks like."""
+    import sqlite3
+
+    strip_actors(db)
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE meta SET value = '3' WHERE key = 'schema_version'")
+        c.execute("PRAGMA user_version = 3")

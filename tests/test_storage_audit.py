@@ -113,7 +113,7 @@ def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path
     """A store written before the audit chain: readable, reported unverified, refused for writing until `migrate`."""
     with sqlite3.connect(study) as c:
         c.execute("DROP TABLE amendments")
-        for col in ("source_id", "content_hash", "source_hash", "chain_hash"):
+        for col in ("actor", "source_id", "content_hash", "source_hash", "chain_hash"):
             c.execute(f"ALTER TABLE events DROP COLUMN {col}")
         c.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
         c.execute("PRAGMA user_version = 1")  # what bots-engine wrote into a schema-1 file's header
@@ -141,10 +141,10 @@ def _rewrite_whole_chain(db, event_id: int = 1) -> None:
     with sqlite3.connect(db) as c:
         c.execute("UPDATE events SET time = '2020-01-01T00:00:00Z' WHERE event_id = ?", (event_id,))
         previous = audit.GENESIS
-        for eid, time, kind, rnd, msg, sid, content, src in c.execute(
-                "SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash FROM events "
-                "ORDER BY event_id").fetchall():
-            previous = audit.chain_link(previous, time, kind, rnd, msg, sid, content, src)
+        for eid, time, kind, rnd, msg, sid, content, src, actor in c.execute(
+                "SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, actor "
+                "FROM events ORDER BY event_id").fetchall():
+            previous = audit.chain_link(previous, time, kind, rnd, msg, sid, content, src, actor)
             c.execute("UPDATE events SET chain_hash = ? WHERE event_id = ?", (previous, eid))
 
 
@@ -205,3 +205,68 @@ def test_the_export_manifest_holds_the_head(study_copy, tmp_path):
     storage.export(study_copy, tmp_path / "out")
     manifest = json.loads((tmp_path / "out" / "bundle" / "manifest.json").read_text())
     assert manifest["audit_head"] == storage.status(study_copy)["head"]
+
+
+# ----------------------------------------------------------------------------- who did what
+def test_every_event_names_who_made_it_and_the_name_is_in_the_chain(tmp_path, monkeypatch, capsys):
+    import csv
+    import getpass
+    import socket
+
+    from conftest import TINY
+    from storage_testing import log_csv, log_rows
+
+    from bots_engine.config import StudyConfig
+
+    monkeypatch.delenv("BOTS_ACTOR", raising=False)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(StudyConfig.from_dict(TINY).to_toml(), encoding="utf-8")
+    db = tmp_path / "s.db"
+    assert main(["study", "new", str(cfg), "--db", str(db)]) == 0  # no --as: the operating-system user
+    assert main(["study", "next", "--db", str(db), "--out", str(tmp_path / "r0"), "--as", "Dr Ada Lovelace"]) == 0
+    log = tmp_path / "log.csv"
+    log.write_bytes(log_csv(log_rows(range(StudyConfig.from_dict(TINY).schedule.mrt_size))))
+    monkeypatch.setenv("BOTS_ACTOR", "coordinator@site-2")
+    assert main(["study", "record", "--db", str(db), str(log)]) == 0
+    events = storage.status(db)["events"]
+    assert [e["actor"] for e in events] == [f"os user {getpass.getuser()} on {socket.gethostname()}", "Dr Ada Lovelace",
+                                            "coordinator@site-2"]
+    assert [e["kind"] for e in events] == ["create", "propose", "record"]
+    out = capsys.readouterr().out
+    assert main(["study", "status", "--db", str(db)]) == 0
+    assert "record round 0 by coordinator@site-2" in capsys.readouterr().out
+    storage.export(db, tmp_path / "out")
+    with open(tmp_path / "out" / "bundle" / "events.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["actor"] for r in rows] == [e["actor"] for e in events]
+    # the actor is hashed into the chain: changing who did something breaks it
+    assert storage.verify(db)["ok"]
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE events SET actor = 'someone else' WHERE kind = 'record'")
+    broken = storage.verify(db)
+    assert not broken["ok"] and "record round 0" in broken["summary"] and "chain breaks" in broken["summary"]
+    assert main(["study", "status", "--db", str(db), "--as", "bad\nname"]) == 2
+    assert "--as: who made a change is one line of plain text" in capsys.readouterr().err
+    assert out  # the commands printed their results
+
+
+def test_a_schema_3_file_migrates_and_its_earlier_events_say_unknown(study_copy, monkeypatch, capsys):
+    from storage_testing import as_schema_3
+
+    from bots_engine.storage.audit import UNKNOWN_ACTOR
+
+    as_schema_3(study_copy)
+    st = storage.status(study_copy)
+    assert st["verified"] and "bots study migrate" in st["next_step"]
+    assert {e["actor"] for e in st["events"]} == {UNKNOWN_ACTOR}
+    with pytest.raises(StoreError, match="before audit events named who made them"):
+        storage.next_round(study_copy, study_copy.parent / "r")
+    monkeypatch.setenv("BOTS_ACTOR", "data manager")
+    assert main(["study", "migrate", "--db", str(study_copy)]) == 0
+    events = storage.status(study_copy)["events"]
+    assert events[-1]["kind"] == "migrate" and events[-1]["actor"] == "data manager"
+    assert "from schema version 3 to 4" in events[-1]["message"]
+    assert {e["actor"] for e in events[:-1]} == {UNKNOWN_ACTOR}
+    assert storage.verify(study_copy)["ok"]
+    storage.next_round(study_copy, study_copy.parent / "r")  # writable again, and the new event names its actor
+    assert storage.status(study_copy)["events"][-1]["actor"] == "data manager"

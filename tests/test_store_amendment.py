@@ -200,6 +200,9 @@ def test_an_edited_amendment_is_found_and_the_study_refuses_writing(study, tmp_p
 
 # ----------------------------------------------------------------------------- schema 2 -> 3
 def _as_schema_2(db: Path, header: bool = True) -> None:
+    from storage_testing import strip_actors
+
+    strip_actors(db)  # written before schema 4: no actors in the events or their hashes
     _sql(db, "DROP TABLE amendments", "UPDATE meta SET value = '2' WHERE key = 'schema_version'",
          *(["PRAGMA user_version = 2"] if header else []))
 
@@ -221,7 +224,7 @@ def test_a_schema_2_file_is_read_verified_refused_for_writing_and_migrated(study
     with StudyStore.open(study, readonly=True) as store:
         assert store.version == SCHEMA_VERSION and store.query("SELECT COUNT(*) FROM amendments") == [(0,)]
         kind, message = store.query("SELECT kind, message FROM events ORDER BY event_id DESC LIMIT 1")[0]
-    assert kind == "migrate" and "from schema version 2 to 3" in message
+    assert kind == "migrate" and f"from schema version 2 to {SCHEMA_VERSION}" in message
     adopt(study, [6], None, "why", "me")
     assert storage.verify(study)["ok"]
 

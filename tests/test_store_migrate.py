@@ -38,7 +38,7 @@ def study(study_copy) -> Path:
 def _as_schema_1(db: Path, header: bool = True) -> None:
     """What a study file written before the audit chain looks like: no chain columns, schema version 1
     (``header``: in the SQLite header too, as bots-engine wrote it; without it, only the meta table is edited)."""
-    _sql(db, "DROP TABLE amendments",
+    _sql(db, "DROP TABLE amendments", "ALTER TABLE events DROP COLUMN actor",
          *(f"ALTER TABLE events DROP COLUMN {col}" for col in ("source_id", "content_hash", "source_hash",
                                                               "chain_hash")),
          "UPDATE meta SET value = '1' WHERE key = 'schema_version'", *(["PRAGMA user_version = 1"] if header else []))

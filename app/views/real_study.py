@@ -390,6 +390,10 @@ if db is not None and db.is_file():
         st.caption(f"Audit head `{info['head']}`: keep it outside the study file (the protocol log, an e-mail, "
                    f"${HEAD_LOG_ENV}); `bots study verify --db FILE --against {info['head']}` later detects a rewrite of "
                    "the whole file or a cut of its last events, which no check of the file alone can.")
+    if info.get("events"):
+        with st.expander(f"Audit trail: who did what ({len(info['events'])} events)"):
+            st.dataframe(pd.DataFrame(info["events"]), hide_index=True, key="df.study.events",
+                         column_config={"message": st.column_config.TextColumn(width="large")})
     m = st.columns(4)
     m[0].metric("Rounds recorded", f"{info['rounds_recorded']} of {info['rounds_total']}")
     m[1].metric("Participants used", f"{info['participants_used']} of {info['participants_budget']}")

@@ -50,13 +50,16 @@ COLUMNS: dict[str, dict[str, str]] = {
                 "disengaged": "INTEGER", "source_id": "INTEGER"},
     "snapshots": {"round_index": "INTEGER", "state_json": "TEXT", "created": "TEXT"},
     "events": {"event_id": "INTEGER", "time": "TEXT", "kind": "TEXT", "round_index": "INTEGER", "message": "TEXT",
-               "source_id": "INTEGER", "content_hash": "TEXT", "source_hash": "TEXT", "chain_hash": "TEXT"},
+               "source_id": "INTEGER", "content_hash": "TEXT", "source_hash": "TEXT", "chain_hash": "TEXT",
+               "actor": "TEXT"},
     "amendments": {"amendment_id": "INTEGER", "from_round": "INTEGER", "config_json": "TEXT", "config_toml": "TEXT",
                    "change": "TEXT", "reason": "TEXT", "evidence_json": "TEXT", "adopted_by": "TEXT",
                    "created": "TEXT"},
 }
 CHAIN_COLUMNS = ("source_id", "content_hash", "source_hash", "chain_hash")  # added by schema version 2
 AMENDMENTS_TABLE = "amendments"  # added by schema version 3 (an adopted change of the remaining schedule or method)
+ACTOR_COLUMN = "actor"  # added by schema version 4: who made the event (NULL for events made before it)
+UNKNOWN_ACTOR = "unknown (before schema 4)"  # how an event without an actor is shown
 INDEXES = {"observations_round"}
 # numeric columns whose values must be numbers (SQLite would store text in them without complaint)
 NUMERIC = {t: [c for c, ty in cols.items() if ty in ("INTEGER", "REAL")] for t, cols in COLUMNS.items()}
@@ -120,9 +123,16 @@ def source_hash(c: sqlite3.Connection, source_id: int) -> str:
 
 
 def chain_link(previous: str, time: str, kind: str, round_index: int | None, message: str, source_id: int | None,
-               content: str, source: str | None) -> str:
-    return _sha(previous, time, kind, "" if round_index is None else str(round_index), message,
-                "" if source_id is None else str(source_id), content, source or "")
+               content: str, source: str | None, actor: str | None = None) -> str:
+    """The event's chain hash. The actor (schema 4 on) is part of it, so who made an event cannot be changed
+    afterwards; an event made before schema 4 has none and hashes as it did."""
+    parts = [previous, time, kind, "" if round_index is None else str(round_index), message,
+             "" if source_id is None else str(source_id), content, source or ""]
+    return _sha(*parts) if actor is None else _sha(*parts, "actor", actor)
+
+
+def has_actor_column(c: sqlite3.Connection) -> bool:
+    return any(row[1] == ACTOR_COLUMN for row in c.execute("PRAGMA table_info(events)"))
 
 
 def event_content(c: sqlite3.Connection, kind: str, round_index: int | None, source_id: int | None) -> tuple[str, str | None]:
@@ -140,14 +150,23 @@ def event_content(c: sqlite3.Connection, kind: str, round_index: int | None, sou
 
 
 def append_event(c: sqlite3.Connection, time: str, kind: str, round_index: int | None, message: str,
-                 source_id: int | None = None) -> None:
-    """Write an event, hashing what it wrote and chaining it to the last event (inside the write's transaction)."""
+                 source_id: int | None = None, actor: str | None = None) -> None:
+    """Write an event, hashing what it wrote and who made it (``actor``, schema 4 on) and chaining it to the last event
+    (inside the write's transaction)."""
     last = c.execute("SELECT chain_hash FROM events ORDER BY event_id DESC LIMIT 1").fetchone()
     previous = (last[0] if last and last[0] else GENESIS)
     content, src = event_content(c, kind, round_index, source_id)
-    chain = chain_link(previous, time, kind, round_index, message, source_id, content, src)
-    c.execute("INSERT INTO events (time, kind, round_index, message, source_id, content_hash, source_hash, chain_hash) "
-              "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (time, kind, round_index, message, source_id, content, src, chain))
+    if not has_actor_column(c):  # a file being upgraded from before schema 2 writes its events before the column
+        actor = None
+    chain = chain_link(previous, time, kind, round_index, message, source_id, content, src, actor)
+    if actor is None:
+        c.execute("INSERT INTO events (time, kind, round_index, message, source_id, content_hash, source_hash, "
+                  "chain_hash) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                  (time, kind, round_index, message, source_id, content, src, chain))
+    else:
+        c.execute("INSERT INTO events (time, kind, round_index, message, source_id, content_hash, source_hash, "
+                  "chain_hash, actor) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                  (time, kind, round_index, message, source_id, content, src, chain, actor))
 
 
 # ----------------------------------------------------------------------------- the anchor outside the file
@@ -227,6 +246,8 @@ def check_schema(c: sqlite3.Connection, version: int) -> list[str]:
     want = {table: dict(cols) for table, cols in COLUMNS.items()}
     if version < 3:
         want.pop(AMENDMENTS_TABLE)
+    if version < 4:
+        want["events"] = {k: v for k, v in want["events"].items() if k != ACTOR_COLUMN}
     if version < 2:
         want["events"] = {k: v for k, v in want["events"].items() if k not in CHAIN_COLUMNS}
     return schema_problems(c, want, INDEXES)
@@ -290,16 +311,17 @@ def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
     is found here.
     """
     problems: list[str] = []
+    actor_sql = ACTOR_COLUMN if has_actor_column(c) else "NULL"
     events = c.execute("SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, "
-                       "chain_hash FROM events ORDER BY event_id").fetchall()
+                       f"chain_hash, {actor_sql} FROM events ORDER BY event_id").fetchall()
     previous = GENESIS
     active = {sid for (sid,) in c.execute("SELECT source_id FROM sources WHERE active = 1")}
-    for event_id, time, kind, rnd, message, sid, content, src, chain in events:
+    for event_id, time, kind, rnd, message, sid, content, src, chain, actor in events:
         where = f"event {event_id} ({kind}{'' if rnd is None else f' round {rnd}'})"
         if chain is None:
             problems.append(f"{where} has no hash: the audit chain is missing from it")
             break
-        if chain_link(previous, time, kind, rnd, message, sid, content, src) != chain:
+        if chain_link(previous, time, kind, rnd, message, sid, content, src, actor) != chain:
             problems.append(f"{where}: the audit chain breaks here - the event was changed, or an event before it "
                             "was removed or inserted")
             break
@@ -544,10 +566,13 @@ def migrate_to_chain(c: sqlite3.Connection) -> None:
         previous = chain
 
 
-def migrate_event(c: sqlite3.Connection, now: str, from_version: int, to_version: int, by: str = "") -> None:
+def migrate_event(c: sqlite3.Connection, now: str, from_version: int, to_version: int, by: str = "",
+                  actor: str | None = None) -> None:
     """The ``migrate`` event that ends an upgrade (what the chain then vouches for is said in its message)."""
     what = ("the audit chain starts here (earlier events hashed as found, after their data were checked)"
             if from_version < 2 else "the audit chain goes on (its every link was checked first)")
+    added = [*(["the amendments table (adopted changes of the remaining schedule or method)"] if from_version < 3 else []),
+             *([f"who made each event from now on (earlier events: {UNKNOWN_ACTOR})"] if from_version < 4 else [])]
     append_event(c, now, "migrate", None, f"store migrated from schema version {from_version} to {to_version}"
-                                          f"{f' by bots-engine {by}' if by else ''}: {what}; the amendments table "
-                                          "(adopted changes of the remaining schedule or method) was added")
+                                          f"{f' by bots-engine {by}' if by else ''}: {what}; added "
+                                          + " and ".join(added), actor=actor)

@@ -35,7 +35,7 @@ def export(db_path: str | Path, out_dir: str | Path) -> ExportedFiles:
     Tables: ``rounds.csv``, ``assignments.csv``, ``observations.csv`` (one row per logged
     participant-day, features as columns), ``returns.csv`` (one row per participant). Bundle:
     ``bundle/config.toml``, ``bundle/manifest.json`` (name, seed, schema version, package versions,
-    timestamps, the audit check), ``bundle/events.csv`` (the audit chain),
+    timestamps, the audit check), ``bundle/events.csv`` (the audit chain: who made each event, when, and its hash),
     ``bundle/proposals/round_<i>.json``, ``bundle/state.json`` (the latest study state;
     ``Study.from_state_dict`` resumes it) and ``logs/`` (every ingested file as received; replaced
     ones under ``logs/replaced/``). Stored file names are re-sanitised; nothing is written outside
@@ -109,12 +109,14 @@ def _bundle_texts(store: StudyStore, info: StudyRow, report: audit_module.Verify
                 "store_schema_version": SCHEMA_VERSION, "versions": versions(), "audit": report.summary,
                 "audit_head": store.head(),  # keep it elsewhere: `bots study verify --against` it later
                 "rounds": [{"round": r.round_index, "phase": r.phase, "status": r.status} for r in store.rounds()]}
-    events = store.query("SELECT event_id, time, kind, round_index, message, source_id, content_hash, source_hash, "
-                         "chain_hash FROM events ORDER BY event_id") if store.version >= 2 else []
+    actor = "COALESCE(actor, ?)" if store.version >= 4 else "?"
+    events = store.query(f"SELECT event_id, time, kind, round_index, {actor}, message, source_id, content_hash, "
+                         "source_hash, chain_hash FROM events ORDER BY event_id",
+                         (audit_module.UNKNOWN_ACTOR,)) if store.version >= 2 else []
     texts: list[tuple] = [
         (("bundle", "config.toml"), info.config_toml),
         (("bundle", "manifest.json"), json.dumps(manifest, indent=2)),
-        (("bundle", "events.csv"), (["event", "time", "kind", "round", "message", "source", "content_hash",
+        (("bundle", "events.csv"), (["event", "time", "kind", "round", "actor", "message", "source", "content_hash",
                                      "source_hash", "chain_hash"], events))]
     if info.source_toml is not None:
         texts.append((("bundle", "config.source.toml"), info.source_toml))

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sqlite3
 import sys
 from collections.abc import Callable
@@ -31,13 +32,29 @@ from .ingest import IngestReport
 from .lifecycle import create_study, next_round, record, status, verify
 from .migration import migrate
 from .rehearsal import simulate_round
-from .store import StoreError, disk_failed, disk_full, disk_message
+from .store import ACTOR_ENV, StoreError, actor_problem, disk_failed, disk_full, disk_message
 
 MAX_SHOWN_ERRORS = 50
 
 
 def _err(text: str) -> None:
     print(text, file=sys.stderr)
+
+
+def _acting(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``--as NAME``: the audit events this command writes are by NAME (checked: one line of plain text)."""
+
+    def run(args: argparse.Namespace) -> int:
+        name = getattr(args, "actor", None)
+        if name is not None:
+            problem = actor_problem(name)
+            if problem:
+                _err(f"error: --as: {problem}")
+                return 2
+            os.environ[ACTOR_ENV] = name.strip()
+        return fn(args)
+
+    return run
 
 
 def _guarded(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -129,6 +146,9 @@ def cmd_status(args: argparse.Namespace) -> int:
     if st["recovered"]:
         print("note: an interrupted write was rolled back when the study was opened; the store is as it was before it")
     print(f"audit trail: {st['audit']}")
+    for e in st["events"][-5:]:  # who did what, the latest last
+        where = "" if e["round"] is None else f" round {e['round']}"
+        print(f"  event {e['event']:>3} {e['time']} {e['kind']}{where} by {e['actor']}")
     if st.get("head"):
         print(f"audit head: {st['head']} (keep it outside the file; `bots study verify --against` it later)")
     print(f"rounds recorded {st['rounds_recorded']} of {st['rounds_total']}; participants used "
@@ -257,7 +277,10 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     def command(name: str, fn: Callable[[argparse.Namespace], int], help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--db", required=True, metavar="FILE", help="the study store (SQLite file)")
-        p.set_defaults(func=_guarded(fn))
+        p.add_argument("--as", dest="actor", metavar="NAME",
+                       help="who makes this change, as the audit trail records it (default: $BOTS_ACTOR, else this "
+                            "computer's user and host)")
+        p.set_defaults(func=_guarded(_acting(fn)))
         return p
 
     p = command("new", cmd_new, "create a study store from a study config")

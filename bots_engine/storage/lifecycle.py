@@ -448,7 +448,8 @@ def status(db_path: str | Path) -> dict:
     ``interval``: the honest 95% interval of the mean return there, ``Study.recommendation_interval``;
     None before any BO data), ``best_observed`` (highest single return), ``next_step`` (words),
     ``verified`` (the audit trail checked in full: True / False), ``audit`` (what the check found, in
-    words), ``head`` (the chain's head ``<events>:<hash>``, to keep outside the file), ``recovered``
+    words), ``head`` (the chain's head ``<events>:<hash>``, to keep outside the file), ``events`` (who did
+    what: :meth:`.store.StudyStore.events`), ``recovered``
     (opening it rolled back an interrupted write) and ``amendments`` (the adopted changes of the
     remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the ones in force).
     """
@@ -456,6 +457,7 @@ def status(db_path: str | Path) -> dict:
         info = store.study()
         audit = store.verify(full=True)
         head = store.head()
+        events = store.events()
         recovered = store.recovered
         version = store.version
         with store.reading("its rounds"):
@@ -473,9 +475,9 @@ def status(db_path: str | Path) -> dict:
         "pending_round": None if pending is None else pending.round_index, "complete": study.done,
         "best": _best(study), "best_observed": best_observed,
         "next_step": (f"upgrade the study file first with `bots study migrate --db {db_path}` (it is at store schema "
-                      f"version {version}, before the audit trail; no command writes to it until then)"
+                      f"version {version}, the current one is {SCHEMA_VERSION}; no command writes to it until then)"
                       if version < SCHEMA_VERSION else _next_step(db_path, study, pending)),
-        "verified": audit.ok, "audit": audit.summary, "head": head, "recovered": recovered,
+        "verified": audit.ok, "audit": audit.summary, "head": head, "events": events, "recovered": recovered,
         "amendments": [amendment_summary(a) for a in info.amendments],
     }
 

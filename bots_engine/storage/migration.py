@@ -87,8 +87,8 @@ def consistency_problems(store: StudyStore) -> list[str]:
                         f"{store.version}: the schema version was edited (a schema-{SCHEMA_VERSION} study whose audit "
                         "chain was removed looks like this)")
     if store.version >= 2:  # the audit chain vouches for the data: it must hold in full
-        if "adopt" in kinds:
-            problems.append(f"it has an `adopt` event, which only a schema-{SCHEMA_VERSION} store has: its amendments "
+        if "adopt" in kinds and store.version < 3:
+            problems.append("it has an `adopt` event, which only a store of schema 3 or later has: its amendments "
                             "table was removed and its schema version set back")
         if problems:
             return problems

@@ -80,7 +80,7 @@ from ..study.core import RoundProposal
 from . import audit
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 HEAD_LOG_ENV = "BOTS_AUDIT_HEAD_LOG"  # an append-only log of every head the study files have had (optional)
 APPLICATION = "bots-study-store"
 APPLICATION_ID = 0x424F5453  # "BOTS"
@@ -126,9 +126,37 @@ CREATE TABLE snapshots (
     round_index INTEGER PRIMARY KEY REFERENCES rounds (round_index), state_json TEXT NOT NULL, created TEXT NOT NULL);
 CREATE TABLE events (
     event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL,
-    source_id INTEGER, content_hash TEXT, source_hash TEXT, chain_hash TEXT);
+    source_id INTEGER, content_hash TEXT, source_hash TEXT, chain_hash TEXT, actor TEXT);
 {_AMENDMENTS}
 """
+
+
+ACTOR_ENV = "BOTS_ACTOR"  # who the events this process writes are by (`bots study --as NAME` sets it)
+MAX_ACTOR = 200
+
+
+def actor_problem(name: str) -> str | None:
+    """Why ``name`` cannot name who made an event (None: it can): one line of plain text, at most 200 characters."""
+    text = name.strip()
+    if not text or len(text) > MAX_ACTOR or any(ord(ch) < 32 for ch in text):
+        return f"who made a change is one line of plain text of 1 to {MAX_ACTOR} characters, got {name[:60]!r}"
+    return None
+
+
+def current_actor() -> str:
+    """Who this process's audit events are by: ``$BOTS_ACTOR`` if set (and valid), else the operating-system user and
+    host, e.g. ``os user alice on lab-laptop``."""
+    import getpass
+    import socket
+
+    named = os.environ.get(ACTOR_ENV, "")
+    if named and actor_problem(named) is None:
+        return named.strip()
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = f"uid {os.getuid()}" if hasattr(os, "getuid") else "unknown"
+    return f"os user {user} on {socket.gethostname()}"
 
 
 class StoreError(Exception):
@@ -292,6 +320,7 @@ class StudyStore:
         self.path = path
         self.conn = conn
         self.readonly = readonly
+        self.actor = current_actor()  # who this process writes events as (schema 4 on)
         self.recovered = False
         self.version = SCHEMA_VERSION
         self.integrity = audit.VerifyReport(True, 0, "chain")
@@ -518,6 +547,16 @@ class StudyStore:
                 raise StoreError(disk_message(self.path, exc)) from None
             raise
 
+    def events(self) -> list[dict]:
+        """The audit trail as people read it: ``event, time, kind, round, actor, message`` per event, oldest first
+        (``actor``: who made it; events made before schema 4 say :data:`.audit.UNKNOWN_ACTOR`)."""
+        if self.version < 2:
+            return []
+        actor = "COALESCE(actor, ?)" if self.version >= 4 else "?"
+        rows = self.query(f"SELECT event_id, time, kind, round_index, {actor}, message FROM events ORDER BY event_id",
+                          (audit.UNKNOWN_ACTOR,))
+        return [{"event": e, "time": t, "kind": k, "round": r, "actor": a, "message": m} for e, t, k, r, a, m in rows]
+
     def head(self) -> str | None:
         """The audit chain's head, ``<events>:<hash>`` (:func:`.audit.head`): keep it outside the file."""
         if self.version < 2:
@@ -553,7 +592,8 @@ class StudyStore:
             raise StoreError(self._old_schema_refusal())
 
     def _old_schema_refusal(self) -> str:
-        before = ("before the audit trail" if self.version < 2 else "before adopted schedule changes were stored")
+        before = ("before the audit trail" if self.version < 2 else "before adopted schedule changes were stored"
+                  if self.version < 3 else "before audit events named who made them")
         return (f"{self.path}: written with store schema version {self.version}, {before}; this "
                 f"bots-engine writes schema {SCHEMA_VERSION} and never upgrades a study as a side effect of another "
                 f"command - nothing was written. Upgrade it with `bots study migrate --db {self.path}` (it checks the "
@@ -580,7 +620,9 @@ class StudyStore:
                 audit.migrate_to_chain(c)
             if start < 3:
                 c.execute(_AMENDMENTS)
-            audit.migrate_event(c, utc_now(), start, SCHEMA_VERSION, package_version())
+            if start < 4:
+                c.execute("ALTER TABLE events ADD COLUMN actor TEXT")
+            audit.migrate_event(c, utc_now(), start, SCHEMA_VERSION, package_version(), self.actor)
             c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
             c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('migrated_by', ?)", (package_version(),))
             c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
@@ -599,10 +641,9 @@ class StudyStore:
         except (sqlite3.Error, KeyError, ValueError):
             return self.version
 
-    @staticmethod
-    def _event(c: sqlite3.Connection, kind: str, round_index: int | None, message: str,
+    def _event(self, c: sqlite3.Connection, kind: str, round_index: int | None, message: str,
                source_id: int | None = None) -> None:
-        audit.append_event(c, utc_now(), kind, round_index, message, source_id)
+        audit.append_event(c, utc_now(), kind, round_index, message, source_id, self.actor)
 
     @contextlib.contextmanager
     def reading(self, what: str) -> Iterator[None]:
