@@ -195,6 +195,9 @@ def test_damaged_and_altered_study_files_are_messages_and_never_written(monkeypa
 
     head = storage.status(good)["head"]  # the head to keep outside the file, on the page
     assert any(c.startswith(f"Audit head `{head}`") for c in texts(at.caption)), texts(at.caption)
+    trail = table_with(at, "actor")  # who did what
+    assert trail["actor"].tolist() == [e["actor"] for e in storage.status(good)["events"]]
+    assert trail["kind"].tolist()[0] == "create"
     # an altered copy: readable, shown as NOT verified, and simulate-round refuses to write to it
     altered = studies / "altered.db"
     shutil.copyfile(good, altered)
