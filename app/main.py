@@ -28,6 +28,10 @@ def _app() -> None:
     st.set_page_config(page_title="BOTS study designer", page_icon=str(Path(__file__).resolve().parent / "favicon.png"),
                        layout="wide")
 
+    refusal = state.open_server_refusal()
+    if refusal:  # a non-local address without sign-in: nothing is served until the operator decides
+        st.error(refusal)
+        st.stop()
     state.keep_widget_state()
     # a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
     problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
@@ -65,10 +69,13 @@ def _app() -> None:
     with st.sidebar:
         st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
                    "studies run in rounds under a participant budget.")
-        if not state.sign_in_configured():
+        if not state.sign_in_configured() and state.server_address() in state.LOOPBACK:
             st.caption("Local, single-user mode: no sign-in is configured, so this server answers on this computer "
                        "only (127.0.0.1, set in .streamlit/config.toml). Anyone who can reach it can open every study "
                        "in its studies folder.")
+        elif not state.sign_in_configured():
+            st.caption(f"Open server without sign-in ({state.OPEN_SERVER_ENV}=1): anyone who reaches "
+                       f"{state.server_address() or 'this server'} can open, propose and record every study here.")
         followed = state.current_run()
         # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
         (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()

@@ -162,6 +162,28 @@ def keep_job_ids_in_url() -> None:
             st.query_params[key] = job_id
 
 
+OPEN_SERVER_ENV = "BOTS_ALLOW_OPEN_SERVER"  # "1": serve on a non-local address without sign-in, knowingly
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def server_address() -> str:
+    """The address this Streamlit server listens on (``server.address``; empty means every interface)."""
+    return str(st.get_option("server.address") or "")
+
+
+def open_server_refusal() -> str | None:
+    """Why the app refuses to serve (None: it may): a non-local address without sign-in, unless the operator set
+    ``$BOTS_ALLOW_OPEN_SERVER=1`` knowing what it exposes."""
+    address = server_address()
+    if address in LOOPBACK or sign_in_configured() or os.environ.get(OPEN_SERVER_ENV) == "1":
+        return None
+    shown = address or "every network interface"
+    return (f"This server listens on {shown} without sign-in: anyone who reaches it could open, propose and record "
+            "every study in its studies folder. Serve it on 127.0.0.1 (the project's .streamlit/config.toml does), "
+            "reach it over an SSH tunnel or a proxy with its own sign-in, or - knowing what it exposes - start it "
+            f"with {OPEN_SERVER_ENV}=1.")
+
+
 def sign_in_configured() -> bool:
     """Whether an ``[auth]`` section (OpenID Connect sign-in) is in the server's ``.streamlit/secrets.toml``."""
     try:

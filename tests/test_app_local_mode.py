@@ -58,3 +58,20 @@ def test_without_sign_in_the_server_listens_on_127_0_0_1_only(tmp_path):
             proc.kill()
             out = proc.communicate()[0].decode(errors="replace")
     assert "Network URL" not in out
+
+
+def test_a_non_local_address_without_sign_in_is_refused_unless_the_operator_allows_it(monkeypatch, tmp_path):
+    from app_testing import new_app, texts
+
+    from app import state
+
+    monkeypatch.setattr(state, "server_address", lambda: "0.0.0.0")
+    monkeypatch.delenv(state.OPEN_SERVER_ENV, raising=False)
+    at = new_app(monkeypatch, tmp_path)
+    assert not at.exception
+    assert any("This server listens on 0.0.0.0 without sign-in" in e for e in texts(at.error)), texts(at.error)
+    assert not at.title and not at.button  # nothing else is served
+    monkeypatch.setenv(state.OPEN_SERVER_ENV, "1")
+    at = new_app(monkeypatch, tmp_path)
+    assert not at.error and at.title[0].value == "Design & simulate a study"
+    assert any(c.startswith("Open server without sign-in (BOTS_ALLOW_OPEN_SERVER=1)") for c in texts(at.sidebar.caption))
