@@ -2,7 +2,8 @@
 
     python benchmarks/app_vs_cli.py [--rounds 3] [--out benchmarks/results/app_vs_cli.json]
 
-Alternates, ``--rounds`` times: (1) ``bots run`` of the default design, one repetition, one worker,
+Alternates, ``--rounds`` times: (1) ``bots run presets/default.toml`` (the design the dashboard opens on), one
+repetition, one worker,
 in a fresh process - the study's own time (``summary.json``'s ``wall_seconds``) and the whole
 command (interpreter start and imports included); (2) the dashboard under Streamlit's AppTest: the
 default design, Run clicked, until the background run has finished - the study (the same
@@ -27,8 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 def cli_once(tmp: Path) -> dict:
     out = tmp / f"cli-{time.time_ns()}"
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "bots_engine.cli", "run", "--reps", "1", "--workers", "1", "--out", str(out)],
-                   cwd=ROOT, check=True, capture_output=True)
+    # the dashboard opens on presets/default.toml (the measured best design), not on StudyConfig()'s defaults
+    subprocess.run([sys.executable, "-m", "bots_engine.cli", "run", "presets/default.toml", "--reps", "1", "--workers",
+                    "1", "--out", str(out)], cwd=ROOT, check=True, capture_output=True)
     command = time.perf_counter() - t0
     summary = json.loads((out / "summary.json").read_text())
     return {"study_s": summary["wall_seconds"], "command_s": command,
@@ -52,7 +54,7 @@ def app_once(tmp: Path) -> dict:
     total = time.perf_counter() - t0
     at.run()
     assert job.status == "finished", job.message
-    result = job.stepper.result
+    result = job.result  # the StudyResult of repetition 0, received from the worker
     return {"study_s": result.wall_seconds, "job_s": total,
             "study_average_return": result.metrics["study_average_return"]}
 
