@@ -52,26 +52,35 @@ def baseline_levels(config: StudyConfig) -> dict[str, float]:
 _PACE: list[float] = []  # measured / estimated seconds of the studies this server has run, the latest last
 
 
-def study_seconds_model(config: StudyConfig) -> float:
-    """A rough model of one simulated study's seconds on a 2-core machine of this class (one thread).
+STUDY_OVERHEAD_S = 0.2  # a simulated study's fixed cost (setup, scoring) in the model below
+
+
+def round_seconds_model(config: StudyConfig) -> list[float]:
+    """A rough model of each round's seconds in one simulated study on a 2-core machine of this class (one thread).
 
     Fitted by eye to the benchmark figures (``benchmarks/results``): about 0.9 ms per participant-day
     of simulation; a BO round 0.09 s plus 5.5 ms per proposed point (more for more parameters); a
-    deep-RL round 0.05-0.09 s of learning.
+    deep-RL round 0.05-0.09 s of learning; a TS round 6 ms.
     """
     from bots_engine.methods import get_method
 
     s = config.schedule
     spec = get_method(config.optimiser.method)
-    seconds = 0.2 + 0.0009 * s.total_participants * s.episode_length / 50
-    if spec.family == "bots":
+    sizes = list(s.round_sizes)  # every round: the MRT, the Sobol round, then the BO rounds (``batch_sizes``)
+    simulate = [0.0009 * b * s.episode_length / 50 for b in sizes]
+    if spec.family == "bots":  # the MRT and Sobol rounds fit no GP
         dims = {"beta": 1.0, "beta+sigma": 1.1, "beta+sigma_a": 1.25}[config.policy.space]
-        seconds += dims * sum(0.09 + 0.0055 * b for b in s.batch_sizes)
+        learn = [0.0] * (len(sizes) - len(s.batch_sizes)) + [dims * (0.09 + 0.0055 * b) for b in s.batch_sizes]
     elif spec.family == "rl":
-        seconds += {"reinforce": 0.005, "ppo": 0.06, "dqn": 0.08}.get(spec.name, 0.08) * s.num_rounds
+        learn = [{"reinforce": 0.005, "ppo": 0.06, "dqn": 0.08}.get(spec.name, 0.08)] * s.num_rounds
     else:
-        seconds += 0.006 * s.num_rounds
-    return seconds
+        learn = [0.006] * s.num_rounds
+    return [a + b for a, b in zip(simulate, learn)]
+
+
+def study_seconds_model(config: StudyConfig) -> float:
+    """The model's seconds for one simulated study: its rounds (:func:`round_seconds_model`) and the fixed overhead."""
+    return STUDY_OVERHEAD_S + sum(round_seconds_model(config))
 
 
 def estimate_seconds(config: StudyConfig, repetitions: int | None = None) -> float:
@@ -89,25 +98,14 @@ def _with_method(config: StudyConfig, method: str) -> StudyConfig:
 
 
 def design_run_costs(config: StudyConfig) -> list[float]:
-    """Model seconds of each step of a :class:`DesignRun`: the rounds of repetition 0 (the last one with the scoring
-    and the TS baselines), then each further repetition with its paired TS(Update) study.
-
-    The split of a study's model time over its rounds follows :func:`study_seconds_model`'s terms.
-    """
-    from bots_engine.methods import get_method
-
-    s = config.schedule
-    whole = study_seconds_model(config)
-    per_round = [0.0009 * b * s.episode_length / 50 for b in s.batch_sizes]
-    if get_method(config.optimiser.method).family == "bots":
-        dims = {"beta": 1.0, "beta+sigma": 1.1, "beta+sigma_a": 1.25}[config.policy.space]
-        per_round = [c + dims * (0.09 + 0.0055 * b) for c, b in zip(per_round, s.batch_sizes)]
-    rest = max(0.0, whole - sum(per_round))
-    per_round = [c + rest / len(per_round) for c in per_round]
+    """Model seconds of each step of a :class:`DesignRun`: the rounds of repetition 0 (the study's overhead spread over
+    them; the last one with the TS baselines), then each further repetition with its paired TS(Update) study."""
+    rounds = round_seconds_model(config)
+    per_round = [c + STUDY_OVERHEAD_S / len(rounds) for c in rounds]
     paired = 0.0 if config.optimiser.method == REFERENCE else study_seconds_model(_with_method(config, REFERENCE))
     per_round[-1] += study_seconds_model(_with_method(config, "ts-fixed")) + study_seconds_model(
         _with_method(config, REFERENCE))
-    return per_round + [whole + paired] * max(0, config.repetitions - 1)
+    return per_round + [study_seconds_model(config) + paired] * max(0, config.repetitions - 1)
 
 
 def design_run_seconds(config: StudyConfig) -> float:
@@ -155,6 +153,7 @@ class DesignRun(Job):
     final_gp: object | None = None
     interval: object | None = None  # ReturnInterval of the first repetition's recommendation
     downloads: dict = field(default_factory=dict)  # CSV bytes of the result tables, keyed by name and progress
+    _costs: list | None = field(default=None, repr=False)  # design_run_costs(config), once (eta_seconds)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -206,7 +205,9 @@ class DesignRun(Job):
         """Seconds left: the model's cost of the steps left, scaled by how the finished steps compared with it."""
         if not self.running or self.done <= 0:
             return None
-        costs = design_run_costs(self.config)
+        if self._costs is None:  # asked every second while the page shows progress: computed once
+            self._costs = design_run_costs(self.config)
+        costs = self._costs
         done = sum(costs[:self.done])
         return self.elapsed / done * sum(costs[self.done:]) if done > 0 else None
 

@@ -99,3 +99,8 @@ class SeedStream(enum.IntEnum):
     TOY_BOTS = 12  # ... BOTS
     TOY_Q = 13  # ... Q-learning
     TOY_BOTS_EVAL = 14  # ... the evaluation of BOTS's recommended bias
+
+
+def slug(name: str, default: str = "design") -> str:
+    """A design or study name as a file-name stem: letters, digits, ``-`` and ``_`` kept, anything else ``_``."""
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in str(name)) or default

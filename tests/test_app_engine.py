@@ -172,3 +172,21 @@ def test_cached_summary(tiny_config, tmp_path, monkeypatch):
     assert C.cached_summary(cfg, 2, tmp_path / "env-cache", workers=1).study_average_return == \
         want.study_average_return
     assert json.loads(path.read_text())["key"] == path.stem
+
+
+def test_the_time_model_has_one_cost_per_step_of_a_design_run():
+    """design_run_costs: one cost per round of repetition 0 and per further repetition (the ETA indexes it by the
+    job's steps), summing to the studies it runs - this design's, its TS(Update) pairs and the two TS baselines."""
+    from pathlib import Path
+
+    from app import runs
+    from bots_engine.config import StudyConfig
+
+    for preset, reps in (("default.toml", 3), ("tiny-demo.toml", 1), ("figure1-r4b60.toml", 2)):
+        cfg = StudyConfig.from_toml(Path(__file__).resolve().parent.parent / "presets" / preset).with_overrides(
+            repetitions=reps)
+        costs = runs.design_run_costs(cfg)
+        assert len(costs) == cfg.schedule.num_rounds + reps - 1 == runs.DesignRun(config=cfg).total
+        ts = [runs.study_seconds_model(cfg.with_overrides(optimiser={"method": m})) for m in ("ts-fixed", "ts-update")]
+        assert sum(costs) == pytest.approx(reps * (runs.study_seconds_model(cfg) + ts[1]) + ts[0])
+        assert len(runs.round_seconds_model(cfg)) == cfg.schedule.num_rounds

@@ -55,7 +55,7 @@ def test_reps_for_half_width_is_the_least_n_meeting_the_width():
 def test_one_repetition_warns_and_gives_no_interval():
     v = paired_verdict("A", [120.0], "TS", [100.0])
     assert v.interval is None and v.status == "one repetition" and v.reps_needed is None
-    assert "One repetition cannot tell designs apart" in v.warning()
+    assert "one repetition cannot tell designs apart" in v.warning()
     assert "one repetition" in v.headline()
 
 

@@ -117,19 +117,28 @@ def _ceiling_columns(config, s: StudySummary) -> dict:
     return {"class ceiling": c.value, "class bound": bound, "share of bound": s.study_average_return.mean / bound}
 
 
-def _verdict_columns(combo: dict, s: StudySummary, reference: StudySummary | None, margin: float) -> dict:
-    """The paired verdict of a combination against TS(Update) on the same design (same seeds, same repetitions)."""
-    from bots_engine.export.verdict import STATUS_SHORT, paired_verdict
+def verdicts(results: list[tuple[dict, StudySummary, bool]], margin: float = 0.0) -> list:
+    """Per result, its paired verdict against TS(Update) on the same design - the same seeds, repetition by repetition
+    (None for TS(Update) itself, or where the design has no TS(Update) result)."""
+    from bots_engine.export.verdict import paired_verdict
 
-    empty = {"gain over TS(Update)": None, "gain 95% low": None, "gain 95% high": None, "wins": None,
-             "P(gain > margin)": None, "verdict": "reference" if combo["method"] == REFERENCE else ""}
-    if reference is None or combo["method"] == REFERENCE:
-        return empty
-    k = min(len(s.study_average_return.values), len(reference.study_average_return.values))
-    if k == 0:
-        return empty
-    v = paired_verdict(s.label, s.study_average_return.values[:k], reference.label,
-                       reference.study_average_return.values[:k], margin)
+    reference = {combo["source"]: s for combo, s, _ in results if combo["method"] == REFERENCE}
+    out = []
+    for combo, s, _ in results:
+        ref = reference.get(combo["source"])
+        k = 0 if ref is None else min(len(s.study_average_return.values), len(ref.study_average_return.values))
+        out.append(None if combo["method"] == REFERENCE or k == 0 or ref is None else paired_verdict(
+            s.label, s.study_average_return.values[:k], ref.label, ref.study_average_return.values[:k], margin))
+    return out
+
+
+def _verdict_columns(combo: dict, v) -> dict:
+    """The table's verdict columns of one combination (``v``: its :func:`verdicts` entry)."""
+    from bots_engine.export.verdict import STATUS_SHORT
+
+    if v is None:
+        return {"gain over TS(Update)": None, "gain 95% low": None, "gain 95% high": None, "wins": None,
+                "P(gain > margin)": None, "verdict": "reference" if combo["method"] == REFERENCE else ""}
     ci = v.interval or (None, None)
     words = {k: w.replace("the reference", "TS(Update)") for k, w in STATUS_SHORT.items()}
     return {"gain over TS(Update)": v.gain, "gain 95% low": ci[0], "gain 95% high": ci[1], "wins": v.win_share,
@@ -139,9 +148,8 @@ def _verdict_columns(combo: dict, s: StudySummary, reference: StudySummary | Non
 def results_table(results: list[tuple[dict, StudySummary, bool]], margin: float = 0.0) -> pd.DataFrame:
     """One row per combination, every figure a number (mean, SE, 95% interval over the repetitions), the design columns
     that tell designs apart (space, budget, schedule, episode, calendar) and the paired verdict against TS(Update)."""
-    reference = {combo["source"]: s for combo, s, _ in results if combo["method"] == REFERENCE}
     rows = []
-    for combo, s, cached in results:
+    for (combo, s, cached), v in zip(results, verdicts(results, margin)):
         ci = s.study_average_return.ci95 or (float("nan"), float("nan"))
         cfg = combo["config"]
         rows.append({"design": combo["source"], "schedule": s.schedule, "rounds": cfg.schedule.num_rounds,
@@ -155,7 +163,7 @@ def results_table(results: list[tuple[dict, StudySummary, bool]], margin: float 
                      **({f"study-average return ({cfg.dynamics.real_unit})": to_real(cfg.dynamics,
                                                                                      s.study_average_return.mean)}
                         if has_real_unit(cfg.dynamics) else {}),
-                     **_verdict_columns(combo, s, reference.get(combo["source"]), margin),
+                     **_verdict_columns(combo, v),
                      "post-MRT average": s.post_mrt_average_return.mean,
                      "recommended-parameter return": s.recommended_return.mean,
                      "recommended SE": s.recommended_return.se, "disengagement": s.disengagement_rate.mean,
@@ -188,18 +196,8 @@ def _figure_points(table: pd.DataFrame) -> list[dict]:
 
 def gain_series(results: list[tuple[dict, StudySummary, bool]]) -> dict:
     """label -> the paired gain over TS(Update) after each repetition (for the convergence chart)."""
-    from bots_engine.export.verdict import paired_verdict
-
-    reference = {combo["source"]: s for combo, s, _ in results if combo["method"] == REFERENCE}
-    out = {}
-    for combo, s, _ in results:
-        ref = reference.get(combo["source"])
-        k = 0 if ref is None else min(s.reps, ref.reps)
-        if combo["method"] != REFERENCE and k > 1:
-            v = paired_verdict(s.label, s.study_average_return.values[:k], ref.label,
-                               ref.study_average_return.values[:k])
-            out[f"{combo['source']} | {s.label}, {s.prior_mode} prior"] = v.convergence()
-    return out
+    return {f"{combo['source']} | {s.label}, {s.prior_mode} prior": v.convergence()
+            for (combo, s, _), v in zip(results, verdicts(results)) if v is not None and v.n > 1}
 
 
 def report_html(table: pd.DataFrame, figure, combos: list[dict], gains: dict | None = None) -> str:

@@ -14,6 +14,7 @@ import pandas as pd
 import streamlit as st
 
 from app import form, jobs, panels, runs, state
+from bots_engine.common import slug
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts, units
 from bots_engine.export import views as V
@@ -77,7 +78,7 @@ form.keep_design_in_url(state.design_config())
 with c3:
     shown = config or state.design_config()
     st.download_button("Save this design (TOML)", shown.to_toml().encode("utf-8"), key="dl.design.toml",
-                       file_name=f"{''.join(ch if ch.isalnum() or ch in '-_' else '_' for ch in shown.name)}.toml",
+                       file_name=f"{slug(shown.name)}.toml",
                        mime="application/toml", help="the whole design; Open it here again, or run it with `bots run`")
     st.caption("Share or bookmark this design: the address bar holds it (reopening the link restores the form).")
 
@@ -280,29 +281,34 @@ def _protocol_downloads(run: runs.DesignRun) -> None:
     from bots_engine.export.report import Section, html_report
     from bots_engine.study.summary import summarise
 
-    summary = run.summary or summarise(run.config, [run.result], run.elapsed)
-    v = run.verdict(float(st.session_state.get("design.margin") or 0.0),
-                    float(st.session_state.get("design.half_width") or 0.0) or None)
-    text = design_summary(run.config, summary, v)
-    figures = [charts.gain_convergence({v.design: v.convergence()}, v.margin)] if v is not None and v.n > 1 else []
-    page = html_report(f"Protocol summary: {run.config.name}", [
-        Section("Summary", html=markdown_html(text.split("\n", 2)[2])),
-        Section("Monte Carlo convergence", "The paired gain over TS(Update) after each repetition, with its 95% "
-                "interval." if figures else "One repetition: no convergence to show.", figures=figures),
-        Section("The design", "The whole config: `bots run` takes it.", code=run.config.to_toml())])
-    extra = {"verdict": None if v is None else v.to_dict(), "summary": summary.to_dict()}
-    name = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in run.config.name) or "design"
+    margin = float(st.session_state.get("design.margin") or 0.0)
+    width = float(st.session_state.get("design.half_width") or 0.0) or None
+    key = ("protocol", margin, width)
+    if key not in run.downloads:  # built once per verdict setting: the HTML embeds plotly.js (megabytes)
+        summary = run.summary or summarise(run.config, [run.result], run.elapsed)
+        v = run.verdict(margin, width)
+        text = design_summary(run.config, summary, v)
+        figures = [charts.gain_convergence({v.design: v.convergence()}, v.margin)] if v is not None and v.n > 1 else []
+        page = html_report(f"Protocol summary: {run.config.name}", [
+            Section("Summary", html=markdown_html(text.split("\n", 2)[2])),
+            Section("Monte Carlo convergence", "The paired gain over TS(Update) after each repetition, with its 95% "
+                    "interval." if figures else "One repetition: no convergence to show.", figures=figures),
+            Section("The design", "The whole config: `bots run` takes it.", code=run.config.to_toml())])
+        extra = {"verdict": None if v is None else v.to_dict(), "summary": summary.to_dict()}
+        run.downloads[key] = (text.encode("utf-8"), page.encode("utf-8"), json.dumps(
+            manifest(run.config, summary.reps, extra=extra), indent=1, default=str).encode("utf-8"))
+    markdown, page_bytes, manifest_bytes = run.downloads[key]
+    name = slug(run.config.name)
     st.markdown("**For the protocol**: a summary in words of the design, its schedule and calendar, the method and "
                 "why, the operating characteristics with their intervals and the verdict; the manifest holds the "
                 "config, seeds, versions and the command that reproduces it.")
     d1, d2, d3 = st.columns(3)
-    d1.download_button("Protocol summary (Markdown)", text.encode("utf-8"), file_name=f"{name}-protocol.md",
+    d1.download_button("Protocol summary (Markdown)", markdown, file_name=f"{name}-protocol.md",
                        mime="text/markdown", key="dl.design.protocol_md")
-    d2.download_button("Protocol summary (HTML)", page.encode("utf-8"), file_name=f"{name}-protocol.html",
+    d2.download_button("Protocol summary (HTML)", page_bytes, file_name=f"{name}-protocol.html",
                        mime="text/html", key="dl.design.protocol_html")
-    d3.download_button("Manifest (JSON)", json.dumps(manifest(run.config, summary.reps, extra=extra), indent=1,
-                                                     default=str).encode("utf-8"),
-                       file_name=f"{name}-manifest.json", mime="application/json", key="dl.design.manifest")
+    d3.download_button("Manifest (JSON)", manifest_bytes, file_name=f"{name}-manifest.json",
+                       mime="application/json", key="dl.design.manifest")
 
 
 if run is not None and not running:

@@ -6,6 +6,7 @@ import pandas as pd
 import streamlit as st
 
 from app import state
+from bots_engine.common import slug as file_stem
 from bots_engine.export import charts
 from bots_engine.export.tables import (
     decisions_table,
@@ -57,7 +58,7 @@ with_simulated = run_matches and st.checkbox(
          "comes, from the data so far. On: the values of this design's simulated run, labelled as simulated in the "
          "plan's 'parameters' column (an illustration, not protocol values)")
 plan_df = study_plan(config, [r.proposal for r in run.rounds] if with_simulated else None)
-slug = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in config.name) or "study"
+slug = file_stem(config.name, "study")
 
 d1, d2 = st.columns(2)
 with d1:

@@ -406,21 +406,19 @@ def _as_date(x) -> dt.date:
 # ----------------------------------------------------------------------------- scenario studies
 def robustness_heatmap(z: np.ndarray, designs: Sequence[str], scenarios: Sequence[str],
                        text: Sequence[Sequence[str]] | None = None, best: Sequence[int | None] | None = None,
-                       robust: int | None = None, title: str = "Share of each scenario's ceiling",
+                       title: str = "Share of each scenario's ceiling",
                        tied: Sequence[Sequence[int]] | None = None, row_marks: Mapping[int, str] | None = None,
                        zrange: tuple[float, float] | None = None) -> go.Figure:
     """Design (rows) × scenario (columns) heatmap of ``z`` (e.g. the share of the scenario's ceiling reached).
 
     ``text``: each cell's label; ``best[j]``: the row of the best design in scenario ``j`` (its cell
     gets a ★), None where no design is separated from the others; ``tied[j]``: the rows that cannot
-    be told apart from the leader of scenario ``j`` (their cells get ≈); ``robust``: the max-min
-    robust design's row ("◆ robust" in its label); ``row_marks``: further marks after a row's label;
+    be told apart from the leader of scenario ``j`` (their cells get ≈); ``row_marks``: marks after a row's label
+    (the robust picks);
     ``zrange``: the colour scale's ends (one scale for several heatmaps), else this one's range.
     """
     z = np.asarray(z, dtype=float)
     marks = dict(row_marks or {})
-    if robust is not None:
-        marks[robust] = ("◆ robust " + marks.get(robust, "")).strip()
     labels = [f"{d}  {marks[k]}" if k in marks else d for k, d in enumerate(designs)]
     if text is not None:
         rows: list[list[str]] = [list(row) for row in text]

@@ -14,6 +14,7 @@ from __future__ import annotations
 import html
 import shlex
 
+from ..common import slug
 from ..config import StudyConfig, effective_prior_mode
 from ..methods import get_method
 from ..provenance import engine_fingerprint, versions
@@ -115,7 +116,7 @@ def design_summary(config: StudyConfig, summary: StudySummary | None, verdict: V
 
 
 def default_command(config: StudyConfig, reps: int) -> str:
-    name = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in config.name) or "design"
+    name = slug(config.name)
     return shlex.join(["bots", "run", f"{name}.toml", "--reps", str(reps), "--seed", str(config.seed)])
 
 

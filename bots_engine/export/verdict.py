@@ -172,12 +172,12 @@ class Verdict:
                 f"{lo:+,.{digits}f} to {hi:+,.{digits}f}), better in {self.win_share:.0%} of {self.n} repetitions; "
                 f"P({margin}) {format_probability(self.p_above_margin)}.")
 
-    def warning(self, unit: str = "", digits: int = 1) -> str | None:
-        """The Monte Carlo warning (None when the interval supports the decision at the target width)."""
+    def caveats(self, unit: str = "", digits: int = 1) -> list[str]:
+        """Why the repetitions cannot support the decision yet, one clause each (empty when they can)."""
         u = f" {unit}" if unit else ""
         if self.n < 2:
-            return ("One repetition cannot tell designs apart: run at least 3 repetitions for an interval, and the "
-                    "repetitions needed will be estimated from their spread.")
+            return ["one repetition cannot tell designs apart: run at least 3 repetitions for an interval, and the "
+                    "repetitions needed will be estimated from their spread"]
         parts = []
         sep = self.reps_to_separate
         if sep is not None:
@@ -189,6 +189,11 @@ class Verdict:
             parts.append(f"the interval is ± {self.half_width:,.{digits}f}{u} after {self.n} repetitions; ± "
                          f"{self.width:,.{digits}f}{u} needs about {need:,} (from the observed spread, sd "
                          f"{self.sd:,.{digits}f})")
+        return parts
+
+    def warning(self, unit: str = "", digits: int = 1) -> str | None:
+        """The Monte Carlo warning (None when the interval supports the decision at the target width)."""
+        parts = self.caveats(unit, digits)
         return ("Monte Carlo error: " + "; ".join(parts) + ".") if parts else None
 
     def convergence(self) -> list[dict]:
@@ -231,11 +236,10 @@ class Pick:
     tied: tuple[str, ...]  # the leader and every option whose paired interval against it contains 0
 
     def describe(self) -> str:
+        """The pick as a table cell: the best option, or ``not distinguishable: A, B`` naming the tied ones."""
         if self.leader is None:
             return "nothing measured"
-        if self.best is not None:
-            return f"{self.best} (its paired 95% intervals against every other option exclude 0)"
-        return "not distinguishable: " + ", ".join(self.tied)
+        return self.best if self.best is not None else "not distinguishable: " + ", ".join(self.tied)
 
 
 def separated_best(options: Mapping[str, Mapping[int, float]]) -> Pick:

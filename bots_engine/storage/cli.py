@@ -29,7 +29,7 @@ from ..config import ConfigError
 from ..study.summary import format_number
 from .bundle import export
 from .ingest import IngestReport
-from .lifecycle import create_study, next_round, record, status, verify
+from .lifecycle import audit_head, create_study, next_round, record, status, verify
 from .migration import migrate
 from .rehearsal import simulate_round
 from .store import ACTOR_ENV, StoreError, actor_problem, disk_failed, disk_full, disk_message
@@ -51,7 +51,15 @@ def _acting(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Names
             if problem:
                 _err(f"error: --as: {problem}")
                 return 2
-            os.environ[ACTOR_ENV] = name.strip()
+            before = os.environ.get(ACTOR_ENV)
+            os.environ[ACTOR_ENV] = name.strip()  # for this command only (main() may be called in-process)
+            try:
+                return fn(args)
+            finally:
+                if before is None:
+                    os.environ.pop(ACTOR_ENV, None)
+                else:
+                    os.environ[ACTOR_ENV] = before
         return fn(args)
 
     return run
@@ -192,7 +200,7 @@ def _anchor_of(text: str, db: str) -> str:
 
 
 def _say_head(db: str) -> None:
-    head = status(db).get("head")
+    head = audit_head(db)
     if head:
         print(f"audit head: {head} (keep it outside the file: `bots study verify --db {db} --against {head}` "
               "detects a later rewrite or cut of the file)")

@@ -489,6 +489,12 @@ def amendment_summary(a: Amendment) -> dict:
             "method": a.config.optimiser.method}
 
 
+def audit_head(db_path: str | Path) -> str | None:
+    """The study file's audit head ``<events>:<hash>`` alone (what every write prints; no other check is run)."""
+    with _open(db_path, readonly=True) as store:
+        return store.head()
+
+
 def verify(db_path: str | Path, against: str | None = None) -> dict:
     """The whole audit trail checked: ``{"ok", "events", "summary", "problems", "head"}`` (the first broken link first).
 

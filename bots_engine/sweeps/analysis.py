@@ -176,7 +176,8 @@ def _mean_columns(name: str, m: MeanSE | None) -> dict:
 
 
 VERDICT_COLUMNS = ("gain_over_reference", "gain_se", "gain_lo95", "gain_hi95", "win_share", "paired_reps", "margin",
-                   "p_gain_above_margin", "target_half_width", "reps_needed", "reps_to_separate", "verdict")
+                   "p_gain_above_margin", "target_half_width", "reps_needed", "reps_to_separate", "verdict",
+                   "mc_warning")
 
 
 def paired_values(done: pd.DataFrame, design: str, scenario: str, method: str, space: str,
@@ -207,7 +208,7 @@ def verdict_of(done: pd.DataFrame, design: str, scenario: str, method: str, spac
 def _paired(done: pd.DataFrame, design: str, scenario: str, method: str, space: str, reference: str | None,
             margin: float = 0.0, half_width: float | None = None) -> dict:
     """Method minus reference, repetition by repetition, at the same design point and scenario (the verdict's columns)."""
-    empty = dict.fromkeys(VERDICT_COLUMNS, np.nan) | {"paired_reps": 0, "margin": margin, "verdict": ""}
+    empty = dict.fromkeys(VERDICT_COLUMNS, np.nan) | {"paired_reps": 0, "margin": margin, "verdict": "", "mc_warning": ""}
     if reference is None or method == reference:
         return empty
     v = verdict_of(done, design, scenario, method, space, reference, margin, half_width)
@@ -217,7 +218,8 @@ def _paired(done: pd.DataFrame, design: str, scenario: str, method: str, space: 
     return {"gain_over_reference": v.gain, "gain_se": v.se if v.n > 1 else 0.0, "gain_lo95": ci[0], "gain_hi95": ci[1],
             "win_share": v.win_share, "paired_reps": v.n, "margin": margin, "p_gain_above_margin": v.p_above_margin,
             "target_half_width": v.width, "reps_needed": np.nan if v.reps_needed is None else v.reps_needed,
-            "reps_to_separate": np.nan if v.reps_to_separate is None else v.reps_to_separate, "verdict": v.status}
+            "reps_to_separate": np.nan if v.reps_to_separate is None else v.reps_to_separate, "verdict": v.status,
+            "mc_warning": "; ".join(v.caveats())}
 
 
 def per_round_table(sweep: Sweep, rows: dict[str, dict]) -> pd.DataFrame:
@@ -292,18 +294,19 @@ def _quantile_pick(values: dict[str, dict[str, dict]], scenarios: list[str], see
     return Pick(leader if len(tied) == 1 else None, leader, tuple(tied)), q
 
 
-def design_picks(sweep: Sweep, rows: dict[str, dict], summary: pd.DataFrame | None = None) -> list[dict]:
+def design_picks(sweep: Sweep, rows: dict[str, dict], summary: pd.DataFrame | None = None,
+                 tasks: pd.DataFrame | None = None) -> list[dict]:
     """Per method and space with two designs or more (not the reference's where others ran): the best design in each
-    scenario, the max-min
-    robust design and the lower-quantile robust design - each starred only where paired 95% intervals separate it
-    from every rival, else the designs it cannot be told from (:func:`~bots_engine.export.verdict.separated_best`).
+    scenario, the max-min robust design and the lower-quantile robust design - each starred only where paired 95%
+    intervals separate it from every rival, else the designs it cannot be told from
+    (:func:`~bots_engine.export.verdict.separated_best`). ``summary`` / ``tasks``: the tables, if already made.
 
     Each entry: ``method``, ``space``, ``scenarios``, ``designs``, ``best`` (scenario -> Pick), ``maxmin`` (Pick),
     ``worst`` (design -> its worst scenario's mean share), ``quantile`` (Pick or None), ``q25`` (design -> its
     25th percentile over repetitions × scenarios).
     """
     summary = summary_table(sweep, rows) if summary is None else summary
-    tasks = tasks_table(sweep, rows)
+    tasks = tasks_table(sweep, rows) if tasks is None else tasks
     done = tasks[tasks["status"] == "done"]
     spec = sweep.spec
     out = []

@@ -155,7 +155,7 @@ def heatmap_figures(summary: pd.DataFrame, spec, picks: list[dict] | None = None
                     k = designs.index(pick.best)
                     marks[k] = f"{marks.get(k, '')} {mark}".strip()
         label = get_method(method).label + ("" if space == "-" else f", {space}")
-        figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best, None,
+        figs.append(charts.robustness_heatmap(z, designs, scenarios, text, best,
                                               title=f"{label}: share of each scenario's ceiling", tied=tied,
                                               row_marks=marks, zrange=zrange))
     return figs
@@ -196,8 +196,8 @@ def picks_table(picks: list[dict], summary: pd.DataFrame) -> pd.DataFrame:
                           & (summary["space"] == p["space"])]
             share = (float(sub[sub["scenario"] == scenario]["share_of_ceiling"].iloc[0]) if scenario is not None
                      else value_of[pick.leader])
-            rows.append({"method": label, "pick": what, "design": pick.best or "not distinguishable: "
-                         + ", ".join(pick.tied), "leader": pick.leader, LEADER_VALUE: f"{share:.1%}"}
+            rows.append({"method": label, "pick": what, "design": pick.describe(), "leader": pick.leader,
+                         LEADER_VALUE: f"{share:.1%}"}
                         | where(pick.leader, scenario, p["method"], p["space"]))
     return pd.DataFrame(rows)
 
@@ -220,25 +220,10 @@ def verdict_table(summary: pd.DataFrame) -> pd.DataFrame:
 
 
 def mc_warnings(summary: pd.DataFrame) -> list[str]:
-    """One line per row whose interval cannot support a decision (see :meth:`~bots_engine.export.verdict.Verdict.warning`)."""
-    out = []
-    for _, r in summary[summary["verdict"] != ""].iterrows():
-        where = f"{r['scenario']} / {r['design']} / {get_method(r['method']).label}" + (
-            "" if r["space"] == "-" else f", {r['space']}")
-        if r["verdict"] == "one repetition":
-            out.append(f"{where}: one repetition cannot tell designs apart - run at least 3.")
-            continue
-        parts = []
-        if np.isfinite(r["reps_to_separate"]):
-            parts.append(f"the interval contains the margin ({r['margin']:,.1f}); about {int(r['reps_to_separate']):,} "
-                         "repetitions would separate it if the gain is as observed")
-        if np.isfinite(r["reps_needed"]) and r["reps_needed"] > r["paired_reps"]:
-            half = (r["gain_hi95"] - r["gain_lo95"]) / 2
-            parts.append(f"± {half:,.1f} after {int(r['paired_reps'])} repetitions; ± {r['target_half_width']:,.1f} "
-                         f"needs about {int(r['reps_needed']):,}")
-        if parts:
-            out.append(f"{where}: " + "; ".join(parts) + ".")
-    return out
+    """One line per row whose interval cannot support a decision (:meth:`~bots_engine.export.verdict.Verdict.caveats`,
+    kept in the summary's ``mc_warning`` column)."""
+    rows = summary[(summary["verdict"] != "") & (summary["mc_warning"] != "")]
+    return [f"{r['scenario']} / {r['design']} / {_series_label(r)}: {r['mc_warning']}." for _, r in rows.iterrows()]
 
 
 def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> str:
@@ -292,10 +277,15 @@ def protocol_summary(sweep: Sweep, summary: pd.DataFrame, picks: list[dict]) -> 
 def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: tuple | None = None) -> str:
     """The HTML report of the sweep in ``folder`` (see the module docstring); ``loaded``: :func:`load_sweep`'s result."""
     sweep, rows = loaded if loaded is not None else load_sweep(folder, max_tasks)
+    return _report(folder, sweep, rows)[0]
+
+
+def _report(folder: str | Path, sweep: Sweep, rows: dict[str, dict]) -> tuple[str, pd.DataFrame, str]:
+    """``(HTML, summary table, protocol summary)`` of a loaded sweep: each table made once."""
     summary = summary_table(sweep, rows)
     tasks = tasks_table(sweep, rows)
     spec = sweep.spec
-    picks = design_picks(sweep, rows, summary)
+    picks = design_picks(sweep, rows, summary, tasks)
     from ..export.protocol import markdown_html
 
     words = protocol_summary(sweep, summary, picks)
@@ -391,8 +381,9 @@ def build_report(folder: str | Path, max_tasks: int | None = MAX_TASKS, loaded: 
                             f"engine {engine_fingerprint()} computed these numbers); `bots run CONFIG.toml --seed "
                             f"{spec.seed} --reps {spec.repetitions}` with a config below and its method reruns one row.",
                             code=sweep.text + "\n\n" + "\n\n".join(configs)))
-    return html_report(f"Scenario study: {spec.name}", sections,
+    html = html_report(f"Scenario study: {spec.name}", sections,
                        subtitle=f"sweep {folder}; {len(tasks)} tasks; seed {spec.seed}")
+    return html, summary, words
 
 
 def write_report(folder: str | Path, out: str | Path, max_tasks: int | None = MAX_TASKS) -> tuple[Path, Path]:
@@ -403,10 +394,7 @@ def write_report(folder: str | Path, out: str | Path, max_tasks: int | None = MA
     into place: a failed write (a full disk: :class:`~.store.DiskFull`) leaves nothing behind.
     """
     out = Path(out)
-    loaded = load_sweep(folder, max_tasks)
-    html = build_report(folder, loaded=loaded)
-    summary = summary_table(*loaded)
-    words = protocol_summary(loaded[0], summary, design_picks(*loaded, summary))
+    html, summary, words = _report(folder, *load_sweep(folder, max_tasks))
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, lambda f: f.write(html))
     write_atomic(out.with_suffix(".md"), lambda f: f.write(words))
