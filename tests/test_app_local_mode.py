@@ -75,3 +75,14 @@ def test_a_non_local_address_without_sign_in_is_refused_unless_the_operator_allo
     at = new_app(monkeypatch, tmp_path)
     assert not at.error and at.title[0].value == "Design & simulate a study"
     assert any(c.startswith("Open server without sign-in (BOTS_ALLOW_OPEN_SERVER=1)") for c in texts(at.sidebar.caption))
+
+
+def test_pages_are_compiled_without_magic(monkeypatch, tmp_path):
+    """Magic re-parses each page with ast.parse in the script thread; under CPython 3.11.7 that can race
+    with another thread's ast.parse ("AST constructor recursion depth mismatch"). The pages never rely on it."""
+    from app_testing import new_app
+    from streamlit import config
+
+    at = new_app(monkeypatch, tmp_path, "views/method.py")
+    assert not at.exception
+    assert config.get_option("runner.magicEnabled") is False
