@@ -97,13 +97,44 @@ def mrt_study(folder: Path, toml: str = TINY_STUDY, name: str = "pilot", record:
     return db
 
 
-def strip_actors(db: Path) -> None:
-    """The file as a bots-engine before schema 4 wrote it: its events without the actor column, their chain hashes
-    without the actor (everything else as it is)."""
+def strip_members(db: Path) -> None:
+    """The file as a bots-engine before schema 5 wrote it: no members table, no ``member`` events (the others
+    renumbered and chained again, as they were written), everything else as it is."""
     import sqlite3
 
     from bots_engine.storage import audit
 
+    with sqlite3.connect(db) as c:
+        has_actor = audit.has_actor_column(c)
+        cols = "time, kind, round_index, message, source_id, content_hash, source_hash" + (", actor" if has_actor else "")
+        kept = c.execute(f"SELECT {cols} FROM events WHERE kind != 'member' ORDER BY event_id").fetchall()
+        c.execute("DELETE FROM events")
+        previous = audit.GENESIS
+        for i, row in enumerate(kept, start=1):
+            previous = audit.chain_link(previous, *row[:7], *(row[7:] if has_actor else ()))
+            c.execute(f"INSERT INTO events (event_id, {cols}, chain_hash) VALUES ({', '.join('?' * (len(row) + 2))})",
+                      (i, *row, previous))
+        c.execute("DROP TABLE IF EXISTS members")
+
+
+def as_schema_4(db: Path) -> None:
+    """The file as schema 4 (actors, no members) - what a study made by the previous bots-engine looks like."""
+    import sqlite3
+
+    strip_members(db)
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE meta SET value = '4' WHERE key = 'schema_version'")
+        c.execute("PRAGMA user_version = 4")
+
+
+def strip_actors(db: Path) -> None:
+    """The file as a bots-engine before schema 4 wrote it: no members, its events without the actor column, their
+    chain hashes without the actor (everything else as it is)."""
+    import sqlite3
+
+    from bots_engine.storage import audit
+
+    strip_members(db)
     with sqlite3.connect(db) as c:
         previous = audit.GENESIS
         for eid, time, kind, rnd, msg, sid, content, src in c.execute(

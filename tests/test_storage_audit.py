@@ -111,6 +111,9 @@ def test_a_trigger_cannot_make_record_report_success(study, tmp_path):
 
 def test_a_schema_1_store_is_never_upgraded_by_an_ordinary_write(study, tmp_path, capsys):
     """A store written before the audit chain: readable, reported unverified, refused for writing until `migrate`."""
+    from storage_testing import strip_members
+
+    strip_members(study)
     with sqlite3.connect(study) as c:
         c.execute("DROP TABLE amendments")
         for col in ("actor", "source_id", "content_hash", "source_hash", "chain_hash"):
@@ -229,9 +232,9 @@ def test_every_event_names_who_made_it_and_the_name_is_in_the_chain(tmp_path, mo
     monkeypatch.setenv("BOTS_ACTOR", "coordinator@site-2")
     assert main(["study", "record", "--db", str(db), str(log)]) == 0
     events = storage.status(db)["events"]
-    assert [e["actor"] for e in events] == [f"os user {getpass.getuser()} on {socket.gethostname()}", "Dr Ada Lovelace",
-                                            "coordinator@site-2"]
-    assert [e["kind"] for e in events] == ["create", "propose", "record"]
+    me = f"os user {getpass.getuser()} on {socket.gethostname()}"
+    assert [e["actor"] for e in events] == [me, me, "Dr Ada Lovelace", "coordinator@site-2"]
+    assert [e["kind"] for e in events] == ["create", "member", "propose", "record"]  # the creator is its owner
     out = capsys.readouterr().out
     assert main(["study", "status", "--db", str(db)]) == 0
     assert "record round 0 by coordinator@site-2" in capsys.readouterr().out
@@ -265,7 +268,7 @@ def test_a_schema_3_file_migrates_and_its_earlier_events_say_unknown(study_copy,
     assert main(["study", "migrate", "--db", str(study_copy)]) == 0
     events = storage.status(study_copy)["events"]
     assert events[-1]["kind"] == "migrate" and events[-1]["actor"] == "data manager"
-    assert "from schema version 3 to 4" in events[-1]["message"]
+    assert "from schema version 3 to 5" in events[-1]["message"]
     assert {e["actor"] for e in events[:-1]} == {UNKNOWN_ACTOR}
     assert storage.verify(study_copy)["ok"]
     storage.next_round(study_copy, study_copy.parent / "r")  # writable again, and the new event names its actor

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from storage_testing import file_fingerprint as _sha
 from storage_testing import run_sql as _sql
+from storage_testing import strip_members
 
 from bots_engine import storage
 from bots_engine.cli import main
@@ -38,6 +39,7 @@ def study(study_copy) -> Path:
 def _as_schema_1(db: Path, header: bool = True) -> None:
     """What a study file written before the audit chain looks like: no chain columns, schema version 1
     (``header``: in the SQLite header too, as bots-engine wrote it; without it, only the meta table is edited)."""
+    strip_members(db)
     _sql(db, "DROP TABLE amendments", "ALTER TABLE events DROP COLUMN actor",
          *(f"ALTER TABLE events DROP COLUMN {col}" for col in ("source_id", "content_hash", "source_hash",
                                                               "chain_hash")),
@@ -96,7 +98,7 @@ def test_migrate_upgrades_an_old_file_in_one_checked_step_recorded_in_the_audit_
     code, out, err = _run(capsys, "study", "migrate", "--db", str(study))
     assert code == 0, err
     assert f"{study}: migrated from store schema version 1 to {SCHEMA_VERSION}" in out and "verified" in out
-    assert _tables(study) == {**data_before, "amendments": []}  # only the events (hashed, one appended), meta and
+    assert _tables(study) == {**data_before, "amendments": [], "members": []}  # only the events (hashed, one appended), meta and
     # the new, empty amendments table change
     with StudyStore.open(study, readonly=True) as store:
         assert store.version == SCHEMA_VERSION
@@ -218,7 +220,7 @@ QUIET = {
         "a study state is stored after round 1, which is not recorded"),
     "a round's status set back, its event and rows kept": (
         ["UPDATE rounds SET status = 'proposed', recorded = NULL WHERE round_index = 1"],
-        "round 1 was recorded (event 5) but is marked 'proposed'"),
+        "round 1 was recorded (event 6) but is marked 'proposed'"),
     "a whole round deleted, its prior left": (
         ["DELETE FROM events WHERE round_index = 1", "DELETE FROM observations WHERE round_index = 1",
          "DELETE FROM returns WHERE round_index = 1", "DELETE FROM snapshots WHERE round_index = 1",

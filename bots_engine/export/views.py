@@ -61,9 +61,11 @@ def round_views(rounds: list) -> list[RoundView]:
 
 def store_round_views(db_path: str | Path) -> tuple[StudyConfig, list[RoundView]]:
     """The config and every proposed round of a real study's store (a pending round has no returns)."""
+    from ..storage.access import require
     from ..storage.store import StudyStore
 
     with StudyStore.open(db_path, readonly=True) as store:
+        require(store, "read")
         config = store.study().config
         data: dict[int, list[tuple]] = {}
         for rnd, value, gone in store.query(
@@ -82,11 +84,13 @@ def store_round_views(db_path: str | Path) -> tuple[StudyConfig, list[RoundView]
 
 def store_final_gp(db_path: str | Path) -> GPSnapshot | None:
     """The GP of the study's recommendation after its last recorded round (None without BO data)."""
+    from ..storage.access import require
     from ..storage.store import StudyStore
     from ..study.core import Study
     from ..study.simulated import final_gp_snapshot
 
     with StudyStore.open(db_path, readonly=True) as store:
+        require(store, "read")
         state = store.latest_state()
     if state is None:
         return None

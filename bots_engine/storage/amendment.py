@@ -32,6 +32,7 @@ from typing import get_args
 
 from ..config import ConfigError, PolicyConfig, StudyConfig
 from ..methods import get_method
+from .access import require
 from .store import STATUS_RECORDED, Amendment, StoreError, StudyStore
 
 SPACES: tuple[str, ...] = get_args(PolicyConfig.model_fields["space"].annotation)
@@ -143,6 +144,7 @@ def adopt(db_path: str | Path, schedule: Sequence[int], method: str | None, reas
         raise AdoptionRefused(problems)
     with StudyStore.open(db_path) as store:
         store.require_current_schema()
+        require(store, "adopt")
         info = store.study()
         rounds = store.rounds()
         if rounds and rounds[-1].status != STATUS_RECORDED:

@@ -55,11 +55,14 @@ COLUMNS: dict[str, dict[str, str]] = {
     "amendments": {"amendment_id": "INTEGER", "from_round": "INTEGER", "config_json": "TEXT", "config_toml": "TEXT",
                    "change": "TEXT", "reason": "TEXT", "evidence_json": "TEXT", "adopted_by": "TEXT",
                    "created": "TEXT"},
+    "members": {"member_id": "INTEGER", "person": "TEXT", "name": "TEXT", "role": "TEXT", "set_by": "TEXT",
+                "created": "TEXT"},
 }
 CHAIN_COLUMNS = ("source_id", "content_hash", "source_hash", "chain_hash")  # added by schema version 2
 AMENDMENTS_TABLE = "amendments"  # added by schema version 3 (an adopted change of the remaining schedule or method)
 ACTOR_COLUMN = "actor"  # added by schema version 4: who made the event (NULL for events made before it)
 UNKNOWN_ACTOR = "unknown (before schema 4)"  # how an event without an actor is shown
+MEMBERS_TABLE = "members"  # added by schema version 5: who may do what in the study (one row per change)
 INDEXES = {"observations_round"}
 # numeric columns whose values must be numbers (SQLite would store text in them without complaint)
 NUMERIC = {t: [c for c, ty in cols.items() if ty in ("INTEGER", "REAL")] for t, cols in COLUMNS.items()}
@@ -117,6 +120,14 @@ def amendment_content(c: sqlite3.Connection, amendment_id: int) -> str:
     return _sha("adopt", json.dumps(list(row) if row else None))
 
 
+def member_content(c: sqlite3.Connection, member_id: int) -> str:
+    if not _has_table(c, MEMBERS_TABLE):
+        return _sha("member", "null")
+    row = c.execute("SELECT member_id, person, name, role, set_by, created FROM members WHERE member_id = ?",
+                    (member_id,)).fetchone()
+    return _sha("member", json.dumps(list(row) if row else None))
+
+
 def source_hash(c: sqlite3.Connection, source_id: int) -> str:
     row = c.execute("SELECT content FROM sources WHERE source_id = ?", (source_id,)).fetchone()
     return hashlib.sha256(bytes(row[0])).hexdigest() if row else ""
@@ -146,6 +157,8 @@ def event_content(c: sqlite3.Connection, kind: str, round_index: int | None, sou
                 source_hash(c, int(cast(int, source_id))))
     if kind == "adopt":  # logged with the round it applies from; its source_id is the amendment's id
         return amendment_content(c, int(cast(int, source_id))), None
+    if kind == "member":  # a change of who may do what; its source_id is the member row's id
+        return member_content(c, int(cast(int, source_id))), None
     return _sha(kind, "" if round_index is None else str(round_index)), None  # e.g. "migrate": no data of its own
 
 
@@ -244,6 +257,8 @@ def schema_problems(c: sqlite3.Connection, columns: dict[str, dict[str, str]], i
 def check_schema(c: sqlite3.Connection, version: int) -> list[str]:
     """Problems with the tables, columns, types, indexes, triggers and views (empty when the schema is the store's)."""
     want = {table: dict(cols) for table, cols in COLUMNS.items()}
+    if version < 5:
+        want.pop(MEMBERS_TABLE)
     if version < 3:
         want.pop(AMENDMENTS_TABLE)
     if version < 4:
@@ -287,7 +302,7 @@ class VerifyReport:
         return "NOT verified: " + self.problems[0]
 
 
-KINDS = ("create", "propose", "record", "replace", "adopt", "migrate")
+KINDS = ("create", "propose", "record", "replace", "adopt", "migrate", "member")
 
 
 def verify(c: sqlite3.Connection, full: bool = True) -> VerifyReport:
@@ -440,11 +455,33 @@ def structure(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
     problems += _uncovered_rows(c)
     problems += _states(c, rounds)
     problems += _amendments(c, events)
+    problems += _members(c, events)
     return problems + check_types(c)
 
 
 def _has_table(c: sqlite3.Connection, name: str) -> bool:
     return c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?", (name,)).fetchone() is not None
+
+
+def _members(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
+    """Every member row written by exactly one ``member`` event, and every such event's row present."""
+    changes = [e for e in events if e[2] == "member"]
+    if not _has_table(c, MEMBERS_TABLE):
+        return ([f"event {changes[0][0]} changes the study's members, which only a store of schema version 5 or later "
+                 "holds: the members table was removed behind the store's back"] if changes else [])
+    problems: list[str] = []
+    rows = {mid for (mid,) in c.execute("SELECT member_id FROM members")}
+    claimed: dict[int, int] = {}
+    for event_id, *_, mid in ((e[0], e[5]) for e in changes):
+        if mid is None or mid not in rows:
+            problems.append(f"event {event_id} changed member row {mid}, which is no longer in the store")
+        elif mid in claimed:
+            problems.append(f"member row {mid} is claimed by two events ({claimed[mid]} and {event_id})")
+        else:
+            claimed[mid] = event_id
+    for mid in sorted(rows - set(claimed)):
+        problems.append(f"member row {mid} was written by no event: someone was given a role behind the store's back")
+    return problems
 
 
 def _amendments(c: sqlite3.Connection, events: list[tuple]) -> list[str]:
@@ -572,7 +609,9 @@ def migrate_event(c: sqlite3.Connection, now: str, from_version: int, to_version
     what = ("the audit chain starts here (earlier events hashed as found, after their data were checked)"
             if from_version < 2 else "the audit chain goes on (its every link was checked first)")
     added = [*(["the amendments table (adopted changes of the remaining schedule or method)"] if from_version < 3 else []),
-             *([f"who made each event from now on (earlier events: {UNKNOWN_ACTOR})"] if from_version < 4 else [])]
+             *([f"who made each event from now on (earlier events: {UNKNOWN_ACTOR})"] if from_version < 4 else []),
+             *(["the members table (who may do what; none yet - an open study until an owner is added)"]
+               if from_version < 5 else [])]
     append_event(c, now, "migrate", None, f"store migrated from schema version {from_version} to {to_version}"
                                           f"{f' by bots-engine {by}' if by else ''}: {what}; added "
                                           + " and ".join(added), actor=actor)

@@ -17,6 +17,7 @@ from ..config import StudyConfig, feature_names
 from ..optimisation.space import make_space
 from ..provenance import versions
 from . import audit as audit_module
+from .access import require
 from .codec import dumps
 from .files import inside, write_csv, write_text
 from .lifecycle import amendment_summary, assignment_table
@@ -45,6 +46,7 @@ def export(db_path: str | Path, out_dir: str | Path) -> ExportedFiles:
     """
     out = Path(out_dir)
     with StudyStore.open(db_path, readonly=True) as store:
+        require(store, "read")
         info = store.study()
         report = store.verify(full=True)
         with store.reading("its tables"):  # everything is read before anything is created on disk

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sqlite3
 import sys
 from collections.abc import Callable
@@ -28,11 +27,12 @@ from collections.abc import Callable
 from ..config import ConfigError
 from ..study.summary import format_number
 from .bundle import export
+from .identity import Person, acting_as
 from .ingest import IngestReport
 from .lifecycle import audit_head, create_study, next_round, record, status, verify
 from .migration import migrate
 from .rehearsal import simulate_round
-from .store import ACTOR_ENV, StoreError, actor_problem, disk_failed, disk_full, disk_message
+from .store import REMOVED, ROLES, StoreError, actor_problem, disk_failed, disk_full, disk_message
 
 MAX_SHOWN_ERRORS = 50
 
@@ -51,15 +51,8 @@ def _acting(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Names
             if problem:
                 _err(f"error: --as: {problem}")
                 return 2
-            before = os.environ.get(ACTOR_ENV)
-            os.environ[ACTOR_ENV] = name.strip()  # for this command only (main() may be called in-process)
-            try:
+            with acting_as(Person.local(name.strip())):  # for this command only (main() may be called in-process)
                 return fn(args)
-            finally:
-                if before is None:
-                    os.environ.pop(ACTOR_ENV, None)
-                else:
-                    os.environ[ACTOR_ENV] = before
         return fn(args)
 
     return run
@@ -267,6 +260,35 @@ def cmd_adopt(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_members(args: argparse.Namespace) -> int:
+    from .access import members, set_member
+
+    if args.add and args.remove:
+        raise StoreError("members: give --add PERSON --role ROLE or --remove PERSON, not both")
+    if args.add:
+        if not args.role:
+            raise StoreError(f"members --add {args.add}: say which role with --role ({', '.join(ROLES)})")
+        rows = set_member(args.db, args.add, args.role, args.name)
+        print(f"{args.db}: {args.add} is now {args.role}")
+        _say_head(args.db)
+    elif args.remove:
+        rows = set_member(args.db, args.remove, REMOVED)
+        print(f"{args.db}: {args.remove} removed")
+        _say_head(args.db)
+    else:
+        if args.role or args.name:
+            raise StoreError("members: --role and --name go with --add PERSON")
+        rows = members(args.db)
+    if not rows:
+        print("no members: an open study (from before roles) - anyone who can open the file may act on it from the "
+              "command line, no one signed in to the dashboard may; make someone its owner with --add PERSON --role "
+              "owner")
+    for r in rows:
+        shown = r["name"] if r["name"] == r["person"] else f"{r['name']} ({r['person']})"
+        print(f"  {r['role']:<12} {shown}")
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
@@ -327,6 +349,14 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
     p.add_argument("--by", help="who adopts it (default: this computer's user name)")
     p.add_argument("--evidence", metavar="FILE", help="the comparison it was judged on (`bots study replan --json`), "
                                                        "stored with the amendment")
+    p = command("members", cmd_members, "list who may do what in the study, or change it (each change an audit "
+                                        "event): owner, designer (adopts re-plans), coordinator (proposes and "
+                                        "records rounds), viewer (reads)")
+    p.add_argument("--add", metavar="PERSON", help="give PERSON a role: the person id sign-in shows (SUBJECT at "
+                                                   "ISSUER), email:ADDRESS, or a name used with --as")
+    p.add_argument("--role", choices=ROLES, help="the role for --add")
+    p.add_argument("--name", help="how PERSON is shown (default: PERSON)")
+    p.add_argument("--remove", metavar="PERSON", help="take PERSON's role away (the last owner cannot be removed)")
     command("migrate", cmd_migrate, "upgrade a study file written by an older bots-engine to the current store schema "
                                     "(checked first, refused if its data do not hold together; recorded as an audit "
                                     "event); no other command upgrades a file")

@@ -42,6 +42,7 @@ from ..methods import get_method
 from ..optimisation.space import make_space
 from ..policy.thompson import GaussianPrior
 from ..study.core import PHASE_MRT, RoundProposal, Study
+from .access import require
 from .files import inside, write_csv, write_text
 from .ingest import (
     MAX_FILE_BYTES,
@@ -165,6 +166,7 @@ def next_round(db_path: str | Path, out_dir: str | Path) -> RoundFiles:
     out = Path(out_dir)
     with _open(db_path) as store:
         store.require_current_schema()  # an old file is upgraded by `bots study migrate` only, never by a write
+        require(store, "propose")
         info = store.study()
         pending = store.pending_round()
         reused = pending is not None
@@ -336,6 +338,7 @@ def record(db_path: str | Path, log: str | Path | bytes, replace: bool = False, 
     sha = hashlib.sha256(data).hexdigest()
     with _open(db_path) as store:
         store.require_current_schema()
+        require(store, "replace" if replace else "record")
         info = store.study()
         same = next((s for s in store.sources(active_only=True) if s.sha256 == sha), None)
         if same is not None:
@@ -454,6 +457,7 @@ def status(db_path: str | Path) -> dict:
     remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the ones in force).
     """
     with _open(db_path, readonly=True) as store:
+        require(store, "read")
         info = store.study()
         audit = store.verify(full=True)
         head = store.head()
@@ -492,6 +496,7 @@ def amendment_summary(a: Amendment) -> dict:
 def audit_head(db_path: str | Path) -> str | None:
     """The study file's audit head ``<events>:<hash>`` alone (what every write prints; no other check is run)."""
     with _open(db_path, readonly=True) as store:
+        require(store, "read")
         return store.head()
 
 
@@ -510,6 +515,7 @@ def verify(db_path: str | Path, against: str | None = None) -> dict:
     if against is not None:
         audit_module.parse_anchor(against)  # the form first: a typo is not a verdict on the file
     with _open(db_path, readonly=True) as store:
+        require(store, "read")
         report = store.verify(full=True)
         head = store.head()
         anchored = [] if against is None else audit_module.check_anchor(store.conn, against)

@@ -43,6 +43,7 @@ from typing import Any, cast
 from ..optimisation.space import make_space
 from ..policy.thompson import GaussianPrior
 from . import audit
+from .access import require
 from .codec import prior_id
 from .ingest import LogSpec, read_table, validate
 from .lifecycle import _recorded_round, _study_at
@@ -59,6 +60,7 @@ def migrate(db_path: str | Path) -> dict:
     the file and the first problem; nothing written) when the file is refused.
     """
     with StudyStore.open(db_path) as store:
+        require(store, "migrate")
         start = store.version
         if start >= SCHEMA_VERSION:
             report = store.verify(full=True)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..study.simulated import simulate_round as simulate
+from .access import require
 from .files import atomic_open, inside, logs_dir
 from .ingest import IngestReport, LogSpec, write_log_rows
 from .lifecycle import record
@@ -28,6 +29,7 @@ def simulate_round(db_path: str | Path) -> IngestReport:
     """
     with StudyStore.open(db_path, readonly=True) as store:
         store.require_current_schema()  # refused before simulating anything: only `bots study migrate` upgrades
+        require(store, "propose")  # a rehearsal of the round's log is the coordinator's
         info = store.study()
         pending = store.pending_round()
         if pending is None:

@@ -79,8 +79,9 @@ from ..provenance import package_version
 from ..study.core import RoundProposal
 from . import audit
 from .codec import dumps, prior_id, proposal_from_dict, proposal_to_dict
+from .identity import ACTOR_ENV, MAX_ACTOR, actor_problem, current_actor, current_person  # noqa: F401 - re-exported
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 HEAD_LOG_ENV = "BOTS_AUDIT_HEAD_LOG"  # an append-only log of every head the study files have had (optional)
 APPLICATION = "bots-study-store"
 APPLICATION_ID = 0x424F5453  # "BOTS"
@@ -89,6 +90,14 @@ STATUS_PROPOSED, STATUS_RECORDED = "proposed", "recorded"
 _AMENDMENTS = """CREATE TABLE amendments (
     amendment_id INTEGER PRIMARY KEY, from_round INTEGER NOT NULL, config_json TEXT NOT NULL, config_toml TEXT NOT NULL,
     change TEXT NOT NULL, reason TEXT NOT NULL, evidence_json TEXT, adopted_by TEXT NOT NULL, created TEXT NOT NULL)"""
+
+# schema 5: who may do what in the study, one row per change (the last row of a person holds their role now)
+ROLES = ("owner", "designer", "coordinator", "viewer")
+REMOVED = "removed"
+_MEMBERS = f"""CREATE TABLE members (
+    member_id INTEGER PRIMARY KEY, person TEXT NOT NULL, name TEXT NOT NULL,
+    role TEXT NOT NULL CHECK (role IN ({", ".join(repr(r) for r in (*ROLES, REMOVED))})),
+    set_by TEXT NOT NULL, created TEXT NOT NULL)"""
 
 _SCHEMA = f"""
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -127,36 +136,13 @@ CREATE TABLE snapshots (
 CREATE TABLE events (
     event_id INTEGER PRIMARY KEY, time TEXT NOT NULL, kind TEXT NOT NULL, round_index INTEGER, message TEXT NOT NULL,
     source_id INTEGER, content_hash TEXT, source_hash TEXT, chain_hash TEXT, actor TEXT);
-{_AMENDMENTS}
+{_AMENDMENTS};
+{_MEMBERS}
 """
 
 
-ACTOR_ENV = "BOTS_ACTOR"  # who the events this process writes are by (`bots study --as NAME` sets it)
-MAX_ACTOR = 200
+# who made an event: the person acting now (see .identity; `bots study --as NAME`, $BOTS_ACTOR, sign-in)
 
-
-def actor_problem(name: str) -> str | None:
-    """Why ``name`` cannot name who made an event (None: it can): one line of plain text, at most 200 characters."""
-    text = name.strip()
-    if not text or len(text) > MAX_ACTOR or any(ord(ch) < 32 for ch in text):
-        return f"who made a change is one line of plain text of 1 to {MAX_ACTOR} characters, got {name[:60]!r}"
-    return None
-
-
-def current_actor() -> str:
-    """Who this process's audit events are by: ``$BOTS_ACTOR`` if set (and valid), else the operating-system user and
-    host, e.g. ``os user alice on lab-laptop``."""
-    import getpass
-    import socket
-
-    named = os.environ.get(ACTOR_ENV, "")
-    if named and actor_problem(named) is None:
-        return named.strip()
-    try:
-        user = getpass.getuser()
-    except (KeyError, OSError):
-        user = f"uid {os.getuid()}" if hasattr(os, "getuid") else "unknown"
-    return f"os user {user} on {socket.gethostname()}"
 
 
 class StoreError(Exception):
@@ -486,6 +472,8 @@ class StudyStore:
                        utc_now(), package_version()))
             self._event(c, "create", None, f"study {name!r} created (seed {config.seed}, schedule "
                                            f"{config.schedule.label}, method {config.optimiser.method})")
+            creator = current_person()  # the creator owns the study: only an owner changes who may do what
+            self._add_member(c, creator.id, creator.name, "owner")
         self.integrity = audit.VerifyReport(True, 1, "chain")
 
     def close(self) -> None:
@@ -593,7 +581,8 @@ class StudyStore:
 
     def _old_schema_refusal(self) -> str:
         before = ("before the audit trail" if self.version < 2 else "before adopted schedule changes were stored"
-                  if self.version < 3 else "before audit events named who made them")
+                  if self.version < 3 else "before audit events named who made them" if self.version < 4
+                  else "before studies had members and roles")
         return (f"{self.path}: written with store schema version {self.version}, {before}; this "
                 f"bots-engine writes schema {SCHEMA_VERSION} and never upgrades a study as a side effect of another "
                 f"command - nothing was written. Upgrade it with `bots study migrate --db {self.path}` (it checks the "
@@ -622,6 +611,8 @@ class StudyStore:
                 c.execute(_AMENDMENTS)
             if start < 4:
                 c.execute("ALTER TABLE events ADD COLUMN actor TEXT")
+            if start < 5:
+                c.execute(_MEMBERS)
             audit.migrate_event(c, utc_now(), start, SCHEMA_VERSION, package_version(), self.actor)
             c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
             c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('migrated_by', ?)", (package_version(),))
@@ -861,6 +852,58 @@ class StudyStore:
             self._event(c, "adopt", int(from_round), f"from round {from_round}: {change} - adopted by {adopted_by}: "
                                                      f"{reason}", aid)
         return next(a for a in self.amendments() if a.amendment_id == aid)
+
+    # ------------------------------------------------------------------ members (schema 5)
+    def members(self) -> dict[str, tuple[str, str]]:
+        """``{person key: (name, role)}`` now: each person's last member row, those removed left out.
+
+        Empty for a file from before schema 5 (it has no member list: an *open* study, see
+        :mod:`.access`). Rows no ``member`` event wrote are not members (``verify`` reports them).
+        """
+        if self.version < 5:
+            return {}
+        with self.reading("the members table"):
+            rows = self.conn.execute(
+                "SELECT m.person, m.name, m.role FROM members m JOIN events e ON e.kind = 'member' "
+                "AND e.source_id = m.member_id ORDER BY m.member_id").fetchall()
+        now: dict[str, tuple[str, str]] = {}
+        for person, name, role in rows:
+            now[str(person)] = (str(name), str(role))
+        return {k: v for k, v in now.items() if v[1] != REMOVED}
+
+    def _add_member(self, c: sqlite3.Connection, person: str, name: str, role: str) -> None:
+        cur = c.execute("INSERT INTO members (person, name, role, set_by, created) VALUES (?, ?, ?, ?, ?)",
+                        (person, name, role, self.actor, utc_now()))
+        what = f"{name} ({person})" if name != person else person
+        text = f"{what} removed from the study" if role == REMOVED else f"{what} is now {role}"
+        self._event(c, "member", None, text, cast(int, cur.lastrowid))
+
+    def set_member(self, person: str, role: str, name: str | None = None) -> None:
+        """Give ``person`` (a member key) ``role`` - or :data:`REMOVED` - in one transaction with its ``member`` event.
+
+        The study keeps at least one owner: removing or demoting the last one is refused. Who may
+        call this is :func:`.access.require`'s business (an owner, or the operator on the command line).
+        """
+        problem = actor_problem(person)
+        if problem:
+            raise StoreError(f"member: {problem}")
+        if role not in (*ROLES, REMOVED):
+            raise StoreError(f"member role {role!r}: must be one of {', '.join(ROLES)} (or {REMOVED!r})")
+        self.require_current_schema()
+        with self.transaction() as c:
+            before = self.members()
+            old = before.get(person)
+            if role == REMOVED and old is None:
+                raise StoreError(f"{self.path}: {person!r} is not a member of this study; nothing was written")
+            owners = [k for k, (_, r) in before.items() if r == "owner"]
+            if old is not None and old[1] == "owner" and role != "owner" and owners == [person]:
+                raise StoreError(f"{self.path}: {person!r} is the study's only owner; make someone else owner first "
+                                 "- nothing was written")
+            shown = (name or (old[0] if old else person)).strip()
+            problem = actor_problem(shown)
+            if problem:
+                raise StoreError(f"member name: {problem}")
+            self._add_member(c, person, shown, role)
 
     def _check_status(self, c: sqlite3.Connection, round_index: int, expected: str) -> None:
         row = c.execute("SELECT status FROM rounds WHERE round_index = ?", (round_index,)).fetchone()
