@@ -32,6 +32,9 @@ def _app() -> None:
     if refusal:  # a non-local address without sign-in: nothing is served until the operator decides
         st.error(refusal)
         st.stop()
+    if state.sign_in_configured() and not state.signed_in():
+        _sign_in_page()
+        st.stop()
     state.keep_widget_state()
     # a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
     problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))
@@ -69,7 +72,12 @@ def _app() -> None:
     with st.sidebar:
         st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "
                    "studies run in rounds under a participant budget.")
-        if not state.sign_in_configured() and state.server_address() in state.LOOPBACK:
+        if state.signed_in():
+            me = state.person()
+            st.caption(f"Signed in as **{state.md(me.name)}**" + (f" ({state.md(me.email)})" if me.email else "")
+                       + ". Your runs and comparisons are yours; the studies listed are those you are a member of.")
+            st.button("Sign out", key="btn.sign_out", on_click=st.logout)
+        elif not state.sign_in_configured() and state.server_address() in state.LOOPBACK:
             st.caption("Local, single-user mode: no sign-in is configured, so this server answers on this computer "
                        "only (127.0.0.1, set in .streamlit/config.toml). Anyone who can reach it can open every study "
                        "in its studies folder.")
@@ -79,6 +87,19 @@ def _app() -> None:
         followed = state.current_run()
         # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
         (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()
+
+
+def _sign_in_page() -> None:
+    """Sign-in is configured (``[auth]`` in secrets.toml) and this session has not signed in: nothing else is served."""
+    st.title("BOTS study designer")
+    st.write("This server is shared by a study team: sign in to open your designs, your runs and the studies you are a "
+             "member of.")
+    providers = state.sign_in_providers()
+    if len(providers) <= 1:
+        st.button("Sign in", key="btn.sign_in", type="primary", on_click=st.login, args=tuple(providers))
+    else:
+        for name in providers:
+            st.button(f"Sign in with {name}", key=f"btn.sign_in.{name}", on_click=st.login, args=(name,))
 
 
 # A worker process the server's Dask cluster spawns (a restarted one, say) re-imports the parent's __main__ -

@@ -19,6 +19,7 @@ import streamlit as st
 from app import jobs, pages
 from bots_engine.common import presets_dir
 from bots_engine.config import ConfigError, StudyConfig
+from bots_engine.storage.identity import Person
 
 DEFAULT_PRESET = "default.toml"
 STUDIES_ENV = "BOTS_STUDIES_DIR"
@@ -192,6 +193,40 @@ def sign_in_configured() -> bool:
         return False
 
 
+def sign_in_providers() -> list[str]:
+    """The named providers of ``[auth]`` (``[auth.NAME]`` sections with a ``client_id``); [] for one unnamed provider."""
+    try:
+        auth = st.secrets["auth"]
+        return [k for k, v in auth.items() if hasattr(v, "get") and v.get("client_id")]
+    except Exception:  # noqa: BLE001 - no secrets: none
+        return []
+
+
+def signed_in() -> bool:
+    """Whether sign-in is configured and this browser session has signed in (``st.user``)."""
+    if not sign_in_configured():
+        return False
+    try:
+        return bool(st.user.is_logged_in)
+    except Exception:  # noqa: BLE001 - no user information in this context (a bare script run)
+        return False
+
+
+def person() -> Person:
+    """Who is using this session: the signed-in person (OpenID issuer, subject, name, e-mail from ``st.user``), else
+    the local person (the server's operating-system user, or ``$BOTS_ACTOR``) in local single-user mode."""
+    if signed_in():
+        claims = st.user.to_dict() if hasattr(st.user, "to_dict") else dict(st.user)
+        return Person.from_claims(claims)
+    return Person.local()
+
+
+def owner_key() -> str:
+    """Whose jobs this session's are: the signed-in person (the same in every tab and after a reload, so a person
+    stops their own runs anywhere), else this browser session."""
+    return f"person:{person().id}" if signed_in() else session_id()
+
+
 def session_id() -> str:
     """A random id of this browser session (never in the URL): the owner of the jobs it starts."""
     if "_session_id" not in st.session_state:
@@ -208,7 +243,7 @@ def start_job(key: str, job) -> None:
     A session with :data:`app.jobs.MAX_RUNNING_PER_SESSION` jobs running gets a message instead
     (``JOB_REFUSED_KEY``, shown at the top of the page by ``main.py``) and keeps following its jobs.
     """
-    job.owner = session_id()
+    job.owner = owner_key()
     try:
         follow(key, jobs.register(job))
     except jobs.TooManyJobs as exc:
@@ -217,7 +252,7 @@ def start_job(key: str, job) -> None:
 
 def may_stop(job) -> bool:
     """Whether this session may stop ``job``: anyone else who follows its link only reads it."""
-    return job is not None and job.may_stop(session_id())
+    return job is not None and job.may_stop(owner_key())
 
 
 def stop_job(key: str, kind: str) -> None:

@@ -33,9 +33,11 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def streamlit_server(tmp: Path, env: dict | None = None, start_timeout_s: float = 90) -> Iterator[dict]:
-    """``streamlit run app/main.py`` on a free port of 127.0.0.1 with its folders in ``tmp``; stopped afterwards."""
-    port = free_port()
+def streamlit_server(tmp: Path, env: dict | None = None, start_timeout_s: float = 90, port: int | None = None,
+                     args: tuple[str, ...] = ()) -> Iterator[dict]:
+    """``streamlit run app/main.py`` on a free port of 127.0.0.1 (or ``port``) with its folders in ``tmp``, with
+    further ``streamlit run`` options ``args``; stopped afterwards."""
+    port = port or free_port()
     env = {**os.environ, "BOTS_CACHE_DIR": str(tmp / "cache"), "BOTS_STUDIES_DIR": str(tmp / "studies"),
            "BOTS_SWEEPS_DIR": str(tmp / "sweeps"), **(env or {})}
     log_path = tmp / "streamlit.log"
@@ -43,7 +45,7 @@ def streamlit_server(tmp: Path, env: dict | None = None, start_timeout_s: float 
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
                              "--server.port", str(port), "--server.address", "127.0.0.1",
-                             "--browser.gatherUsageStats", "false"], cwd=ROOT, env=env, stdout=log,
+                             "--browser.gatherUsageStats", "false", *args], cwd=ROOT, env=env, stdout=log,
                             stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:

@@ -32,6 +32,7 @@ os.environ.setdefault("AUTHLIB_INSECURE_TRANSPORT", "1")
 from authlib.oauth2.rfc6749 import AuthorizationServer, ClientMixin, OAuth2Request  # noqa: E402
 from authlib.oauth2.rfc6749.grants import AuthorizationCodeGrant  # noqa: E402
 from authlib.oauth2.rfc6749.requests import BasicOAuth2Payload, JsonPayload, JsonRequest  # noqa: E402
+from authlib.oauth2.rfc6750 import BearerTokenGenerator  # noqa: E402
 from authlib.oauth2.rfc7636 import CodeChallenge  # noqa: E402
 from authlib.oidc.core import UserInfo  # noqa: E402
 from authlib.oidc.core.grants import OpenIDCode  # noqa: E402
@@ -107,6 +108,23 @@ class _Response:
         self.status, self.body, self.headers = status, body, dict(headers)
 
 
+class _Request(OAuth2Request):
+    """A request as Authlib's grants read it: the query (``args``), the form body (``form``) and both (``payload``)."""
+
+    def __init__(self, method: str, uri: str, headers: dict, args: dict, form: dict):
+        super().__init__(method, uri, headers=headers)
+        self._args, self._form = args, form
+        self.payload = BasicOAuth2Payload({**args, **form})
+
+    @property
+    def args(self):
+        return self._args
+
+    @property
+    def form(self):
+        return self._form
+
+
 class _Server(AuthorizationServer):
     """Authlib's authorization server on plain in-memory dictionaries."""
 
@@ -122,9 +140,7 @@ class _Server(AuthorizationServer):
         self.provider.tokens[token["access_token"]] = request.user
 
     def create_oauth2_request(self, request) -> OAuth2Request:
-        req = OAuth2Request(request["method"], request["uri"], headers=request["headers"])
-        req.payload = BasicOAuth2Payload(request["data"])
-        return req
+        return _Request(request["method"], request["uri"], request["headers"], request["args"], request["form"])
 
     def create_json_request(self, request) -> JsonRequest:
         req = JsonRequest(request["method"], request["uri"], request["headers"])
@@ -201,6 +217,7 @@ class Provider:
         self.sign_ins: list[str] = []  # the logins that signed in, in order
         self.issuer = ""
         self.server = _Server(self)
+        self.server.register_token_generator("default", BearerTokenGenerator(lambda *a, **k: secrets.token_urlsafe(32)))
         self.server.register_grant(_CodeGrant, [_OpenIDCode(self), CodeChallenge(required=True)])
 
     @property
@@ -250,9 +267,9 @@ def _handler(provider: Provider) -> type[BaseHTTPRequestHandler]:
             body = response.body if isinstance(response.body, str) else json.dumps(response.body or {})
             self._send(response.status, body, response.headers)
 
-        def _request(self, data: dict) -> dict:
+        def _request(self, args: dict, form: dict | None = None) -> dict:
             return {"method": self.command, "uri": provider.issuer + self.path, "headers": dict(self.headers),
-                    "data": data}
+                    "args": args, "form": form or {}, "data": {**args, **(form or {})}}
 
         def do_GET(self):  # noqa: N802 - http.server's name
             url = urlsplit(self.path)
@@ -263,7 +280,7 @@ def _handler(provider: Provider) -> type[BaseHTTPRequestHandler]:
                 self._json(200, {"keys": [provider.key.as_dict(private=False)]})
             elif url.path == "/authorize":
                 try:  # check the request before asking who signs in
-                    provider.server.get_consent_grant(provider.server.create_oauth2_request(self._request(query)))
+                    provider.server.get_consent_grant(self._request(query))
                 except Exception as exc:  # noqa: BLE001 - shown to the test as a page
                     self._send(400, f"<h1>Refused</h1><p>{escape(str(exc))}</p>", content_type="text/html")
                     return
@@ -294,13 +311,11 @@ def _handler(provider: Provider) -> type[BaseHTTPRequestHandler]:
                 if user is None:
                     self._send(400, "<h1>Unknown person</h1>", content_type="text/html")
                     return
-                request = provider.server.create_oauth2_request({**self._request(form), "uri": provider.issuer
-                                                                 + "/authorize?" + urlencode(form)})
+                request = {**self._request(form, form), "uri": provider.issuer + "/authorize?" + urlencode(form)}
                 provider.sign_ins.append(login)
                 self._authlib(provider.server.create_authorization_response(request, grant_user=user))
             elif url.path == "/token":
-                self._authlib(provider.server.create_token_response(provider.server.create_oauth2_request(
-                    self._request(form))))
+                self._authlib(provider.server.create_token_response(self._request({}, form)))
             else:
                 self._json(404, {"error": "not_found"})
 

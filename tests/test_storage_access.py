@@ -121,8 +121,8 @@ def test_an_edited_role_breaks_the_chain(db):
         c.execute("UPDATE members SET role = 'owner' WHERE person = ?", (BOB.id,))
     report = storage.verify(db)
     assert not report["ok"] and "content no longer hashes" in report["summary"]
-    with acting_as(BOB), pytest.raises(StoreError, match="does not verify"):
-        set_member(db, BOB.id, "owner")
+    with acting_as(BOB), pytest.raises(StoreError, match="does not verify, so its member list cannot be trusted"):
+        storage.status(db)  # the edited role is never honoured
 
 
 def test_a_schema_4_study_migrates_open_and_the_operator_gives_it_an_owner(tmp_path):

@@ -16,8 +16,10 @@ from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
+from bots_engine.storage.access import ACTIONS, set_member, studies_of
+from bots_engine.storage.identity import Person, acting_as, run_as
 from bots_engine.storage.ingest import MAX_FILE_BYTES
-from bots_engine.storage.store import HEAD_LOG_ENV, is_within, study_file_name
+from bots_engine.storage.store import HEAD_LOG_ENV, REMOVED, ROLES, is_within, study_file_name
 
 MSG_KEY = "real_message"  # (kind, text) shown once after an action
 REPORT_KEY = "real_report"  # (db path, IngestReport) of the last record / simulate
@@ -64,26 +66,30 @@ def _stamp(path: Path) -> tuple[str, int, int]:
 
 
 # ----------------------------------------------------------------------------- cached reads (keyed on the file's mtime)
+# each entry belongs to the person it was read for (the store checks that person's role on every read)
 @st.cache_data(show_spinner=False, max_entries=16)
-def _status(path: str, mtime: int, size: int) -> dict:
-    return status(path)
-
-
-@st.cache_data(show_spinner=False, max_entries=16)
-def _views(path: str, mtime: int, size: int):
-    return V.store_round_views(path)
+def _status(path: str, mtime: int, size: int, me: Person) -> dict:
+    with acting_as(me):
+        return status(path)
 
 
 @st.cache_data(show_spinner=False, max_entries=16)
-def _final_gp(path: str, mtime: int, size: int):
-    return V.store_final_gp(path)
+def _views(path: str, mtime: int, size: int, me: Person):
+    with acting_as(me):
+        return V.store_round_views(path)
 
 
 @st.cache_data(show_spinner=False, max_entries=16)
-def _round_files(path: str, mtime: int, size: int) -> tuple[int, str, bytes, bytes]:
+def _final_gp(path: str, mtime: int, size: int, me: Person):
+    with acting_as(me):
+        return V.store_final_gp(path)
+
+
+@st.cache_data(show_spinner=False, max_entries=16)
+def _round_files(path: str, mtime: int, size: int, me: Person) -> tuple[int, str, bytes, bytes]:
     """The pending round's files (``next_round`` on a pending round rewrites them from the stored proposal)."""
     with tempfile.TemporaryDirectory() as tmp:
-        files = workers.run_sync(next_round, path, tmp)
+        files = workers.run_sync(run_as, me, next_round, path, tmp)
         return files.round_index, files.phase, files.assignments.read_bytes(), files.prior.read_bytes()
 
 
@@ -112,10 +118,12 @@ def _create() -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 src = Path(tmp) / "config.toml"
                 src.write_text(text, encoding="utf-8")
-                create_study(src, path)  # keeps the uploaded text in the store
+                with acting_as(state.person()):  # the creator owns the study
+                    create_study(src, path)  # keeps the uploaded text in the store
         else:
             cfg = state.design_config() if source == SRC_DESIGN else state.preset_config(st.session_state["study.preset"])
-            create_study(cfg, path)
+            with acting_as(state.person()):
+                create_study(cfg, path)
     except (ConfigError, StoreError, OSError, UnicodeDecodeError) as exc:
         _say("error", f"Could not create {name}: {state.one_line(exc)}")
         return
@@ -128,7 +136,7 @@ def _propose(db: Path) -> None:
     st.session_state.pop(REPORT_KEY, None)
     try:
         with tempfile.TemporaryDirectory() as tmp:  # proposed in a worker process, as `bots study next` would
-            files = workers.run_sync(next_round, db, tmp)
+            files = workers.run_sync(run_as, state.person(), next_round, db, tmp)
         _say("ok", f"Round {files.round_index} ({charts.PHASE_LABELS.get(files.phase, files.phase)}) proposed for "
                    f"participants {files.slots.start}-{files.slots.stop - 1}: download its files below.")
     except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
@@ -139,8 +147,8 @@ def _simulate(db: Path, pending: int | None) -> None:
     try:
         if pending is None:
             with tempfile.TemporaryDirectory() as tmp:
-                workers.run_sync(next_round, db, tmp)
-        st.session_state[REPORT_KEY] = (str(db), workers.run_sync(simulate_round, db))
+                workers.run_sync(run_as, state.person(), next_round, db, tmp)
+        st.session_state[REPORT_KEY] = (str(db), workers.run_sync(run_as, state.person(), simulate_round, db))
     except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
         _say("error", state.one_line(exc))
 
@@ -154,7 +162,8 @@ def _record(db: Path, check_only: bool = False) -> None:
         _say("error", f"{up.name} is {up.size:,} bytes; the limit for a decision log is {MAX_FILE_BYTES:,}.")
         return
     try:
-        report = workers.run_sync(record, db, up.getvalue(), replace=bool(st.session_state.get("study.replace")),
+        report = workers.run_sync(run_as, state.person(), record, db, up.getvalue(),
+                                  replace=bool(st.session_state.get("study.replace")),
                         allow_missing=bool(st.session_state.get("study.allow_missing")), source_name=up.name,
                         check_only=check_only, reason=str(st.session_state.get("study.replace_reason") or ""))
         st.session_state[REPORT_KEY] = (str(db), report)
@@ -165,7 +174,8 @@ def _record(db: Path, check_only: bool = False) -> None:
 def _export(db: Path) -> None:
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            paths = export(db, tmp)
+            with acting_as(state.person()):
+                paths = export(db, tmp)
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
                 for p in paths:
@@ -294,7 +304,8 @@ def _adopt(db: Path, job) -> None:
     evidence = {"replan": {"candidates": job.results, "worlds": job.results[0]["worlds"], "seed": job.seed,
                            "picked": label}}
     try:
-        a = workers.run_sync(adopt, db, pick["schedule"], pick["method"], st.session_state.get("study.adopt_reason", ""),
+        a = workers.run_sync(run_as, state.person(), adopt, db, pick["schedule"], pick["method"],
+                             st.session_state.get("study.adopt_reason", ""),
                              st.session_state.get("study.adopt_by", ""), evidence, space=pick.get("space"))
     except (StoreError, ConfigError, OSError, workers.WorkerError) as exc:
         _say("error", f"Not adopted: {state.one_line(exc)}")
@@ -329,7 +340,10 @@ def _adopt_form(db: Path, job, next_round: int) -> None:
 folder = _folder()
 st.caption(f"Study folder: {state.md(folder)} - set by the server (${state.STUDIES_ENV}, else ./studies); study files "
            "are listed, opened and created only there.")
-files = sorted(p.name for p in folder.glob("*.db") if p.is_file() and not p.is_symlink()) if folder.is_dir() else []
+me = state.person()
+# signed in: only the studies this person is a member of (with their role); local mode: every study file
+roles = {p.name: role for p, role in studies_of(folder, me)} if folder.is_dir() else {}
+files = sorted(roles)
 
 msg = st.session_state.pop(MSG_KEY, None)
 if msg:
@@ -344,7 +358,9 @@ with c_open:
         st.selectbox("Study file", files, key="study.open", help=f"the *.db files in {folder}")
     else:
         st.session_state.pop("study.open", None)
-        st.info(f"No study file in {state.md(folder)} yet: create one on the right.")
+        st.info(f"No study of yours in {state.md(folder)} yet: create one on the right, or ask a study's owner to add "
+                f"you ({state.md(me.email or me.id)})." if me.signed_in else
+                f"No study file in {state.md(folder)} yet: create one on the right.")
 with c_new:
     st.subheader("Create a study")
     st.radio("From", [SRC_DESIGN, SRC_PRESET, SRC_UPLOAD], key="study.source", horizontal=True,
@@ -368,9 +384,62 @@ with c_new:
         st.caption(why)
     st.button("Create study file", key="btn.study_create", on_click=_create, type="primary", disabled=planned is None)
 
+def _can(action: str) -> bool:
+    """Whether this session's person may do ``action`` in the open study (its role; local mode: everything)."""
+    role = roles.get(db.name) if db is not None else None
+    return role == "local" or (role is not None and role in ACTIONS[action])
+
+
+def _set_member(db: Path) -> None:
+    who = str(st.session_state.get("study.member_person") or "").strip()
+    role = st.session_state.get("study.member_role")
+    if not who:
+        _say("error", "Give the person: their e-mail address (email:ADDRESS) or the person id sign-in shows.")
+        return
+    if "@" in who and " " not in who and not who.lower().startswith("email:"):
+        who = "email:" + who  # an address typed as it is
+    try:
+        with acting_as(state.person()):
+            set_member(db, who, role, str(st.session_state.get("study.member_name") or "").strip() or None)
+    except StoreError as exc:
+        _say("error", state.one_line(exc))
+        return
+    _say("ok", f"{who} is now {role}." if role != REMOVED else f"{who} was removed from the study.")
+
+
+def _members_section(db: Path, info: dict) -> None:
+    rows = info.get("members") or []
+    mine = roles.get(db.name)
+    st.subheader("Members: who may do what")
+    with st.container():
+        st.caption("owner: everything, and changes this list; designer: reads, adopts a re-plan; coordinator: reads, "
+                   "proposes rounds, records and replaces logs; viewer: reads. Each change is an audit event."
+                   + ("" if me.signed_in else " In local single-user mode the roles are not checked: the file system "
+                      "decides who may open a study."))
+        if rows:
+            st.dataframe(pd.DataFrame(rows)[["name", "role", "person"]], hide_index=True, key="df.study.members")
+        else:
+            st.info("No members yet (a study from before roles): the operator makes someone its owner with "
+                    f"`bots study members --db {db.name} --add PERSON --role owner`.")
+        if mine is not None and me.signed_in:
+            st.caption(f"You are {mine} of this study (you are {state.md(me.id)}).")
+        if _can("members"):
+            c1, c2, c3 = st.columns([3, 2, 2])
+            c1.text_input("Person", key="study.member_person", max_chars=200,
+                          placeholder="e.g. bob@example.org, or the id sign-in shows",
+                          help="an e-mail address (matched to the address the identity provider verified), or the "
+                               "person id 'SUBJECT at ISSUER' sign-in shows in the sidebar")
+            c2.selectbox("Role", [*ROLES, REMOVED], key="study.member_role", index=3,
+                         format_func=lambda r: "remove from the study" if r == REMOVED else r)
+            c3.text_input("Shown as", key="study.member_name", max_chars=80, placeholder="e.g. Bob Hill")
+            st.button("Save the member", key="btn.study_member", on_click=_set_member, args=(db,))
+
+
 db = _db_path()
+if db is not None and db.name not in roles:
+    db = None  # not a study of this person's: never opened for them
 if db is not None and db.is_file():
-    stamp = _stamp(db)
+    stamp = (*_stamp(db), me)
     try:
         info = _status(*stamp)
     except (StoreError, ConfigError) as exc:
@@ -421,7 +490,10 @@ if db is not None and db.is_file():
                    f"{state.md(a['adopted_by'])}): {state.md(a['change'])} - {state.md(a['reason'])}")
 
     st.subheader("This round")
-    if info["complete"]:
+    if not _can("propose"):
+        st.info(f"You are {roles.get(db.name)} of this study: you can read it. Proposing rounds and recording logs "
+                "is the coordinators'; an owner can change your role (Members, above).")
+    elif info["complete"]:
         st.success("The study is complete: every round is recorded. Export its data below.")
     else:
         pending = info["pending_round"]
@@ -503,7 +575,10 @@ if db is not None and db.is_file():
         with tabs[4]:
             panels.distributions_chart(views, "study")
 
-    _replan_section(db, info)
+    if _can("adopt"):
+        _replan_section(db, info)
+
+    _members_section(db, info)
 
     st.subheader("Export")
     if st.button("Prepare an export (zip)", key="btn.study_export",

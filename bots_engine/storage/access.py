@@ -58,6 +58,8 @@ def allowed(store: StudyStore, action: str, person: Person | None = None) -> boo
     person = person or current_person()
     if not person.signed_in:
         return True
+    if not store.integrity.ok:  # the member list is part of what the chain vouches for
+        return False
     role = role_of(store, person)
     return role is not None and role in ACTIONS[action]
 
@@ -71,6 +73,10 @@ def require(store: StudyStore, action: str, person: Person | None = None) -> Non
     person = person or current_person()
     if allowed(store, action, person):
         return
+    if not store.integrity.ok:
+        raise StoreError(f"{store.path.name}: the study's audit trail does not verify, so its member list cannot be "
+                         "trusted and no one signed in may use it; the operator runs `bots study verify` and restores "
+                         "the file from a backup")
     role = role_of(store, person)
     who = ", ".join(owners(store)) or "none yet"
     if role is None:

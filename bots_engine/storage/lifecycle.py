@@ -454,7 +454,8 @@ def status(db_path: str | Path) -> dict:
     words), ``head`` (the chain's head ``<events>:<hash>``, to keep outside the file), ``events`` (who did
     what: :meth:`.store.StudyStore.events`), ``recovered``
     (opening it rolled back an interrupted write) and ``amendments`` (the adopted changes of the
-    remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the ones in force).
+    remaining rounds, :func:`amendment_summary`; ``method`` and ``schedule`` are the ones in force) and
+    ``members`` (``person, name, role`` each; empty for a study from before roles).
     """
     with _open(db_path, readonly=True) as store:
         require(store, "read")
@@ -462,6 +463,7 @@ def status(db_path: str | Path) -> dict:
         audit = store.verify(full=True)
         head = store.head()
         events = store.events()
+        members = [{"person": k, "name": n, "role": r} for k, (n, r) in store.members().items()]
         recovered = store.recovered
         version = store.version
         with store.reading("its rounds"):
@@ -483,6 +485,7 @@ def status(db_path: str | Path) -> dict:
                       if version < SCHEMA_VERSION else _next_step(db_path, study, pending)),
         "verified": audit.ok, "audit": audit.summary, "head": head, "events": events, "recovered": recovered,
         "amendments": [amendment_summary(a) for a in info.amendments],
+        "members": members,
     }
 
 
