@@ -38,7 +38,7 @@ class PageRecord:
         return f"views/{self.file}"
 
 
-PLAN, RUN = "Plan a study", "Run a real study"
+PLAN, RUN, YOU = "Plan a study", "Run a real study", "Your work"
 RUN_JOB, COMPARE_JOB, TOY_JOB, SWEEP_JOB = (JobSlot("run", "design"), JobSlot("compare", "compare"),
                                             JobSlot("toy", "toy"), JobSlot("sweep", "sweep"))
 CALIBRATE_JOB, REPLAN_JOB = JobSlot("fit", "calibrate"), JobSlot("replan", "replan")
@@ -56,6 +56,7 @@ PAGES: tuple[PageRecord, ...] = (
     PageRecord("plan.py", "Study plan", ":material/calendar_month:", "plan", PLAN),
     PageRecord("method.py", "Method", ":material/menu_book:", "method", PLAN),
     PageRecord("real_study.py", "Run a study", ":material/play_circle:", "run", RUN, ("study.",), (REPLAN_JOB,)),
+    PageRecord("workspace.py", "My workspace", ":material/folder_special:", "workspace", YOU, ("ws.",)),
 )
 
 

@@ -29,6 +29,7 @@ def new_app(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, page: str | None = 
     monkeypatch.setenv("BOTS_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("BOTS_STUDIES_DIR", str(tmp_path / "studies"))
     monkeypatch.setenv("BOTS_SWEEPS_DIR", str(tmp_path / "sweeps"))
+    monkeypatch.setenv("BOTS_WORKSPACES_DIR", str(tmp_path / "workspaces"))
     monkeypatch.delenv("BOTS_DASK_SCHEDULERS", raising=False)
     monkeypatch.delenv("BOTS_DASK_SCHEDULERS_FILE", raising=False)
     at = AppTest.from_file(str(MAIN), default_timeout=TIMEOUT)

@@ -39,7 +39,7 @@ def streamlit_server(tmp: Path, env: dict | None = None, start_timeout_s: float 
     further ``streamlit run`` options ``args``; stopped afterwards."""
     port = port or free_port()
     env = {**os.environ, "BOTS_CACHE_DIR": str(tmp / "cache"), "BOTS_STUDIES_DIR": str(tmp / "studies"),
-           "BOTS_SWEEPS_DIR": str(tmp / "sweeps"), **(env or {})}
+           "BOTS_SWEEPS_DIR": str(tmp / "sweeps"), "BOTS_WORKSPACES_DIR": str(tmp / "workspaces"), **(env or {})}
     log_path = tmp / "streamlit.log"
     log = open(log_path, "w")
     t0 = time.perf_counter()

@@ -10,6 +10,7 @@ people in two browser contexts:
 * Bob signs in: he sees none of Ada's studies;
 * Ada adds Bob by e-mail as a viewer: Bob sees the study but no Propose or Record control;
 * Ada makes Bob a coordinator: Bob proposes round 0, and the event is his;
+* Ada saves a design in her workspace: Bob's workspace shows none of it;
 * Ada signs out and is back at the sign-in page.
 """
 
@@ -157,6 +158,19 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
             assert [e["kind"] for e in events] == ["create", "member", "member", "member", "propose"]
             assert events[-1]["actor"] == f"Bob Hill [u-bob at {idp.issuer}]"
             assert events[2]["actor"] == events[3]["actor"] == f"Ada Lovelace [{ada_id}]"  # Ada gave the roles
+
+            # personal workspaces: Ada's saved design is hers; Bob's workspace has none of it
+            _go(ada, "My workspace", "My workspace")
+            field = ada.get_by_label("Save the current design as", exact=True).first
+            field.fill("ada-plan")
+            field.press("Enter")
+            _idle(ada)
+            ada.get_by_role("button", name="Save to my workspace").click()
+            ada.get_by_text("Saved the current design as ada-plan.").first.wait_for()
+            _go(bob, "My workspace", "My workspace")
+            bob.get_by_text("No saved designs yet.").first.wait_for()
+            assert bob.get_by_text("ada-plan").count() == 0
+            _no_errors(bob)
 
             # Ada signs out: back to the sign-in page
             ada.get_by_role("button", name="Sign out").click()
