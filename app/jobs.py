@@ -18,6 +18,14 @@ where it stopped. An exception ends the job with status ``failed`` and a one-lin
 what it had done. A job records the session that started it (``owner``): only that session may
 stop it; anyone else who follows its link reads it.
 
+**Fair queue.** A job in a worker first waits for a free worker in :data:`QUEUE`, a queue shared
+by every session of the server: when a worker frees, the next job is the waiting one of the owner
+with the fewest jobs running, the owner served longest ago first - so one person's four jobs do
+not hold the others back. While it waits, its ``detail`` says its place and an estimate from the
+jobs of its kind that finished here. **Abandoned work** is stopped: a job no browser session has
+followed for :data:`ABANDONED_AFTER_S` (every tab closed; the Streamlit runtime says which
+sessions are connected) is asked to stop, and a waiting one leaves the queue.
+
 No streamlit import here: the registry lives in this module, imported once per server process.
 """
 
@@ -27,6 +35,7 @@ import pickle
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -34,7 +43,8 @@ from bots_engine.storage import StoreError
 
 MAX_JOBS = 64  # finished jobs kept per server process (the oldest finished ones are dropped first)
 KEEP_FINISHED_S = 6 * 3600  # a finished job (and its results) is dropped this long after it ended
-MAX_RUNNING_PER_SESSION = 4  # jobs one browser session may have running at once
+MAX_RUNNING_PER_SESSION = 4  # jobs one browser session (or one signed-in person) may have running at once
+ABANDONED_AFTER_S = 60.0  # a job no connected browser session follows for this long is stopped
 
 
 class TooManyJobs(Exception):
@@ -66,6 +76,10 @@ class Job:
     finished_at: float | None = None
 
     def __post_init__(self) -> None:
+        self.followers: set[str] = set()  # the Streamlit sessions that show this job (server side only)
+        self.unfollowed_since: float | None = None
+        self.queued_at: float | None = None  # when it began waiting for a worker (None: not waiting)
+        self.stop_reason = ""  # why the server stopped it (abandoned), when it did
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._remote_stop = None  # the Dask event a job in a worker checks
@@ -75,13 +89,14 @@ class Job:
 
     def __getstate__(self) -> dict:  # what is sent to a worker: the fields, not the server's thread and locks
         state = dict(self.__dict__)
-        for k in ("_stop", "_thread", "_remote_stop", "_channel"):
+        for k in ("_stop", "_thread", "_remote_stop", "_channel", "followers", "unfollowed_since"):
             state.pop(k, None)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._stop, self._thread, self._remote_stop, self._channel = threading.Event(), None, None, None
+        self.followers, self.unfollowed_since = set(), None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Job:
@@ -98,7 +113,13 @@ class Job:
 
         from app import workers
 
+        slot = False
         try:
+            if not QUEUE.acquire(self):  # stopped (or abandoned) while it waited: nothing ran
+                self.status, self.message = "stopped", self.stop_reason
+                self.detail = "stopped before a worker was free"
+                return
+            slot = True
             c = workers.client()
             queue = Queue(f"bots-job-{self.id}", client=c)
             self._remote_stop = Event(f"bots-stop-{self.id}", client=c)
@@ -113,6 +134,7 @@ class Job:
                     break
                 time.sleep(POLL_S)
             self.status, self.message = future.result()
+            self.message = self.message or self.stop_reason
             self.on_server_finish()
             queue.close()  # the scheduler forgets the queue and the event once both ends let go
             self._remote_stop.clear()
@@ -120,6 +142,8 @@ class Job:
             self.status, self.message = "failed", one_line(exc)
         finally:
             self.finished_at = time.time()
+            if slot:
+                QUEUE.release(self)
 
     def _apply(self, item: bytes) -> None:
         for op, name, value in pickle.loads(item):
@@ -262,6 +286,149 @@ def _work_in_worker(job: Job) -> tuple[str, str]:
     job._publish(force=True)
     job._channel[0].close()
     return status, message
+
+
+class FairQueue:
+    """The server's waiting room for worker slots, shared fairly between owners (see the module docstring)."""
+
+    def __init__(self, capacity: Callable[[], int]):
+        self._capacity = capacity
+        self._cond = threading.Condition()
+        self.waiting: list[Job] = []
+        self.running: list[Job] = []
+        self._served: dict[str, float] = {}  # owner -> when a job of theirs last got a worker
+        self.durations: dict[str, list[float]] = {}  # kind -> seconds the finished jobs of that kind ran here
+
+    def order(self) -> list[Job]:
+        """The waiting jobs in the order they will get a worker (as things stand now)."""
+        with self._cond:
+            waiting, busy, served = list(self.waiting), {}, dict(self._served)
+            for j in self.running:
+                busy[j.owner] = busy.get(j.owner, 0) + 1
+        out = []
+        while waiting:
+            nxt = min(waiting, key=lambda j: (busy.get(j.owner, 0), served.get(j.owner, float("-inf")), j.queued_at))
+            waiting.remove(nxt)
+            out.append(nxt)
+            busy[nxt.owner] = busy.get(nxt.owner, 0) + 1
+            served[nxt.owner] = 1e18 + len(out)  # just served: behind every owner not served in this plan
+        return out
+
+    def typical_seconds(self, kind: str) -> float | None:
+        done = sorted(self.durations.get(kind, []))
+        return done[len(done) // 2] if done else None
+
+    def describe(self, job: Job) -> str:
+        """Where ``job`` waits, in words: its place, the workers, and an estimate when jobs of its kind ran here."""
+        order = self.order()
+        ahead = order.index(job) if job in order else 0
+        cap = max(1, self._capacity())
+        typical = self.typical_seconds(job.kind)
+        wait = "" if typical is None else f"; about {format_duration((ahead // cap + 1) * typical)} until it starts"
+        return (f"waiting for a worker: {ahead} job(s) ahead of it, all {cap} worker process(es) busy{wait} "
+                f"(the queue is shared fairly between everyone using this server)")
+
+    def acquire(self, job: Job, poll_s: float = 0.5) -> bool:
+        """Wait for a worker for ``job``; False when it was stopped first (it then leaves the queue)."""
+        with self._cond:
+            job.queued_at = time.time()
+            self.waiting.append(job)
+        try:
+            while True:
+                with self._cond:
+                    if job._stop.is_set():
+                        return False
+                    if len(self.running) < max(1, self._capacity()) and self.order()[:1] == [job]:
+                        self.waiting.remove(job)
+                        self.running.append(job)
+                        self._served[job.owner] = time.time()
+                        self._cond.notify_all()
+                        job.queued_at = None
+                        return True
+                    job.detail = self.describe(job)
+                    self._cond.wait(poll_s)
+        finally:
+            with self._cond:
+                if job in self.waiting:
+                    self.waiting.remove(job)
+                job.queued_at = None
+                self._cond.notify_all()
+
+    def release(self, job: Job) -> None:
+        with self._cond:
+            if job in self.running:
+                self.running.remove(job)
+                if job.status == "finished":
+                    self.durations.setdefault(job.kind, []).append(job.elapsed)
+                    del self.durations[job.kind][:-50]
+            self._cond.notify_all()
+
+
+def _worker_slots() -> int:
+    from app import workers
+
+    try:
+        return workers.worker_count()
+    except workers.WorkerError:
+        return 1
+
+
+QUEUE = FairQueue(_worker_slots)
+
+
+def followed_by(job: Job, session: str | None) -> None:
+    """Note that the Streamlit session ``session`` shows ``job`` (for :func:`stop_abandoned`)."""
+    if session:
+        job.followers.add(session)
+
+
+def stop_abandoned(is_active: Callable[[str], bool], now: float | None = None) -> list[Job]:
+    """Stop the running jobs whose every follower session has been gone for :data:`ABANDONED_AFTER_S`; those stopped.
+
+    ``is_active(session_id)``: whether a Streamlit session is connected now (``Runtime.is_active_session``).
+    A job no session ever followed (started outside a page) is left alone.
+    """
+    now = time.time() if now is None else now
+    stopped = []
+    for job in all_jobs():
+        if not job.running or not job.followers:
+            continue
+        if any(is_active(s) for s in list(job.followers)):
+            job.unfollowed_since = None
+            continue
+        if job.unfollowed_since is None:
+            job.unfollowed_since = now
+        elif now - job.unfollowed_since >= ABANDONED_AFTER_S:
+            job.stop_reason = (f"stopped: no browser session followed it for {ABANDONED_AFTER_S:.0f} s (every tab "
+                               "that showed it was closed)")
+            job.request_stop()
+            stopped.append(job)
+    return stopped
+
+
+def _watch_abandoned(every_s: float = 5.0) -> None:
+    """A server thread: every few seconds, :func:`stop_abandoned` with the Streamlit runtime's connected sessions."""
+    from streamlit import runtime
+
+    while True:
+        time.sleep(every_s)
+        try:
+            if runtime.exists():
+                stop_abandoned(runtime.get_instance().is_active_session)
+        except Exception:  # noqa: BLE001 - a watchdog never takes the server down
+            pass
+
+
+_WATCHER: list[threading.Thread] = []
+
+
+def start_watchdog() -> None:
+    """Start the abandoned-work watchdog once per server process (called by the app's first page run)."""
+    with _LOCK:
+        if not _WATCHER:
+            t = threading.Thread(target=_watch_abandoned, name="bots-abandoned-jobs", daemon=True)
+            t.start()
+            _WATCHER.append(t)
 
 
 _LOCK = threading.Lock()

@@ -16,7 +16,7 @@ if str(ROOT) not in sys.path:  # `streamlit run app/main.py` puts app/ on the pa
 
 import streamlit as st  # noqa: E402
 
-from app import form, state  # noqa: E402
+from app import form, jobs, state  # noqa: E402
 from app.pages import PAGES as RECORDS  # noqa: E402
 
 PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
@@ -35,6 +35,7 @@ def _app() -> None:
     if state.sign_in_configured() and not state.signed_in():
         _sign_in_page()
         st.stop()
+    jobs.start_watchdog()  # once per server: work whose every browser tab has closed is stopped
     state.keep_widget_state()
     # a new session starts from the design in the URL (a reload, a shared link) on whichever page it opens
     problem = form.ensure_form_state(state.preset_config(state.DEFAULT_PRESET))

@@ -141,7 +141,18 @@ def job_of(key: str, kind: str):
         job_id = st.query_params.get(key)
         if jobs.get(job_id, kind) is not None:
             st.session_state[key] = job_id
-    return jobs.get(job_id, kind)
+    job = jobs.get(job_id, kind)
+    if job is not None:
+        jobs.followed_by(job, _streamlit_session())
+    return job
+
+
+def _streamlit_session() -> str | None:
+    """This browser connection's Streamlit session id (what the runtime reports as connected or not)."""
+    from streamlit.runtime.scriptrunner import get_script_run_ctx
+
+    ctx = get_script_run_ctx()
+    return None if ctx is None else ctx.session_id
 
 
 def follow(key: str, job) -> None:
@@ -244,6 +255,7 @@ def start_job(key: str, job) -> None:
     (``JOB_REFUSED_KEY``, shown at the top of the page by ``main.py``) and keeps following its jobs.
     """
     job.owner = owner_key()
+    jobs.followed_by(job, _streamlit_session())
     try:
         follow(key, jobs.register(job))
     except jobs.TooManyJobs as exc:
