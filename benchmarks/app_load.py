@@ -40,6 +40,7 @@ import datetime as dt
 import json
 import os
 import platform
+import signal
 import statistics
 import subprocess
 import sys
@@ -170,25 +171,10 @@ class Server:
         self._log.close()
 
 
-BROWSER_NICE = {"n": 0}  # --browser-nice
-
-
 def browser_processes(server: Server) -> list:
     """This benchmark's descendants outside the server's tree: Playwright's driver and Chromium's processes."""
     inside = {p.pid for p in server.descendants()} | {server.ps.pid}
     return [p for p in psutil.Process().children(recursive=True) if p.pid not in inside]
-
-
-def yield_browser(server: Server) -> None:
-    """With ``--browser-nice N``: give the browser's processes (new renderers included) niceness N."""
-    if not BROWSER_NICE["n"]:
-        return
-    for p in browser_processes(server):
-        try:
-            if p.nice() < BROWSER_NICE["n"]:
-                p.nice(BROWSER_NICE["n"])
-        except (psutil.NoSuchProcess, psutil.AccessDenied):
-            pass
 
 
 class CpuMeter:
@@ -214,8 +200,14 @@ class CpuMeter:
                 pass
         return out
 
+    @staticmethod
+    def _machine() -> float:
+        t = psutil.cpu_times()
+        return t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
+
     def start(self) -> CpuMeter:
         self.t0, self.before = time.perf_counter(), {k: self._times(v) for k, v in self._groups().items()}
+        self.machine0 = self._machine()
         return self
 
     def stop(self) -> dict:
@@ -224,7 +216,10 @@ class CpuMeter:
         for k, procs in self._groups().items():
             now = self._times(procs)
             out[f"{k}_cpu_s"] = round(sum(v - self.before[k].get(pid, 0.0) for pid, v in now.items()), 2)
-        out["busy_cores"] = round(sum(v for k, v in out.items() if k.endswith("_cpu_s")) / wall, 2) if wall else None
+        ours = sum(v for k, v in out.items() if k.endswith("_cpu_s"))
+        # the machine's busy time less ours: anything else running on these cores meanwhile (it should be ~0)
+        out["other_cpu_s"] = round(max(0.0, self._machine() - self.machine0 - ours), 2)
+        out["busy_cores"] = round((ours + out["other_cpu_s"]) / wall, 2) if wall else None
         return out
 
 
@@ -321,9 +316,7 @@ class Session:
 
 
 async def open_sessions(browser, server: Server, labels: list[str]) -> list[Session]:
-    sessions = list(await asyncio.gather(*(Session(browser, server.url, lb).open() for lb in labels)))
-    yield_browser(server)
-    return sessions
+    return list(await asyncio.gather(*(Session(browser, server.url, lb).open() for lb in labels)))
 
 
 async def together(sessions: list[Session], names: list[str]) -> list[dict]:
@@ -381,7 +374,6 @@ async def warm_and_solo(browser, server: Server, workers: int, solo_runs: int) -
 async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe: bool) -> dict:
     sessions = await open_sessions(browser, server, [f"c{n}-s{i + 1}" for i in range(n)])
     prober = await Session(browser, server.url, "probe").open() if probe else None
-    yield_browser(server)
     health = Sampler(0.5, server.health)
     health.start()
     halt = asyncio.Event()
@@ -424,6 +416,7 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
     rows: list[dict] = []
     sampler = Sampler(10.0, lambda: (server.rss_mb(), len(rows)))
     sampler.start()
+    cpu = CpuMeter(server).start()
     end = sampler.t0 + minutes * 60
     idle: list[tuple[float, int, float]] = []  # (t, runs, rss) between rounds
     k = 0
@@ -432,6 +425,7 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
         rows += await together(sessions, [f"load-mem-{i + 1}-{k}" for i in range(n)])
         idle.append((time.perf_counter() - sampler.t0, len(rows), server.rss_mb()))
     series = sampler.stop()
+    cpu = cpu.stop()
     for s in sessions:
         await s.close()
     warm = next(x for x in idle if x[1] >= warm_runs)
@@ -443,7 +437,7 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "run_s_max": rnd(max(times)), "warmup_runs": warm[1], "rss_after_warmup_mb": rnd(warm[2], 1),
             "rss_end_mb": rnd(last[2], 1), "growth_mb": rnd(growth, 1), "idle_max_after_warmup_mb": rnd(max(after), 1),
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
-            "growth_goal_met": growth <= GOALS["memory_growth_mb"], "processes_at_end": server.process_count(),
+            "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
             "isolation": isolation(rows),
             "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1)} for t, r, m in idle],
             "series": [{"t_s": round(t, 1), "rss_mb": round(v[0], 1), "runs": v[1]} for t, v in series]}
@@ -487,6 +481,12 @@ def summary_table(report: dict) -> str:
                       f"{m['run_s_median']:.1f} s): after {m['warmup_runs']} runs {m['rss_after_warmup_mb']} MB, end "
                       f"{m['rss_end_mb']} MB, growth {m['growth_mb']} MB (goal <= {GOALS['memory_growth_mb']:g}: "
                       f"{m['growth_goal_met']}); isolated {m['isolation']['ok']}"]
+    lines += ["", "CPU seconds (server process / its Dask workers / Chromium / anything else on the machine), wall, busy cores:"]
+    phases = [("solo", report["solo"]["cpu"]), *((f"{c['sessions']} sessions", c["cpu"]) for c in report["cases"])]
+    phases += [("memory", m["cpu"])] if m else []
+    for label, c in phases:
+        lines.append(f"  {label:<11} {c['server_cpu_s']:7.1f} / {c['workers_cpu_s']:7.1f} / {c['browser_cpu_s']:7.1f} / "
+                     f"{c['other_cpu_s']:7.1f}   wall {c['wall_s']:7.1f} s, {c['busy_cores']:.2f} cores")
     g = report["goals_met"]
     lines += ["", "goals: " + ", ".join(f"{k} {v}" for k, v in g.items())]
     return "\n".join(lines)
@@ -499,21 +499,21 @@ def main() -> None:
     ap.add_argument("--solo-runs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="a smoke run: --sessions 1,3 --minutes 2")
     ap.add_argument("--out", default="benchmarks/results/app_load.json")
-    ap.add_argument("--browser-nice", type=int, default=0, metavar="N",
-                    help="run Chromium at niceness N (a diagnosis: the people's browsers yield the cores to the server, "
-                         "as on their own machines; the waits then see the page late)")
     ap.add_argument("--streamlit-option", action="append", default=[], metavar="KEY=VALUE",
                     help="an extra option for `streamlit run` (repeatable; a diagnosis, e.g. runner.postScriptGC=false: the "
                          "app as served takes none)")
     args = ap.parse_args()
     if args.quick:
         args.sessions, args.minutes = "1,3", 2.0
-    BROWSER_NICE["n"] = args.browser_nice
     args.sessions = [int(x) for x in str(args.sessions).split(",") if x.strip()]
     if not CHROMIUM.exists():
         raise SystemExit(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
     workers = int(os.environ.get("BOTS_APP_WORKERS") or os.cpu_count() or 1)
+    busy_before = psutil.cpu_percent(interval=3.0) / 100 * (os.cpu_count() or 1)
+    if busy_before > 0.3:
+        print(f"warning: {busy_before:.1f} cores were busy before the start - the figures will be slower", flush=True)
     t_start = time.perf_counter()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a `timeout` or kill still stops the server's tree
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp), args.streamlit_option)
         print(f"server on {server.url} started in {server.start_s:.1f} s ({workers} worker processes)", flush=True)
@@ -534,11 +534,11 @@ def main() -> None:
     report = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
               "machine": {"cores": os.cpu_count(), "physical_cores": psutil.cpu_count(logical=False),
                           "memory_gb": round(psutil.virtual_memory().total / 2**30, 1), "platform": platform.platform(),
+                          "busy_cores_before": round(busy_before, 2), "load_average_end": [round(x, 2) for x in os.getloadavg()],
                           "python": platform.python_version()},
               "workers": workers, "server_start_s": round(server.start_s, 2), "goals": GOALS, "goals_met": goals,
               "args": {"sessions": args.sessions, "minutes": args.minutes, "solo_runs": args.solo_runs, "quick": args.quick,
-                       "streamlit_options": args.streamlit_option,
-                       "browser_nice": args.browser_nice},
+                       "streamlit_options": args.streamlit_option},
               **result, "page_switch_case": largest["sessions"], "server_log_problems": problems,
               "total_s": round(time.perf_counter() - t_start, 1)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -174,19 +174,30 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _anchor_of(text: str, db: str) -> str:
-    """``--against``: an anchor ``N:HASH``, or a head log file - its last line for this study file."""
+def _anchor_of(text: str, db: str, public_key: str | None = None) -> str:
+    """``--against``: an anchor ``N:HASH``, or a head log file - its last line for this study file (with
+    ``public_key``: its last line signed by that key, every line for the file having to be signed)."""
     from pathlib import Path
+
+    from .signing import load_public, signed_heads
 
     path = Path(text)
     if ":" in text and not path.is_file():
+        if public_key:
+            raise ValueError("--public-key checks the signatures of a head log: give --against the log file")
         return text
     if not path.is_file():
         raise ValueError(f"--against {text[:80]!r}: neither an anchor (<events>:<hash>, as `bots study status` prints "
                          "it) nor a head log file")
     target = str(Path(db).resolve())
-    heads = [line.split("\t")[2].strip() for line in path.read_text(encoding="utf-8", errors="replace").splitlines()
-             if line.count("\t") == 2 and line.split("\t")[1] == target]
+    if public_key:
+        heads, problems = signed_heads(path, target, load_public(public_key))
+        if problems:
+            raise ValueError(f"--against {text}: {problems[0]}" + (f" (and {len(problems) - 1} more line(s))"
+                                                                  if len(problems) > 1 else ""))
+    else:
+        heads = [line.split("\t")[2].strip() for line in path.read_text(encoding="utf-8", errors="replace").splitlines()
+                 if line.count("\t") in (2, 3) and line.split("\t")[1] == target]
     if not heads:
         raise ValueError(f"--against {text}: the head log holds no line for {target}")
     return heads[-1]
@@ -201,7 +212,9 @@ def _say_head(db: str) -> None:
 
 def cmd_verify(args: argparse.Namespace) -> int:
     try:
-        against = None if args.against is None else _anchor_of(args.against, args.db)
+        if args.public_key and args.against is None:
+            raise ValueError("--public-key goes with --against HEADLOG")
+        against = None if args.against is None else _anchor_of(args.against, args.db, args.public_key)
         report = verify(args.db, against=against)
     except ValueError as exc:
         _err(f"error: {exc}")
@@ -289,6 +302,20 @@ def cmd_members(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from .signing import SigningError, generate_key
+
+    try:
+        private, public = generate_key(args.out)
+    except SigningError as exc:
+        _err(f"error: {exc}")
+        return 2
+    print(f"wrote the signing key {private} (keep it on the server only, readable by the server's user: "
+          f"BOTS_AUDIT_SIGNING_KEY={private}) and the public key {public} (give it to whoever verifies: "
+          f"`bots study verify --db FILE --against HEADLOG --public-key {public}`)")
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     paths = export(args.db, args.out)
     print(f"wrote {len(paths)} files to {args.out}")
@@ -313,6 +340,12 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
         p.set_defaults(func=_guarded(_acting(fn)))
         return p
 
+    k = sub.add_parser("keygen", help="make an Ed25519 key pair that signs the audit head log",
+                       description="Make an Ed25519 key pair: PREFIX.key signs every line of the head log "
+                                   "($BOTS_AUDIT_SIGNING_KEY, with $BOTS_AUDIT_HEAD_LOG), PREFIX.pub checks them "
+                                   "(`bots study verify --against HEADLOG --public-key PREFIX.pub`).")
+    k.add_argument("--out", required=True, metavar="PREFIX", help="write PREFIX.key (mode 600) and PREFIX.pub")
+    k.set_defaults(func=_guarded(cmd_keygen))
     p = command("new", cmd_new, "create a study store from a study config")
     p.add_argument("config", metavar="CONFIG.toml")
     p.add_argument("--name", help="study name (default: the config's name)")
@@ -338,6 +371,9 @@ def add_study_commands(subparsers: argparse._SubParsersAction) -> argparse._SubP
                    help="an earlier head of this file kept elsewhere (<events>:<hash>, printed after every write and "
                         "by `status`), or a head log file ($BOTS_AUDIT_HEAD_LOG): the file must extend it - this "
                         "catches a rewrite of the whole file with recomputed hashes, or a cut of its last events")
+    v.add_argument("--public-key", metavar="PUB", help="with --against HEADLOG: accept only lines signed by this "
+                                                        "deployment key (`bots study keygen`; $BOTS_AUDIT_SIGNING_KEY "
+                                                        "signs the log)")
     p = command("adopt", cmd_adopt, "adopt a new remaining schedule (and method) between rounds - after `bots study "
                                     "replan`; recorded rounds stay as they happened; an audit event")
     p.add_argument("--schedule", required=True, metavar="SIZES",

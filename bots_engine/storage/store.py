@@ -8,7 +8,8 @@ study exactly), plus an append-only event log.
 
 Rules:
 
-* **Schema** ``SCHEMA_VERSION = 3`` (2 added the audit chain, 3 the ``amendments`` table), kept
+* **Schema** ``SCHEMA_VERSION = 5`` (2 added the audit chain, 3 the ``amendments`` table, 4 the
+  events' actor, 5 the ``members`` table: roles per study, :mod:`.access`), kept
   in the ``meta`` table (``schema_version``, ``application``) and in ``PRAGMA user_version``;
   ``PRAGMA application_id`` is :data:`APPLICATION_ID`. A file that is missing, not SQLite, SQLite
   but not a study store, a store written with a newer schema, or one whose tables, columns, column
@@ -497,6 +498,7 @@ class StudyStore:
         """
         if self.readonly:
             raise StoreError(f"{self.path}: opened for reading only")
+        self._signing_key()  # a signing key that cannot be used refuses the write before it starts
         if self.version < SCHEMA_VERSION and not migrating:
             raise StoreError(self._old_schema_refusal())
         if self.version >= SCHEMA_VERSION and not self.integrity.ok:
@@ -556,13 +558,21 @@ class StudyStore:
         """After a write: append the new head to the append-only head log named by ``$BOTS_AUDIT_HEAD_LOG``, if set.
 
         One line per write - ``time<TAB>file<TAB>head`` - opened for appending only, so the log keeps
-        every head the file has had; a log that cannot be written is a StoreError after the write
-        (the write itself stands: the message says so).
+        every head the file has had; with ``$BOTS_AUDIT_SIGNING_KEY`` a fourth field signs the line
+        (:mod:`.signing`). A log that cannot be written is a StoreError after the write (the write
+        itself stands: the message says so).
         """
         target = os.environ.get(HEAD_LOG_ENV)
         if not target or self.version < 2:
             return
-        line = f"{utc_now()}\t{Path(self.path).resolve()}\t{audit.head(self.conn)}\n"
+        now, file, head = utc_now(), str(Path(self.path).resolve()), audit.head(self.conn)
+        line = f"{now}\t{file}\t{head}"
+        key = self._signing_key()
+        if key is not None:
+            from .signing import sign
+
+            line += "\t" + sign(key, now, file, str(head))
+        line += "\n"
         try:
             fd = os.open(target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             try:
@@ -573,6 +583,20 @@ class StudyStore:
             raise StoreError(f"{self.path}: written, but its new audit head could not be appended to the head log "
                              f"{target} (${HEAD_LOG_ENV}): {exc.strerror or exc}; note the head from `bots study status "
                              f"--db {self.path}`") from None
+
+    def _signing_key(self):
+        """The deployment's Ed25519 key (``$BOTS_AUDIT_SIGNING_KEY``), read once; None when not configured."""
+        path = os.environ.get("BOTS_AUDIT_SIGNING_KEY")
+        if not path or not os.environ.get(HEAD_LOG_ENV):
+            return None
+        if getattr(self, "_key", None) is None or self._key[0] != path:
+            from .signing import SigningError, load_private
+
+            try:
+                self._key = (path, load_private(path))
+            except SigningError as exc:
+                raise StoreError(f"{self.path}: $BOTS_AUDIT_SIGNING_KEY: {exc}; nothing was written") from None
+        return self._key[1]
 
     def require_current_schema(self) -> None:
         """:class:`StoreError` (say to run ``bots study migrate``) when the file is at an older schema version."""
