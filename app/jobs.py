@@ -31,6 +31,7 @@ No streamlit import here: the registry lives in this module, imported once per s
 
 from __future__ import annotations
 
+import logging
 import pickle
 import threading
 import time
@@ -403,6 +404,8 @@ def stop_abandoned(is_active: Callable[[str], bool], now: float | None = None) -
                                "that showed it was closed)")
             job.request_stop()
             stopped.append(job)
+            logging.getLogger("bots.jobs").warning("stopped %s job %s of %s: no connected browser session followed it "
+                                                   "for %.0f s", job.kind, job.id, job.owner[:40], ABANDONED_AFTER_S)
     return stopped
 
 
@@ -413,7 +416,7 @@ def _watch_abandoned(every_s: float = 5.0) -> None:
     while True:
         time.sleep(every_s)
         try:
-            if runtime.exists():
+            if runtime.exists() and isinstance(runtime.get_instance(), runtime.Runtime):  # AppTest's is a mock
                 stop_abandoned(runtime.get_instance().is_active_session)
         except Exception:  # noqa: BLE001 - a watchdog never takes the server down
             pass

@@ -42,6 +42,7 @@ EDITS = {
     "views/calibrate.py": [("number_input", "cal.draws", 7), ("number_input", "cal.seed", 3),
                            ("multiselect", "cal.fixed", ["habituation_decay"]),
                            ("radio", "cal.source", "A study's recorded rounds")],
+    "views/workspace.py": [("text_input", "ws.name", "my-plan")],
 }
 
 

@@ -329,7 +329,10 @@ def _adopt_form(db: Path, job, next_round: int) -> None:
                  placeholder="e.g. the MRT showed faster disengagement than planned; fewer, larger rounds give the "
                              "remaining participants more benefit in the fitted world and its draws",
                  help="why the plan changes, in words the protocol amendment can quote; stored in the audit trail")
-    st.text_input("Adopted by", key="study.adopt_by", max_chars=200, help="who adopts the change (recorded with it)")
+    if state.signed_in() and not st.session_state.get("study.adopt_by"):
+        st.session_state["study.adopt_by"] = state.person().name  # the signed-in person, unless typed otherwise
+    st.text_input("Adopted by", key="study.adopt_by", max_chars=200, help="who adopts the change (recorded with it; "
+                                                                          "the audit event names who signed in too)")
     st.button("Adopt this schedule", key="btn.study_adopt", on_click=_adopt,
               args=(db, job),
               help="the remaining rounds follow it from the next round on; the rounds recorded stay as they happened; "
