@@ -65,7 +65,7 @@ FAILED = "The simulated study failed"
 OTHER_DESIGN_NOTE = "These results are for the design as it was when Run was clicked"
 PROBE_PAGES = (("Study plan", "Study plan"), ("Method", "Method"), ("Design & simulate", DESIGN_HEADING))
 GOALS = {"ratio_3": 2.0, "ratio_6": 3.5, "switch_p95_s": 2.0, "health_s": 0.2, "memory_growth_mb": 100.0}
-RUN_TIMEOUT_MS = 900_000
+RUN_TIMEOUT_MS = 300_000  # a run that has not finished by then is recorded as timed out (seconds None)
 VIEWPORT = {"width": 1400, "height": 900}
 
 
@@ -296,16 +296,31 @@ class Session:
 
     async def press_run(self, name: str) -> dict:
         """Click Run and wait until the page shows the run finished; the seconds and what the page showed."""
+        from playwright.async_api import TimeoutError as PlaywrightTimeout
+
         page = self.page
         before = self.run_id()
         t0 = time.perf_counter()
-        await page.get_by_role("button", name=RUN_BUTTON).first.click()
-        progress = page.get_by_text(f"Simulating {name}").first
-        await progress.wait_for(timeout=RUN_TIMEOUT_MS)  # the progress box of *this* design's run
-        await progress.wait_for(state="hidden", timeout=RUN_TIMEOUT_MS)
-        await page.get_by_text(FINISHED).or_(page.get_by_text(FAILED)).first.wait_for(timeout=RUN_TIMEOUT_MS)
-        seconds = time.perf_counter() - t0
-        await self.settled()
+        step = "click Run"
+        try:
+            await page.get_by_role("button", name=RUN_BUTTON).first.click(timeout=60_000)
+            progress = page.get_by_text(f"Simulating {name}").first
+            step = "its progress box"
+            await progress.wait_for(timeout=RUN_TIMEOUT_MS)  # the progress box of *this* design's run
+            step = "the end of the progress box"
+            await progress.wait_for(state="hidden", timeout=RUN_TIMEOUT_MS)
+            step = "the finished message"
+            await page.get_by_text(FINISHED).or_(page.get_by_text(FAILED)).first.wait_for(timeout=RUN_TIMEOUT_MS)
+            seconds = time.perf_counter() - t0
+            step = "the page settled"
+            await self.settled()
+        except PlaywrightTimeout:
+            text = await page.evaluate("() => (document.querySelector('[data-testid=\"stMain\"]') || document.body)"
+                                       ".innerText.slice(0, 600)")
+            print(f"{self.label}: run {name} timed out waiting for {step}", flush=True)
+            return {"session": self.label, "name": name, "seconds": None, "finished": False, "timed_out": step,
+                    "page_text": text, "run_id": self.run_id(), "new_run_id": False, "name_kept": False,
+                    "own_results": False, "error_elements": 0}
         finished = await page.get_by_text(FINISHED).count() > 0
         errors = await page.locator('[data-testid="stException"], [data-testid="stAlertContentError"]').count()
         run_id = self.run_id()
@@ -327,17 +342,22 @@ async def together(sessions: list[Session], names: list[str]) -> list[dict]:
 
 async def probe_switches(probe: Session, halt: asyncio.Event) -> list[float]:
     """Switch pages in the sidebar until ``halt``: each switch's seconds from the click to the page's heading."""
-    latencies, k = [], 0
+    from playwright.async_api import TimeoutError as PlaywrightTimeout
+
+    latencies, timeouts, k = [], 0, 0
     while not halt.is_set():
         title, heading = PROBE_PAGES[k % len(PROBE_PAGES)]
         k += 1
         link = probe.page.locator('[data-testid="stSidebarNav"] a', has_text=title).first
-        t0 = time.perf_counter()
-        await link.click()
-        await probe.page.get_by_role("heading", name=heading, exact=True).first.wait_for(timeout=120_000)
-        latencies.append(time.perf_counter() - t0)
-        await probe.settled()  # the page drawn in full before the next click (not timed)
-    return latencies
+        try:
+            t0 = time.perf_counter()
+            await link.click(timeout=60_000)
+            await probe.page.get_by_role("heading", name=heading, exact=True).first.wait_for(timeout=60_000)
+            latencies.append(time.perf_counter() - t0)
+            await probe.settled(timeout_ms=120_000)  # the page drawn in full before the next click (not timed)
+        except PlaywrightTimeout:
+            timeouts += 1
+    return latencies, timeouts
 
 
 def isolation(rows: list[dict]) -> dict:
@@ -364,11 +384,12 @@ async def warm_and_solo(browser, server: Server, workers: int, solo_runs: int) -
     for k in range(solo_runs):
         await solo.set_name(f"load-solo-{k + 1}")
         rows.append(await solo.press_run(f"load-solo-{k + 1}"))
-        print(f"solo run {k + 1}: {rows[-1]['seconds']:.2f} s", flush=True)
+        print(f"solo run {k + 1}: {rows[-1]['seconds']} s", flush=True)
     cpu = cpu.stop()
     await solo.close()
     return {"warmup_s": round(warm_s, 3), "warmup_rows": warm_rows, "rows": rows, "cpu": cpu,
-            "solo_s": round(statistics.median(r["seconds"] for r in rows), 3), "isolation": isolation(rows)}
+            "solo_s": round(statistics.median(r["seconds"] for r in rows if r["seconds"] is not None), 3),
+            "isolation": isolation(rows)}
 
 
 async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe: bool) -> dict:
@@ -384,24 +405,26 @@ async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe:
     wall = time.perf_counter() - t0
     cpu = cpu.stop()
     halt.set()
-    switches = await probe_task if probe_task else []
+    switches, switch_timeouts = await probe_task if probe_task else ([], 0)
     health_samples = health.stop()
     for s in [*sessions, *([prober] if prober else [])]:
         await s.close()
-    ratios = [r["seconds"] / solo_s for r in rows]
+    ratios = [None if r["seconds"] is None else r["seconds"] / solo_s for r in rows]
+    slowest = None if None in ratios else max(ratios)  # None: a run timed out
     limit = GOALS.get(f"ratio_{n}")
     case = {"sessions": n, "wall_s": round(wall, 3), "run_s": [r["seconds"] for r in rows],
-            "ratios": [round(x, 3) for x in ratios], "slowest_ratio": round(max(ratios), 3), "ratio_goal": limit,
-            "ratio_goal_met": None if limit is None else max(ratios) <= limit,
+            "ratios": [rnd(x) for x in ratios], "slowest_ratio": rnd(slowest), "ratio_goal": limit,
+            "ratio_goal_met": None if limit is None else slowest is not None and slowest <= limit,
             "health": health_summary(health_samples), "cpu": cpu, "isolation": isolation(rows), "rows": rows}
     case["health_goal_met"] = (case["health"]["failed"] == 0 and case["health"]["max_s"] is not None
                                and case["health"]["p95_s"] <= GOALS["health_s"] and case["health"]["max_s"] <= GOALS["health_s"])
     if probe:
-        case["page_switch"] = {"count": len(switches), "p50_s": rnd(pct(switches, 50)), "p95_s": rnd(pct(switches, 95)),
+        case["page_switch"] = {"count": len(switches), "timeouts": switch_timeouts, "p50_s": rnd(pct(switches, 50)),
+                               "p95_s": rnd(pct(switches, 95)),
                                "max_s": rnd(max(switches)) if switches else None, "latencies_s": [rnd(x) for x in switches]}
-        case["page_switch_goal_met"] = bool(switches) and pct(switches, 95) <= GOALS["switch_p95_s"]
-    print(f"{n} session(s): runs {', '.join(f'{x:.1f}' for x in case['run_s'])} s, slowest {case['slowest_ratio']:.2f}x "
-          f"solo" + (f"; {len(switches)} page switches" if probe else ""), flush=True)
+        case["page_switch_goal_met"] = bool(switches) and not switch_timeouts and pct(switches, 95) <= GOALS["switch_p95_s"]
+    print(f"{n} session(s): runs {case['run_s']} s, slowest {case['slowest_ratio']}x solo"
+          + (f"; {len(switches)} page switches" if probe else ""), flush=True)
     return case
 
 
@@ -424,17 +447,20 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
         k += 1
         rows += await together(sessions, [f"load-mem-{i + 1}-{k}" for i in range(n)])
         idle.append((time.perf_counter() - sampler.t0, len(rows), server.rss_mb()))
+        if any(r["seconds"] is None for r in rows[-n:]):
+            break  # a run timed out: its session is not idle, the series ends here
     series = sampler.stop()
     cpu = cpu.stop()
     for s in sessions:
         await s.close()
-    warm = next(x for x in idle if x[1] >= warm_runs)
+    warm = next((x for x in idle if x[1] >= warm_runs), idle[-1])
     last = idle[-1]
     growth = last[2] - warm[2]
-    times = [r["seconds"] for r in rows]
+    times = [r["seconds"] for r in rows if r["seconds"] is not None]
     after = [x[2] for x in idle if x[0] >= warm[0]]
-    return {"sessions": n, "minutes": minutes, "rounds": k, "runs": len(rows), "run_s_median": rnd(statistics.median(times)),
-            "run_s_max": rnd(max(times)), "warmup_runs": warm[1], "rss_after_warmup_mb": rnd(warm[2], 1),
+    return {"sessions": n, "minutes": minutes, "rounds": k, "runs": len(rows),
+            "run_s_median": rnd(statistics.median(times)) if times else None,
+            "run_s_max": rnd(max(times, default=None)), "warmup_runs": warm[1], "rss_after_warmup_mb": rnd(warm[2], 1),
             "rss_end_mb": rnd(last[2], 1), "growth_mb": rnd(growth, 1), "idle_max_after_warmup_mb": rnd(max(after), 1),
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
             "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
@@ -472,13 +498,14 @@ def summary_table(report: dict) -> str:
         health = f"{h['p95_s']:.3f}/{h['max_s']:.3f}" if h["max_s"] is not None else "n/a"
         sw = c.get("page_switch")
         switch = f"{sw['p50_s']:.2f}/{sw['p95_s']:.2f} (n={sw['count']})" if sw and sw["count"] else "-"
-        runs = ", ".join(f"{x:.1f}" for x in c["run_s"])
-        lines.append(f"{c['sessions']:>8} {runs:<40} {c['slowest_ratio']:>7.2f}x {goal:>6} {met:>5} "
+        runs = ", ".join("timed out" if x is None else f"{x:.1f}" for x in c["run_s"])
+        slowest = "n/a" if c["slowest_ratio"] is None else f"{c['slowest_ratio']:.2f}x"
+        lines.append(f"{c['sessions']:>8} {runs:<40} {slowest:>8} {goal:>6} {met:>5} "
                      f"{str(c['isolation']['ok']):>8} {health:>19} {switch:>19}")
     m = report["memory"]
     if m:
         lines += ["", f"memory ({m['sessions']} sessions, {m['minutes']:g} min, {m['runs']} runs, median run "
-                      f"{m['run_s_median']:.1f} s): after {m['warmup_runs']} runs {m['rss_after_warmup_mb']} MB, end "
+                      f"{m['run_s_median']} s): after {m['warmup_runs']} runs {m['rss_after_warmup_mb']} MB, end "
                       f"{m['rss_end_mb']} MB, growth {m['growth_mb']} MB (goal <= {GOALS['memory_growth_mb']:g}: "
                       f"{m['growth_goal_met']}); isolated {m['isolation']['ok']}"]
     lines += ["", "CPU seconds (server process / its Dask workers / Chromium / anything else on the machine), wall, busy cores:"]

@@ -195,6 +195,14 @@ def no_errors(page) -> None:
         assert found.count() == 0, f"{testid}: {found.first.inner_text()}"
 
 
+def fill(page, label: str, value: str) -> None:
+    """Type ``value`` into the text field labelled ``label``, press Enter and wait until the rerun is drawn."""
+    field = page.get_by_label(label, exact=True).first
+    field.fill(value)
+    field.press("Enter")
+    idle(page)
+
+
 def widget(page, key: str):
     """The element container of the widget with this Streamlit key (class ``st-key-<key>``)."""
     return page.locator(".st-key-" + key.replace(".", "-")).first

@@ -117,14 +117,18 @@ def strip_members(db: Path) -> None:
         c.execute("DROP TABLE IF EXISTS members")
 
 
-def as_schema_4(db: Path) -> None:
-    """The file as schema 4 (actors, no members) - what a study made by the previous bots-engine looks like."""
+def _say_schema(db: Path, version: int) -> None:
     import sqlite3
 
-    strip_members(db)
     with sqlite3.connect(db) as c:
-        c.execute("UPDATE meta SET value = '4' WHERE key = 'schema_version'")
-        c.execute("PRAGMA user_version = 4")
+        c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(version),))
+        c.execute(f"PRAGMA user_version = {int(version)}")
+
+
+def as_schema_4(db: Path) -> None:
+    """The file as schema 4 (actors, no members) - what a study made by the previous bots-engine looks like."""
+    strip_members(db)
+    _say_schema(db, 4)
 
 
 def strip_actors(db: Path) -> None:
@@ -146,10 +150,6 @@ def strip_actors(db: Path) -> None:
 
 
 def as_schema_3(db: Path) -> None:
-    """The file as schema 3 (no actors) - what a study made by the previous bots-engine looks like."""
-    import sqlite3
-
+    """The file as schema 3 (no actors) - what a study made by the bots-engine before schema 4 looks like."""
     strip_actors(db)
-    with sqlite3.connect(db) as c:
-        c.execute("UPDATE meta SET value = '3' WHERE key = 'schema_version'")
-        c.execute("PRAGMA user_version = 3")
+    _say_schema(db, 3)

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+from browser_testing import fill as _fill
 from browser_testing import full_page_screenshot, streamlit_server, wait_charts_drawn, watch_runs
 from browser_testing import go as _go
 from browser_testing import idle as _idle
@@ -59,13 +60,6 @@ def _screenshot(page, name: str) -> None:
     if os.environ.get("BOTS_UPDATE_SCREENSHOTS") == "1":  # refresh the README's screenshots only when asked
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, SCREENSHOTS / f"{name}.png")
-
-
-def _fill(page, label: str, value: str) -> None:
-    field = page.get_by_label(label, exact=True).first
-    field.fill(value)
-    field.press("Enter")
-    _idle(page)
 
 
 def _wait_value(page, key: str, expected: str, timeout_ms: int = 60_000) -> None:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 from browser_testing import CHROMIUM_ARGS, free_port, streamlit_server, watch_runs
+from browser_testing import fill as _fill
 from browser_testing import go as _go
 from browser_testing import idle as _idle
 from browser_testing import no_errors as _no_errors
@@ -84,10 +85,7 @@ def _members(page):
 
 
 def _give_role(page, who: str, role: str) -> None:
-    field = page.get_by_label("Person", exact=True).first
-    field.fill(who)
-    field.press("Enter")
-    _idle(page)
+    _fill(page, "Person", who)
     _pick(page, "study.member_role", role)
     page.get_by_role("button", name="Save the member").click()
     page.get_by_text(f"email:{who} is now {role}.").first.wait_for(timeout=60_000)
@@ -113,10 +111,7 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
 
             _sign_in(ada, url, "ada")
             _open_studies(ada)
-            field = ada.get_by_label("New study file name", exact=True).first
-            field.fill("trial-a")
-            field.press("Enter")
-            _idle(ada)
+            _fill(ada, "New study file name", "trial-a")
             ada.get_by_role("button", name="Create study file").click()
             ada.get_by_text("Created ").first.wait_for()
             _idle(ada)
@@ -161,10 +156,7 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
 
             # personal workspaces: Ada's saved design is hers; Bob's workspace has none of it
             _go(ada, "My workspace", "My workspace")
-            field = ada.get_by_label("Save the current design as", exact=True).first
-            field.fill("ada-plan")
-            field.press("Enter")
-            _idle(ada)
+            _fill(ada, "Save the current design as", "ada-plan")
             ada.get_by_role("button", name="Save to my workspace").click()
             ada.get_by_text("Saved the current design as ada-plan.").first.wait_for()
             _go(bob, "My workspace", "My workspace")

@@ -16,7 +16,7 @@ from bots_engine.export import charts
 from bots_engine.export import views as V
 from bots_engine.methods import METHOD_NAMES, get_method
 from bots_engine.storage import StoreError, create_study, export, next_round, record, simulate_round, status
-from bots_engine.storage.access import ACTIONS, set_member, studies_of
+from bots_engine.storage.access import ACTIONS, role_in, set_member
 from bots_engine.storage.identity import Person, acting_as, run_as
 from bots_engine.storage.ingest import MAX_FILE_BYTES
 from bots_engine.storage.store import HEAD_LOG_ENV, REMOVED, ROLES, is_within, study_file_name
@@ -71,6 +71,11 @@ def _stamp(path: Path) -> tuple[str, int, int]:
 def _status(path: str, mtime: int, size: int, me: Person) -> dict:
     with acting_as(me):
         return status(path)
+
+
+@st.cache_data(show_spinner=False, max_entries=512)
+def _role(path: str, mtime: int, size: int, me: Person) -> str | None:
+    return role_in(path, me)
 
 
 @st.cache_data(show_spinner=False, max_entries=16)
@@ -345,7 +350,8 @@ st.caption(f"Study folder: {state.md(folder)} - set by the server (${state.STUDI
            "are listed, opened and created only there.")
 me = state.person()
 # signed in: only the studies this person is a member of (with their role); local mode: every study file
-roles = {p.name: role for p, role in studies_of(folder, me)} if folder.is_dir() else {}
+roles = {p.name: r for p in (sorted(folder.glob("*.db")) if folder.is_dir() else [])
+         if p.is_file() and not p.is_symlink() and (r := _role(*_stamp(p), me)) is not None}
 files = sorted(roles)
 
 msg = st.session_state.pop(MSG_KEY, None)

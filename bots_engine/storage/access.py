@@ -114,6 +114,18 @@ def set_member(db_path: str | Path, person: str, role: str, name: str | None = N
         return [{"person": k, "name": n, "role": r} for k, (n, r) in store.members().items()]
 
 
+def role_in(path: str | Path, person: Person) -> str | None:
+    """``person``'s role in the study file ``path`` (``"local"`` for a local person; None: not a member, or a file
+    that cannot be opened or whose audit trail does not verify)."""
+    if not person.signed_in:
+        return "local"
+    try:
+        with StudyStore.open(path, readonly=True) as store:
+            return role_of(store, person) if store.integrity.ok else None
+    except StoreError:
+        return None
+
+
 def studies_of(folder: str | Path, person: Person) -> list[tuple[Path, str]]:
     """The study files directly in ``folder`` that ``person`` may read, with the role: ``(path, role)`` sorted by name.
 
@@ -123,14 +135,7 @@ def studies_of(folder: str | Path, person: Person) -> list[tuple[Path, str]]:
     for path in sorted(Path(folder).glob("*.db")):
         if path.is_symlink() or not path.is_file():
             continue
-        if not person.signed_in:
-            out.append((path, "local"))
-            continue
-        try:
-            with StudyStore.open(path, readonly=True) as store:
-                role = role_of(store, person)
-        except StoreError:
-            continue
+        role = role_in(path, person)
         if role is not None:
             out.append((path, role))
     return out
