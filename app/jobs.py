@@ -392,7 +392,7 @@ def stop_abandoned(is_active: Callable[[str], bool], now: float | None = None) -
     now = time.time() if now is None else now
     stopped = []
     for job in all_jobs():
-        if not job.running or not job.followers:
+        if not job.running or not job.followers or job._stop.is_set():  # (a stop asked for: it ends at a checkpoint)
             continue
         if any(is_active(s) for s in list(job.followers)):
             job.unfollowed_since = None

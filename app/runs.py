@@ -243,6 +243,8 @@ class DesignRun(Job):
         k, n = self.rounds_done, self.num_rounds
         rounds = f"{k} of {n} rounds finished (rounds 0-{n - 1}, round 0 the MRT)"
         if self.status == "running":
+            if self.queued_at is not None:
+                return f"waiting for a worker ({n} rounds to run)"
             if k < n:
                 return f"running round {k}: {rounds}"
             return f"running: repetition {len(self.rep_results) + 2} of {self.reps}" if self.reps > 1 else \

@@ -23,13 +23,17 @@ page shows, never fixed sleeps). Goals on two cores (the issue "A team service")
 4. No session shows another's run: every session's run id (``?run=`` in its URL) differs from the others', its
    progress box named its own design, its results carry no "for the design as it was when Run was clicked" note
    (the run's config is the form's), and its Study name field still shows its own name afterwards.
-5. Server memory over repeated runs: for ``--minutes`` two sessions run the default study again and again; the RSS
-   of the server process and all its descendants (the Dask workers) is sampled every 10 s (psutil). Reported:
-   the memory after warm-up (when the first 3 runs have finished), at the end, the growth (goal <= 100 MB) and the
-   number of runs.
+5. Server memory over repeated runs: for ``--minutes`` two sessions press Run together, round after round, with
+   the default study; the RSS of the server process and all its descendants (the Dask workers) is sampled every
+   10 s (psutil) and between rounds, when no run goes on. Reported: the memory after warm-up (the first rounds,
+   until 3 runs have finished) and at the end, both between rounds, the growth (goal <= 100 MB) and the number of
+   runs.
 
-The browser runs on the same cores as the server and its workers (as it would on a one-machine team service, the
-people's browsers aside): its rendering is part of what is measured.
+The browser runs on the same cores as the server and its workers (on a team service the people's browsers are on
+their own machines): every phase reports the CPU seconds of the server process, its worker processes, Chromium
+and anything else on the machine meanwhile, so that a figure slowed by the browser, or by other work on the
+machine, says so. ``--streamlit-option KEY=VALUE`` passes an option to ``streamlit run`` for a diagnosis (the app
+as served takes none).
 """
 
 from __future__ import annotations
@@ -119,11 +123,12 @@ class Server:
             return None
         return time.perf_counter() - t0 if ok else None
 
-    def rss_mb(self) -> float:
-        """Resident memory of the server process and all its descendants (the Dask workers and their nannies), MB."""
+    def rss_mb(self, main_only: bool = False) -> float:
+        """Resident memory of the server process and all its descendants (the Dask workers and their nannies), MB;
+        ``main_only``: of the server process alone."""
         total = 0
         try:
-            procs = [self.ps, *self.ps.children(recursive=True)]
+            procs = [self.ps, *([] if main_only else self.ps.children(recursive=True))]
         except psutil.NoSuchProcess:
             return 0.0
         for p in procs:
@@ -441,12 +446,12 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
     sampler.start()
     cpu = CpuMeter(server).start()
     end = sampler.t0 + minutes * 60
-    idle: list[tuple[float, int, float]] = []  # (t, runs, rss) between rounds
+    idle: list[tuple[float, int, float, float]] = []  # (t, runs, rss, the server process's own rss) between rounds
     k = 0
     while not rows or time.perf_counter() < end or len(rows) < warm_runs:
         k += 1
         rows += await together(sessions, [f"load-mem-{i + 1}-{k}" for i in range(n)])
-        idle.append((time.perf_counter() - sampler.t0, len(rows), server.rss_mb()))
+        idle.append((time.perf_counter() - sampler.t0, len(rows), server.rss_mb(), server.rss_mb(main_only=True)))
         if any(r["seconds"] is None for r in rows[-n:]):
             break  # a run timed out: its session is not idle, the series ends here
     series = sampler.stop()
@@ -465,7 +470,9 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
             "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
             "isolation": isolation(rows),
-            "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1)} for t, r, m in idle],
+            "server_process_growth_mb": rnd(last[3] - warm[3], 1),
+            "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1), "server_process_mb": round(m0, 1)}
+                     for t, r, m, m0 in idle],
             "series": [{"t_s": round(t, 1), "rss_mb": round(v[0], 1), "runs": v[1]} for t, v in series]}
 
 
@@ -506,7 +513,8 @@ def summary_table(report: dict) -> str:
     if m:
         lines += ["", f"memory ({m['sessions']} sessions, {m['minutes']:g} min, {m['runs']} runs, median run "
                       f"{m['run_s_median']} s): after {m['warmup_runs']} runs {m['rss_after_warmup_mb']} MB, end "
-                      f"{m['rss_end_mb']} MB, growth {m['growth_mb']} MB (goal <= {GOALS['memory_growth_mb']:g}: "
+                      f"{m['rss_end_mb']} MB, growth {m['growth_mb']} MB (the server process alone "
+                      f"{m['server_process_growth_mb']} MB; goal <= {GOALS['memory_growth_mb']:g}: "
                       f"{m['growth_goal_met']}); isolated {m['isolation']['ok']}"]
     lines += ["", "CPU seconds (server process / its Dask workers / Chromium / anything else on the machine), wall, busy cores:"]
     phases = [("solo", report["solo"]["cpu"]), *((f"{c['sessions']} sessions", c["cpu"]) for c in report["cases"])]
