@@ -21,7 +21,7 @@ import secrets
 from pathlib import Path
 
 import pytest
-from browser_testing import CHROMIUM_ARGS, free_port, streamlit_server, watch_runs
+from browser_testing import CHROMIUM_ARGS, free_port, full_page_screenshot, streamlit_server, watch_runs
 from browser_testing import fill as _fill
 from browser_testing import go as _go
 from browser_testing import idle as _idle
@@ -40,6 +40,18 @@ else:
     from playwright import sync_api
 
 from oidc_provider import oidc_provider  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _screenshot(page, name: str) -> None:
+    """tests/artifacts/NAME.png, and with BOTS_UPDATE_SCREENSHOTS=1 the committed docs/screenshots/NAME.png."""
+    path = ROOT / "tests" / "artifacts" / f"{name}.png"
+    full_page_screenshot(page, path)
+    if os.environ.get("BOTS_UPDATE_SCREENSHOTS") == "1":
+        (ROOT / "docs" / "screenshots").mkdir(parents=True, exist_ok=True)
+        (ROOT / "docs" / "screenshots" / f"{name}.png").write_bytes(path.read_bytes())
+
 
 PEOPLE = {"ada": {"sub": "u-ada", "name": "Ada Lovelace", "email": "ada@example.org"},
           "bob": {"sub": "u-bob", "name": "Bob Hill", "email": "bob@example.org"}}
@@ -108,6 +120,7 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
             ada.get_by_role("button", name="Sign in").wait_for()
             assert ada.locator('[data-testid="stSidebarNav"]').count() == 0
             assert ada.get_by_text("Run a study").count() == 0
+            _screenshot(ada, "10-sign-in")
 
             _sign_in(ada, url, "ada")
             _open_studies(ada)
@@ -140,6 +153,7 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
             assert bob.get_by_role("button", name="Propose round 0").count() == 0
             assert bob.get_by_role("button", name="Record this log").count() == 0
             _no_errors(bob)
+            _screenshot(bob, "11-run-a-study-as-viewer")
 
             # ... then a coordinator: Bob proposes round 0, and the audit trail says it was he
             _give_role(ada, "bob@example.org", "coordinator")
@@ -163,6 +177,8 @@ def test_a_team_signs_in_and_each_person_sees_and_does_what_their_role_allows(te
             bob.get_by_text("No saved designs yet.").first.wait_for()
             assert bob.get_by_text("ada-plan").count() == 0
             _no_errors(bob)
+            _go(ada, "My workspace", "My workspace")
+            _screenshot(ada, "12-my-workspace")
 
             # Ada signs out: back to the sign-in page
             ada.get_by_role("button", name="Sign out").click()

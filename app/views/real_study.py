@@ -501,7 +501,7 @@ if db is not None and db.is_file():
     st.subheader("This round")
     if not _can("propose"):
         st.info(f"You are {roles.get(db.name)} of this study: you can read it. Proposing rounds and recording logs "
-                "is the coordinators'; an owner can change your role (Members, above).")
+                "is the coordinators'; an owner can change your role (Members, below).")
     elif info["complete"]:
         st.success("The study is complete: every round is recorded. Export its data below.")
     else:
