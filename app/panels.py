@@ -238,13 +238,13 @@ def recommendation_caption(config: StudyConfig, rec, interval) -> None:
 
 
 def job_progress(key: str, kind: str, describe) -> None:
-    """A progress bar of the background job this session follows under ``key``, redrawn every second.
+    """A progress bar of the background job this session follows under ``key``, redrawn every two seconds.
 
     ``describe(job)`` words the bar; when the job has ended the whole page is drawn again (its results).
     """
     from app.jobs import format_duration
 
-    @st.fragment(run_every=1.0)
+    @st.fragment(run_every=2.0)
     def _draw() -> None:
         job = state.job_of(key, kind)
         if job is None or not job.running:

@@ -320,11 +320,15 @@ class Session:
             step = "the page settled"
             await self.settled()
         except PlaywrightTimeout:
-            text = await page.evaluate("() => (document.querySelector('[data-testid=\"stMain\"]') || document.body)"
-                                       ".innerText.slice(0, 600)")
-            print(f"{self.label}: run {name} timed out waiting for {step}", flush=True)
+            text = await page.evaluate("() => { const a = document.querySelector('[data-testid=\"stApp\"]');"
+                                       " return 'script ' + (a && a.getAttribute('data-test-script-state')) + ', connection '"
+                                       " + (a && a.getAttribute('data-test-connection-state')) + ': '"
+                                       " + document.body.innerText.slice(0, 3000); }")
+            shot = Path(tempfile.gettempdir()) / f"app_load-{name}.png"
+            await page.screenshot(path=str(shot), full_page=True)
+            print(f"{self.label}: run {name} timed out waiting for {step} (the page: {shot})", flush=True)
             return {"session": self.label, "name": name, "seconds": None, "finished": False, "timed_out": step,
-                    "page_text": text, "run_id": self.run_id(), "new_run_id": False, "name_kept": False,
+                    "page_text": text, "screenshot": str(shot), "run_id": self.run_id(), "new_run_id": False, "name_kept": False,
                     "own_results": False, "error_elements": 0}
         finished = await page.get_by_text(FINISHED).count() > 0
         errors = await page.locator('[data-testid="stException"], [data-testid="stAlertContentError"]').count()
@@ -469,7 +473,7 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "rss_end_mb": rnd(last[2], 1), "growth_mb": rnd(growth, 1), "idle_max_after_warmup_mb": rnd(max(after), 1),
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
             "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
-            "isolation": isolation(rows),
+            "isolation": isolation(rows), "run_s": times, "not_finished": [r for r in rows if not r["finished"]],
             "server_process_growth_mb": rnd(last[3] - warm[3], 1),
             "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1), "server_process_mb": round(m0, 1)}
                      for t, r, m, m0 in idle],

@@ -137,9 +137,9 @@ def _status_line(run: runs.DesignRun) -> str:
             f"{format_number(res.cumulative_mean_return)} - now {run.detail} - elapsed {run.elapsed:,.1f} s")
 
 
-@st.fragment(run_every=1.0)
+@st.fragment(run_every=2.0)
 def _progress() -> None:
-    """Redrawn every second while the run goes on; when it has ended, the whole page is drawn again."""
+    """Redrawn every two seconds while the run goes on; when it has ended, the whole page is drawn again."""
     run = state.current_run()
     if run is None or not run.running:
         st.rerun()
@@ -150,11 +150,15 @@ def _progress() -> None:
         st.progress(run.fraction, text=f"{run.done} of {run.total} steps (rounds, then repetitions)"
                     + (f" - about {jobs.format_duration(run.eta_seconds())} left" if run.eta_seconds() else ""))
         st.markdown(_status_line(run))
-        vs = V.round_views(run.rounds)
-        if vs:
-            st.plotly_chart(charts.returns_by_round([v.round_index for v in vs], [v.mean_return for v in vs], None,
-                                                    V.cumulative_average(vs), [v.phase for v in vs],
-                                                    title="Mean return per round (live)"), key="chart.design.live")
+        live = ("live chart", len(run.rounds))  # built once per finished round, not on every redraw
+        if run.rounds and live not in run.downloads:
+            vs = V.round_views(run.rounds)
+            run.downloads = {k: v for k, v in run.downloads.items() if not (isinstance(k, tuple) and k[0] == live[0])}
+            run.downloads[live] = charts.returns_by_round([v.round_index for v in vs], [v.mean_return for v in vs],
+                                                          None, V.cumulative_average(vs), [v.phase for v in vs],
+                                                          title="Mean return per round (live)")
+        if live in run.downloads:
+            st.plotly_chart(run.downloads[live], key="chart.design.live")
 
 
 if running:
