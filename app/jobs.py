@@ -40,6 +40,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from app import serverstate
 from bots_engine.storage import StoreError
 
 MAX_JOBS = 64  # finished jobs kept per server process (the oldest finished ones are dropped first)
@@ -374,7 +375,7 @@ def _worker_slots() -> int:
         return 1
 
 
-QUEUE = FairQueue(_worker_slots)
+QUEUE: FairQueue = serverstate.kept("queue", lambda: FairQueue(_worker_slots))
 
 
 def followed_by(job: Job, session: str | None) -> None:
@@ -422,7 +423,7 @@ def _watch_abandoned(every_s: float = 5.0) -> None:
             pass
 
 
-_WATCHER: list[threading.Thread] = []
+_WATCHER: list[threading.Thread] = serverstate.kept("watcher", list)
 
 
 def start_watchdog() -> None:
@@ -434,8 +435,8 @@ def start_watchdog() -> None:
             _WATCHER.append(t)
 
 
-_LOCK = threading.Lock()
-_JOBS: dict[str, Job] = {}
+_LOCK = serverstate.kept("jobs_lock", threading.Lock)
+_JOBS: dict[str, Job] = serverstate.kept("jobs", dict)  # kept across a re-import of this module (app.serverstate)
 
 
 def register(job: Job) -> Job:

@@ -20,10 +20,12 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from app import serverstate
+
 WORKERS_ENV = "BOTS_APP_WORKERS"
 
-_LOCK = threading.Lock()
-_POOL: dict[str, Any] = {}
+_LOCK = serverstate.kept("pool_lock", threading.Lock)
+_POOL: dict[str, Any] = serverstate.kept("pool", dict)  # one cluster per server, even if this module is re-imported
 
 
 class WorkerError(RuntimeError):

@@ -32,8 +32,10 @@ page shows, never fixed sleeps). Goals on two cores (the issue "A team service")
 The browser runs on the same cores as the server and its workers (on a team service the people's browsers are on
 their own machines): every phase reports the CPU seconds of the server process, its worker processes, Chromium
 and anything else on the machine meanwhile, so that a figure slowed by the browser, or by other work on the
-machine, says so. ``--streamlit-option KEY=VALUE`` passes an option to ``streamlit run`` for a diagnosis (the app
-as served takes none).
+machine, says so. The server runs without Streamlit's file watcher (``--server.fileWatcherType none``): it serves
+the code as it was at the start, and an edit of ``app/`` during a long run (Streamlit would re-import the app's
+modules, and the server's job registry with them) cannot end the runs under way. ``--streamlit-option
+KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g. ``runner.postScriptGC=false``).
 """
 
 from __future__ import annotations
@@ -101,7 +103,7 @@ class Server:
         t0 = time.perf_counter()
         self.proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
                                       "--server.port", str(self.port), "--server.address", "127.0.0.1",
-                                      "--browser.gatherUsageStats", "false",
+                                      "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
                                       *(f"--{opt}" for opt in options)], cwd=ROOT, env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT)
         self.ps = psutil.Process(self.proc.pid)
@@ -526,6 +528,10 @@ def summary_table(report: dict) -> str:
     for label, c in phases:
         lines.append(f"  {label:<11} {c['server_cpu_s']:7.1f} / {c['workers_cpu_s']:7.1f} / {c['browser_cpu_s']:7.1f} / "
                      f"{c['other_cpu_s']:7.1f}   wall {c['wall_s']:7.1f} s, {c['busy_cores']:.2f} cores")
+    busy = [f"{label} {c['other_cpu_s'] / c['wall_s']:.2f}" for label, c in phases if c["other_cpu_s"] > 0.1 * c["wall_s"]]
+    if busy:
+        lines.append("  warning: other work on the machine took cores (" + ", ".join(busy) + "): those figures are slower "
+                     "than the dashboard's own")
     g = report["goals_met"]
     lines += ["", "goals: " + ", ".join(f"{k} {v}" for k, v in g.items())]
     return "\n".join(lines)
@@ -539,8 +545,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="a smoke run: --sessions 1,3 --minutes 2")
     ap.add_argument("--out", default="benchmarks/results/app_load.json")
     ap.add_argument("--streamlit-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="an extra option for `streamlit run` (repeatable; a diagnosis, e.g. runner.postScriptGC=false: the "
-                         "app as served takes none)")
+                    help="a further option for `streamlit run` (repeatable; a diagnosis, e.g. runner.postScriptGC=false)")
     args = ap.parse_args()
     if args.quick:
         args.sessions, args.minutes = "1,3", 2.0

@@ -86,3 +86,4 @@ def test_pages_are_compiled_without_magic(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path, "views/method.py")
     assert not at.exception
     assert config.get_option("runner.magicEnabled") is False
+    assert config.get_option("runner.postScriptGC") is False  # a full collection per rerun cost most server CPU

@@ -85,3 +85,20 @@ def test_work_whose_every_tab_closed_is_stopped_after_the_grace(monkeypatch):
     assert jobs.stop_abandoned(connected.__contains__, now=200 + jobs.ABANDONED_AFTER_S) == [job]
     assert job.stop_requested and "no browser session followed it" in job.stop_reason
     assert not other.stop_requested
+
+
+def test_a_reimported_module_finds_the_servers_jobs_queue_and_pool():
+    """Streamlit re-imports a changed app module: the registry, the queue and the worker pool must survive it."""
+    import importlib
+
+    from app import workers
+
+    job = _Job()
+    jobs._JOBS[job.id] = job
+    queue, pool = jobs.QUEUE, workers._POOL
+    try:
+        importlib.reload(jobs)
+        importlib.reload(workers)
+        assert jobs.get(job.id) is job and jobs.QUEUE is queue and workers._POOL is pool
+    finally:
+        jobs._JOBS.pop(job.id, None)
