@@ -95,7 +95,7 @@ def members(db_path: str | Path) -> list[dict]:
     """The study's members now: ``person, name, role`` each (read access needed)."""
     with StudyStore.open(db_path, readonly=True) as store:
         require(store, "read")
-        return [{"person": k, "name": n, "role": r} for k, (n, r) in store.members().items()]
+        return store.member_rows()
 
 
 def set_member(db_path: str | Path, person: str, role: str, name: str | None = None) -> list[dict]:
@@ -111,7 +111,7 @@ def set_member(db_path: str | Path, person: str, role: str, name: str | None = N
     with StudyStore.open(db_path) as store:
         require(store, "members")
         store.set_member(key, role, name)
-        return [{"person": k, "name": n, "role": r} for k, (n, r) in store.members().items()]
+        return store.member_rows()
 
 
 def role_in(path: str | Path, person: Person) -> str | None:

@@ -463,7 +463,7 @@ def status(db_path: str | Path) -> dict:
         audit = store.verify(full=True)
         head = store.head()
         events = store.events()
-        members = [{"person": k, "name": n, "role": r} for k, (n, r) in store.members().items()]
+        members = store.member_rows()
         recovered = store.recovered
         version = store.version
         with store.reading("its rounds"):

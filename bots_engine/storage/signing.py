@@ -52,26 +52,25 @@ def _read(path: str | Path, what: str) -> bytes:
         raise SigningError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
 
 
-def load_private(path: str | Path) -> Ed25519PrivateKey:
+def _load(path: str | Path, what: str, read, kind: type, fix: str):
+    """The Ed25519 key of ``kind`` in the PEM file ``path`` (``read(bytes)`` parses it); SigningError saying ``fix``."""
     try:
-        key = serialization.load_pem_private_key(_read(path, "signing key"), password=None)
+        key = read(_read(path, what))
     except (ValueError, TypeError) as exc:
-        raise SigningError(f"{path}: not an unencrypted PEM private key ({exc}); make one with `bots study keygen`") \
-            from None
-    if not isinstance(key, Ed25519PrivateKey):
-        raise SigningError(f"{path}: not an Ed25519 key; make one with `bots study keygen`")
+        raise SigningError(f"{path}: not a usable PEM {what} ({exc}); {fix}") from None
+    if not isinstance(key, kind):
+        raise SigningError(f"{path}: not an Ed25519 {what}; {fix}")
     return key
+
+
+def load_private(path: str | Path) -> Ed25519PrivateKey:
+    return _load(path, "signing key", lambda b: serialization.load_pem_private_key(b, password=None),
+                 Ed25519PrivateKey, "make one with `bots study keygen` (unencrypted)")
 
 
 def load_public(path: str | Path) -> Ed25519PublicKey:
-    try:
-        key = serialization.load_pem_public_key(_read(path, "public key"))
-    except (ValueError, TypeError) as exc:
-        raise SigningError(f"{path}: not a PEM public key ({exc}); give the .pub file `bots study keygen` wrote") \
-            from None
-    if not isinstance(key, Ed25519PublicKey):
-        raise SigningError(f"{path}: not an Ed25519 public key")
-    return key
+    return _load(path, "public key", serialization.load_pem_public_key, Ed25519PublicKey,
+                 "give the .pub file `bots study keygen` wrote")
 
 
 def _message(time: str, file: str, head: str) -> bytes:

@@ -586,12 +586,12 @@ class StudyStore:
 
     def _signing_key(self):
         """The deployment's Ed25519 key (``$BOTS_AUDIT_SIGNING_KEY``), read once; None when not configured."""
-        path = os.environ.get("BOTS_AUDIT_SIGNING_KEY")
+        from .signing import SIGNING_KEY_ENV, SigningError, load_private
+
+        path = os.environ.get(SIGNING_KEY_ENV)
         if not path or not os.environ.get(HEAD_LOG_ENV):
             return None
         if getattr(self, "_key", None) is None or self._key[0] != path:
-            from .signing import SigningError, load_private
-
             try:
                 self._key = (path, load_private(path))
             except SigningError as exc:
@@ -894,6 +894,10 @@ class StudyStore:
         for person, name, role in rows:
             now[str(person)] = (str(name), str(role))
         return {k: v for k, v in now.items() if v[1] != REMOVED}
+
+    def member_rows(self) -> list[dict]:
+        """:meth:`members` as rows: ``person, name, role`` each, in the order they were first given a role."""
+        return [{"person": k, "name": n, "role": r} for k, (n, r) in self.members().items()]
 
     def _add_member(self, c: sqlite3.Connection, person: str, name: str, role: str) -> None:
         cur = c.execute("INSERT INTO members (person, name, role, set_by, created) VALUES (?, ?, ?, ?, ?)",
