@@ -31,19 +31,29 @@ No streamlit import here: the registry lives in this module, imported once per s
 
 from __future__ import annotations
 
+import atexit
+import ctypes
+import functools
+import gc
 import logging
+import os
 import pickle
+import shutil
+import tempfile
 import threading
 import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar
 
 from app import serverstate
 from bots_engine.storage import StoreError
 
-MAX_JOBS = 64  # finished jobs kept per server process (the oldest finished ones are dropped first)
+KEEP_IN_MEMORY = 12  # finished jobs held in the server's memory; the least recently read beyond these go to disk
+MAX_KEPT_PER_OWNER = 32  # finished jobs kept per session or signed-in person (memory and disk): the oldest go first
+MAX_JOBS = 256  # finished jobs kept per server process, all owners together (memory and disk)
 KEEP_FINISHED_S = 6 * 3600  # a finished job (and its results) is dropped this long after it ended
 MAX_RUNNING_PER_SESSION = 4  # jobs one browser session (or one signed-in person) may have running at once
 ABANDONED_AFTER_S = 60.0  # a job no connected browser session follows for this long is stopped
@@ -65,6 +75,7 @@ class Job:
 
     remote: ClassVar[bool] = True  # work() runs in a worker process (app.workers), not in the server
     published: ClassVar[tuple[str, ...]] = ()  # fields work() sets that the server's copy receives
+    transient: ClassVar[tuple[str, ...]] = ()  # fields left out when a finished job goes to disk (None, or emptied)
 
     kind: str = "job"
     id: str = field(default_factory=lambda: uuid.uuid4().hex[:12])
@@ -146,6 +157,7 @@ class Job:
             self.finished_at = time.time()
             if slot:
                 QUEUE.release(self)
+            _ended(self)
 
     def _apply(self, item: bytes) -> None:
         for op, name, value in pickle.loads(item):
@@ -194,6 +206,7 @@ class Job:
             self.status = "stopped" if self._stop.is_set() and self.done < self.total else "finished"
         finally:
             self.finished_at = time.time()
+            _ended(self)
 
     def work(self) -> None:  # pragma: no cover - every job kind defines it
         raise NotImplementedError
@@ -287,7 +300,13 @@ def _work_in_worker(job: Job) -> tuple[str, str]:
         status = "stopped" if job._stop.is_set() and job.done < job.total else "finished"
     job._publish(force=True)
     job._channel[0].close()
+    job.__dict__.clear()  # its results have been sent: the worker keeps nothing of them
+    release_memory(freeze=not _IN_WORKER["frozen"])  # (the first job: the loaded engine is left out from then on)
+    _IN_WORKER["frozen"] = True
     return status, message
+
+
+_IN_WORKER = {"frozen": False}
 
 
 class FairQueue:
@@ -410,15 +429,49 @@ def stop_abandoned(is_active: Callable[[str], bool], now: float | None = None) -
     return stopped
 
 
+RELEASE_MEMORY_EVERY_S = 10.0  # how often the server collects its garbage and hands freed memory back
+
+
+def release_memory(freeze: bool = False) -> None:
+    """Collect the server's cyclic garbage and give freed heap pages back to the system (glibc's ``malloc_trim``).
+
+    Streamlit's own collection after every script run is off (``runner.postScriptGC``: most of the
+    server's CPU with six sessions); this runs instead, every :data:`RELEASE_MEMORY_EVERY_S` (a page's
+    plotly figures are cycles: only a collection frees them). Without the trim, the pages freed by the
+    sessions' script threads stay with the process. ``freeze`` (the watchdog's first call, once the
+    app's modules are loaded): what is alive now - the imported libraries, some 340,000 objects - is
+    left out of every later collection, which then takes milliseconds instead of 0.15 s.
+    """
+    gc.collect()
+    if freeze:
+        gc.freeze()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc (macOS, musl): the collection alone
+        return None
+
+
 def _watch_abandoned(every_s: float = 5.0) -> None:
-    """A server thread: every few seconds, :func:`stop_abandoned` with the Streamlit runtime's connected sessions."""
+    """A server thread: every few seconds, :func:`stop_abandoned` with the Streamlit runtime's connected sessions;
+    every :data:`RELEASE_MEMORY_EVERY_S`, :func:`release_memory`."""
     from streamlit import runtime
 
+    released, frozen = time.monotonic(), False
     while True:
         time.sleep(every_s)
         try:
             if runtime.exists() and isinstance(runtime.get_instance(), runtime.Runtime):  # AppTest's is a mock
                 stop_abandoned(runtime.get_instance().is_active_session)
+            if time.monotonic() - released >= RELEASE_MEMORY_EVERY_S:
+                release_memory(freeze=not frozen)
+                released, frozen = time.monotonic(), True
         except Exception:  # noqa: BLE001 - a watchdog never takes the server down
             pass
 
@@ -437,14 +490,138 @@ def start_watchdog() -> None:
 
 _LOCK = serverstate.kept("jobs_lock", threading.Lock)
 _JOBS: dict[str, Job] = serverstate.kept("jobs", dict)  # kept across a re-import of this module (app.serverstate)
+_ON_DISK: dict[str, JobInfo] = serverstate.kept("jobs_on_disk", dict)  # finished jobs moved to disk, by id
+_READ: dict[str, float] = serverstate.kept("jobs_read", dict)  # job id -> when a page last read it
+
+
+@dataclass(frozen=True)
+class JobInfo:
+    """What the workspace lists of a kept job without loading its results: a job in memory or on disk."""
+
+    id: str
+    kind: str
+    owner: str
+    status: str
+    done: int
+    total: int
+    started: float
+    finished_at: float | None
+
+    @classmethod
+    def of(cls, job: Job) -> JobInfo:
+        return cls(job.id, job.kind, job.owner, job.status, job.done, job.total, job.started, job.finished_at)
+
+
+def _spill_dir() -> Path:
+    """This server process's own folder for finished jobs (made by ``mkdtemp``: readable by this user only).
+
+    A job is pickled there by this process and read back only by it; the folder goes when the
+    process ends - as the jobs in memory do (a restarted server has no jobs).
+    """
+    folder = serverstate.kept("jobs_dir", lambda: _make_spill_dir())
+    return Path(folder)
+
+
+def _make_spill_dir() -> str:
+    folder = tempfile.mkdtemp(prefix="bots-finished-jobs-")
+    atexit.register(shutil.rmtree, folder, True)
+    return folder
+
+
+def _to_disk(job: Job) -> None:
+    """Move a finished job from memory to disk (called with ``_LOCK`` held); one that cannot be pickled is dropped."""
+    state = job.__getstate__()
+    for name in job.transient:  # (a dict or list: emptied)
+        value = state.get(name)
+        state[name] = type(value)() if isinstance(value, (dict, list)) else None
+    _JOBS.pop(job.id, None)
+    try:
+        data = pickle.dumps((type(job), state), protocol=pickle.HIGHEST_PROTOCOL)
+        path = _spill_dir() / f"{job.id}.pickle"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except Exception as exc:  # noqa: BLE001 - memory stays bounded: the job goes, and the log says why
+        logging.getLogger("bots.jobs").warning("dropped finished %s job %s (could not keep it on disk: %s)", job.kind,
+                                               job.id, one_line(exc))
+        return
+    _ON_DISK[job.id] = JobInfo.of(job)
+
+
+def _from_disk(job_id: str) -> Job | None:
+    """Load a finished job back into memory (called with ``_LOCK`` held); None when its file has gone."""
+    info = _ON_DISK.pop(job_id, None)
+    if info is None:
+        return None
+    path = _spill_dir() / f"{job_id}.pickle"
+    try:
+        cls, state = pickle.loads(path.read_bytes())  # written by this process, in its private folder
+        path.unlink(missing_ok=True)
+    except Exception as exc:  # noqa: BLE001 - a file removed or damaged under the server: the job is gone
+        logging.getLogger("bots.jobs").warning("finished %s job %s could not be read back: %s", info.kind, job_id,
+                                               one_line(exc))
+        return None
+    job = cls.__new__(cls)
+    job.__setstate__(state)
+    _JOBS[job.id] = job
+    return job
+
+
+def _forget(job_id: str) -> None:
+    _JOBS.pop(job_id, None)
+    _READ.pop(job_id, None)
+    if _ON_DISK.pop(job_id, None) is not None:
+        (_spill_dir() / f"{job_id}.pickle").unlink(missing_ok=True)
+
+
+def _trim(now: float, keep: str | None = None) -> None:
+    """Apply the limits (called with ``_LOCK`` held); ``keep``: the id just read, which stays in memory.
+
+    Dropped: finished jobs older than :data:`KEEP_FINISHED_S`, an owner's oldest finished ones beyond
+    :data:`MAX_KEPT_PER_OWNER`, the server's oldest beyond :data:`MAX_JOBS`. Then the finished jobs in
+    memory beyond :data:`KEEP_IN_MEMORY`, the least recently read first, go to disk.
+    """
+    finished = [JobInfo.of(j) for j in _JOBS.values() if not j.running and j.finished_at is not None]
+    finished += list(_ON_DISK.values())
+    finished.sort(key=lambda j: j.started)
+    for j in finished:
+        if now - (j.finished_at or now) > KEEP_FINISHED_S:
+            _forget(j.id)
+    finished = [j for j in finished if j.id in _JOBS or j.id in _ON_DISK]
+    per_owner: dict[str, list[JobInfo]] = {}
+    for j in finished:
+        per_owner.setdefault(j.owner, []).append(j)
+    for mine in per_owner.values():
+        for j in mine[: max(0, len(mine) - MAX_KEPT_PER_OWNER)]:
+            _forget(j.id)
+    finished = [j for j in finished if j.id in _JOBS or j.id in _ON_DISK]
+    for j in finished[: max(0, len(finished) - MAX_JOBS)]:
+        _forget(j.id)
+    in_memory = sorted((j for j in _JOBS.values() if not j.running and j.finished_at is not None and j.id != keep),
+                       key=lambda j: _READ.get(j.id, j.finished_at or 0.0))
+    for j in in_memory[: max(0, len(in_memory) - (KEEP_IN_MEMORY - (keep in _JOBS)))]:
+        _to_disk(j)
+
+
+def _ended(job: Job) -> None:
+    """A job has just ended (in its server thread): the limits apply again, the job itself staying in memory."""
+    try:
+        with _LOCK:
+            if job.id in _JOBS:
+                _READ[job.id] = time.time()
+                _trim(time.time(), keep=job.id)
+    except Exception:  # noqa: BLE001 - the limits are applied again at the next job; the job's end is what matters
+        logging.getLogger("bots.jobs").exception("applying the job limits after %s failed", job.id)
 
 
 def register(job: Job) -> Job:
     """Keep ``job`` on the server and start it.
 
-    Memory stays bounded over hours of use: finished jobs are dropped :data:`KEEP_FINISHED_S` after
-    they ended, and the oldest finished ones beyond :data:`MAX_JOBS`. A session (``job.owner``) may
-    have at most :data:`MAX_RUNNING_PER_SESSION` jobs running: one more is :class:`TooManyJobs`.
+    Memory stays bounded over hours of use: at most :data:`KEEP_IN_MEMORY` finished jobs are held
+    in memory (the others wait on disk, read back when a page asks for them); finished jobs are
+    dropped :data:`KEEP_FINISHED_S` after they ended, and the oldest beyond :data:`MAX_KEPT_PER_OWNER`
+    per owner and :data:`MAX_JOBS` in all. A session (``job.owner``) may have at most
+    :data:`MAX_RUNNING_PER_SESSION` jobs running: one more is :class:`TooManyJobs`.
     """
     now = time.time()
     with _LOCK:
@@ -453,27 +630,42 @@ def register(job: Job) -> Job:
             if len(mine) >= MAX_RUNNING_PER_SESSION:
                 raise TooManyJobs(f"{len(mine)} of your jobs are running ({', '.join(sorted(j.kind for j in mine))}), "
                                   f"the most one session may have at once; stop one or wait for one to finish")
-        for old in [j for j in _JOBS.values() if not j.running and j.finished_at is not None
-                    and now - j.finished_at > KEEP_FINISHED_S]:
-            _JOBS.pop(old.id, None)
         _JOBS[job.id] = job
-        finished = sorted((j for j in _JOBS.values() if not j.running), key=lambda j: j.started)
-        for old in finished[: max(0, len(_JOBS) - MAX_JOBS)]:
-            _JOBS.pop(old.id, None)
+        _READ[job.id] = now
+        _trim(now)
     return job.start()
 
 
 def get(job_id: str | None, kind: str | None = None) -> Job | None:
-    """The job with this id (and kind), or None when this server has none (never started, or restarted since)."""
+    """The job with this id (and kind), or None when this server has none (never started, dropped, or restarted since).
+
+    A finished job that went to disk is read back (and another, the least recently read, takes its place there).
+    """
     if not job_id:
         return None
-    job = _JOBS.get(str(job_id))
+    job_id = str(job_id)
+    with _LOCK:
+        job = _JOBS.get(job_id)
+        if job is None and job_id in _ON_DISK and (kind is None or _ON_DISK[job_id].kind == kind):
+            job = _from_disk(job_id)
+        if job is not None:
+            _READ[job_id] = time.time()
+            if job.finished_at is not None and len(_JOBS) > KEEP_IN_MEMORY:
+                _trim(time.time(), keep=job_id)
     return job if job is not None and (kind is None or job.kind == kind) else None
 
 
 def all_jobs() -> list[Job]:
+    """The jobs in memory: every running one, and the finished ones read lately (:func:`kept` lists them all)."""
     with _LOCK:
         return list(_JOBS.values())
+
+
+def kept(owner: str | None = None) -> list[JobInfo]:
+    """Every job this server keeps (in memory or on disk), of ``owner`` when given, the newest first."""
+    with _LOCK:
+        infos = [JobInfo.of(j) for j in _JOBS.values()] + list(_ON_DISK.values())
+    return sorted((j for j in infos if owner is None or j.owner == owner), key=lambda j: -j.started)
 
 
 def one_line(exc: BaseException) -> str:

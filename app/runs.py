@@ -138,6 +138,7 @@ class DesignRun(Job):
 
     published = ("rounds", "result", "rep_results", "summary", "references", "optimal", "final_gp", "interval",
                  "seconds", "reference_returns")
+    transient = ("downloads", "_costs")  # the pages' figures and CSV bytes: made again when the job is read back
 
     kind: str = "design"
     config: StudyConfig | None = None
@@ -378,6 +379,7 @@ class SweepJob(Job):
     """A scenario sweep run on a Dask cluster from the Scenarios page; its results land in ``folder``."""
 
     remote = False  # it only hands tasks to the cluster and records them: a server thread
+    transient = ("client",)  # not kept when the finished job goes to disk
 
     kind: str = "sweep"
     sweep: object | None = None  # bots_engine.sweeps.spec.Sweep

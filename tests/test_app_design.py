@@ -83,6 +83,18 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     assert not at.exception
     contour = trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 3)"))
     assert {"trust region", "trust-region centre", "proposed in this round", "evaluated (colour = round)"} <= set(contour)
+    # memory bounded: the finished run goes to disk (as the least recently read does); the page reads it back whole
+    from app import jobs
+
+    with jobs._LOCK:
+        jobs._to_disk(run)
+    assert jobs.get(run.id) is not run  # it was not in memory
+    at.run()
+    assert not at.exception, at.exception
+    assert metric(at, "Study-average return") == fmt(expected.metrics["study_average_return"])
+    assert len(charts(at)) == len(figs)
+    assert trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 3)")) == contour  # the widgets too
+    np.testing.assert_array_equal(_run_of(at).rounds[-1].returns, run.rounds[-1].returns)
 
 
 @pytest.mark.parametrize("key, value, field, place", [

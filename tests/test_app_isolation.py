@@ -12,10 +12,12 @@ from __future__ import annotations
 import io
 import shutil
 from contextlib import redirect_stdout
+from dataclasses import dataclass, field
 
 import numpy as np
 from app_testing import TINY_PRESET, finish_jobs, load_tiny, new_app, texts, tiny_config
 
+from app.jobs import Job
 from bots_engine.cli import main as bots
 from bots_engine.simulation import run_study
 from bots_engine.simulation.cache import load_cached_summary
@@ -153,6 +155,8 @@ def test_a_session_may_run_a_few_jobs_at_once_and_finished_jobs_are_dropped_afte
             gate.wait(30)
 
     monkeypatch.setattr(jobs, "_JOBS", {})
+    monkeypatch.setattr(jobs, "_ON_DISK", {})
+    monkeypatch.setattr(jobs, "_READ", {})
     started = [jobs.register(Waiting(owner="alice")) for _ in range(jobs.MAX_RUNNING_PER_SESSION)]
     with pytest.raises(jobs.TooManyJobs, match="the most one session may have at once"):
         jobs.register(Waiting(owner="alice"))
@@ -167,3 +171,66 @@ def test_a_session_may_run_a_few_jobs_at_once_and_finished_jobs_are_dropped_afte
     jobs.register(Waiting(owner="carol")).join(30)
     assert all(jobs.get(j.id) is None for j in started)  # dropped, with their results
     assert jobs.get(other.id) is other  # ended recently: still there
+
+
+@dataclass
+class _Quick(Job):
+    """A finished-at-once job with a result worth keeping and a transient field (module level: it pickles)."""
+
+    remote = False
+    transient = ("scratch",)
+    kind: str = "quick"
+    payload: list = field(default_factory=list)
+    scratch: dict = field(default_factory=dict)
+
+    def work(self) -> None:
+        self.payload = [self.id] * 1000
+        self.scratch = {"figure": object()}  # (an object() does not pickle: the spill must leave it out)
+        self.done = self.total
+
+
+def test_finished_jobs_beyond_a_few_wait_on_disk_and_the_limits_drop_the_oldest(monkeypatch, tmp_path):
+    """Memory stays bounded: KEEP_IN_MEMORY finished jobs in memory, the rest on disk (read back on demand), and the
+    per-owner and server-wide limits drop the oldest - listed by ``kept`` throughout."""
+    from app import jobs
+
+    for name, value in (("_JOBS", {}), ("_ON_DISK", {}), ("_READ", {}), ("KEEP_IN_MEMORY", 3),
+                        ("MAX_KEPT_PER_OWNER", 5), ("MAX_JOBS", 8)):
+        monkeypatch.setattr(jobs, name, value)
+    monkeypatch.setattr(jobs, "_spill_dir", lambda: tmp_path)
+
+    def run(owner: str) -> _Quick:
+        job = jobs.register(_Quick(owner=owner))
+        job.join(30)
+        assert job.status == "finished", job.message
+        return job
+
+    alice = [run("alice") for _ in range(5)]
+    assert len(jobs.all_jobs()) <= jobs.KEEP_IN_MEMORY + 1  # (the last one finished after the limits were applied)
+    on_disk = sorted(p.stem for p in tmp_path.glob("*.pickle"))
+    assert on_disk == sorted(j.id for j in alice if j.id not in {k.id for k in jobs.all_jobs()})
+    assert len(on_disk) >= 1
+    assert [i.id for i in jobs.kept("alice")] == [j.id for j in reversed(alice)]  # every one listed, the newest first
+    assert {i.status for i in jobs.kept("alice")} == {"finished"}
+
+    back = jobs.get(alice[0].id, "quick")  # the oldest went to disk first: it is read back, whole
+    assert back is not None and back is not alice[0]
+    assert (back.payload, back.status, back.owner, back.done) == (alice[0].payload, "finished", "alice", 1)
+    assert back.scratch == {}  # a transient field is not kept
+    assert jobs.get(alice[0].id) is back  # now in memory again ...
+    assert len([j for j in jobs.all_jobs() if not j.running]) <= jobs.KEEP_IN_MEMORY  # ... and another went to disk
+    assert jobs.get(alice[1].id, "toy") is None  # the kind is checked before anything is read
+
+    bob = [run("bob") for _ in range(4)]  # 9 finished: the server keeps MAX_JOBS = 8, the oldest (alice's) goes
+    kept = {i.id for i in jobs.kept()}
+    assert len(kept) == 8 and alice[0].id not in kept and {j.id for j in bob} <= kept
+    assert jobs.get(alice[0].id) is None and not (tmp_path / f"{alice[0].id}.pickle").exists()
+
+    monkeypatch.setattr(jobs, "MAX_JOBS", 100)  # now the per-owner limit alone
+    more = [run("alice") for _ in range(3)]  # alice now has 7: her MAX_KEPT_PER_OWNER = 5 newest stay
+    assert [i.id for i in jobs.kept("alice")] == [j.id for j in reversed([*alice[1:], *more])][:5]
+    assert len(jobs.kept("bob")) == 4
+
+    gone = next(i.id for i in jobs.kept() if i.id not in {j.id for j in jobs.all_jobs()})
+    (tmp_path / f"{gone}.pickle").unlink()  # removed behind the server's back: the job is gone, no error
+    assert jobs.get(gone) is None and gone not in {i.id for i in jobs.kept()}

@@ -19,6 +19,7 @@ import time
 import tomllib
 from pathlib import Path
 
+import dask
 import pandas as pd
 import pytest
 from sweeps_testing import listener, raw, set_metric, sql, sweep_file
@@ -523,6 +524,8 @@ def test_a_worker_killed_mid_task_is_retried_by_the_cluster(tmp_path):
     try:
         with Client(cluster) as client:
             pids = client.run(os.getpid)
+            # (and the workers' statistical profiler is off: its stack trees grew a worker with every job)
+            assert set(client.run(dask.config.get, "distributed.worker.profile.enabled").values()) == {False}
 
             def progress(_) -> None:
                 busy = [w for w, keys in client.processing().items() if keys]

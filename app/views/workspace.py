@@ -83,7 +83,7 @@ for s in saved:
 
 st.subheader("Runs and comparisons")
 slot_of = {slot.kind: (slot.key, rec.url_path) for rec in pages.PAGES for slot in rec.jobs}
-mine = sorted((j for j in jobs.all_jobs() if j.owner == state.owner_key()), key=lambda j: -j.started)
+mine = jobs.kept(state.owner_key())  # in memory or on disk, the newest first
 if not mine:
     st.info("None on this server now: runs and comparisons you start appear here (kept "
             f"{jobs.KEEP_FINISHED_S / 3600:.0f} h after they finish).")

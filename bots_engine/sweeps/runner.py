@@ -78,6 +78,9 @@ class SweepOutcome:
     warnings: list[str] = field(default_factory=list)  # e.g. a damaged results file moved aside
 
 
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}  # Dask settings of the local cluster's workers
+
+
 def local_cluster(workers: int):
     """A LocalCluster on 127.0.0.1: ``workers`` processes, one thread each, that stop when their parent dies.
 
@@ -87,17 +90,24 @@ def local_cluster(workers: int):
     Worker processes are *spawned*, and a spawned child re-imports the parent's ``__main__`` - a
     script (a Streamlit page, a test) that must not run in a worker; it is hidden while they start
     (the tasks need nothing from it: :func:`.tasks.run_task` is a module of the installed package).
+
+    The workers' statistical profiler is off (:data:`WORKER_CONFIG`): it samples every thread's stack
+    100 times a second and keeps the trees, which grew a worker by about 1.5 MB per dashboard run
+    (``benchmarks/results/app_load_memory.json``) and took its share of the two cores.
     """
     import sys
     import types
 
+    import dask
     from dask.distributed import LocalCluster
 
     main = sys.modules.get("__main__")
     sys.modules["__main__"] = types.ModuleType("__main__")
     try:
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL, death_timeout=DEATH_TIMEOUT_S)
+        with dask.config.set(WORKER_CONFIG):  # the nannies hand their config to the worker processes they start
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL,
+                                death_timeout=DEATH_TIMEOUT_S)
     except Exception as exc:  # noqa: BLE001 - e.g. "Nanny failed to start" when a worker process dies while starting
         raise ClusterError([f"the local Dask cluster could not start ({type(exc).__name__}: "
                             f"{' '.join(str(exc).split())[:160]}); run the same command again, or with fewer --workers "
