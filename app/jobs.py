@@ -61,7 +61,7 @@ ABANDONED_AFTER_S = 60.0  # a job no connected browser session follows for this 
 
 class TooManyJobs(Exception):
     """A session asked for more running jobs than :data:`MAX_RUNNING_PER_SESSION`; the message says what to do."""
-POLL_S = 0.2  # how often the server reads what a job in a worker has sent
+POLL_S = 0.5  # how often the server reads what a job in a worker has sent (its end: at once)
 PUBLISH_EVERY_S = 0.25  # a job in a worker sends its progress at most this often (new results at once)
 
 
@@ -122,7 +122,7 @@ class Job:
 
     def _run_remote(self) -> None:
         """In a server thread: run ``work`` in a worker process and apply what it sends to this object."""
-        from dask.distributed import Event, Queue
+        from dask.distributed import Event, Queue, wait
 
         from app import workers
 
@@ -145,7 +145,10 @@ class Job:
                     self._apply(item)
                 if finished:
                     break
-                time.sleep(POLL_S)
+                try:  # the end is seen at once; what it sends meanwhile, every POLL_S
+                    wait([future], timeout=POLL_S)
+                except TimeoutError:
+                    pass
             self.status, self.message = future.result()
             self.message = self.message or self.stop_reason
             self.on_server_finish()

@@ -86,8 +86,10 @@ def _app() -> None:
             st.caption(f"Open server without sign-in ({state.OPEN_SERVER_ENV}=1): anyone who reaches "
                        f"{state.server_address() or 'this server'} can open, propose and record every study here.")
         followed = state.current_run()
-        # while a run goes on, the sidebar's line is redrawn every two seconds (on every page)
-        (st.fragment(run_every=2.0)(_sidebar_status) if followed is not None and followed.running else _sidebar_status)()
+        # while a run goes on, the sidebar's line is redrawn every two seconds - on the other pages: Design & simulate
+        # has the run's own progress box, whose end redraws the whole page, this line with it
+        live = followed is not None and followed.running and page.title != design.title
+        (st.fragment(run_every=2.0)(_sidebar_status) if live else _sidebar_status)()
 
 
 def _sign_in_page() -> None:

@@ -32,7 +32,8 @@ page shows, never fixed sleeps). Goals on two cores (the issue "A team service")
 The browser runs on the same cores as the server and its workers (on a team service the people's browsers are on
 their own machines): every phase reports the CPU seconds of the server process, its worker processes, Chromium
 and anything else on the machine meanwhile, so that a figure slowed by the browser, or by other work on the
-machine, says so. The server runs without Streamlit's file watcher (``--server.fileWatcherType none``): it serves
+machine, says so. ``--browser-nice N`` starts Chromium at nice level N, so the server and its workers get the
+cores first, as if the browsers were elsewhere (a diagnosis: the goals are judged with the browsers at 0). The server runs without Streamlit's file watcher (``--server.fileWatcherType none``): it serves
 the code as it was at the start, and an edit of ``app/`` during a long run (Streamlit would re-import the app's
 modules, and the server's job registry with them) cannot end the runs under way. ``--streamlit-option
 KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g. ``runner.postScriptGC=false``).
@@ -482,11 +483,24 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "series": [{"t_s": round(t, 1), "rss_mb": round(v[0], 1), "runs": v[1]} for t, v in series]}
 
 
+def browser_executable(nice: int) -> Path:
+    """Chromium, or (``nice`` > 0) a wrapper that starts it at that ``nice`` level: the browsers then take only the
+    CPU the server and its workers leave - as if they ran on the people's own machines (a diagnosis: the goals are
+    judged on the default, ``nice`` 0, where the browsers share the two cores equally)."""
+    if nice <= 0:
+        return CHROMIUM
+    wrapper = Path(tempfile.gettempdir()) / f"bots-chromium-nice{nice}"
+    wrapper.write_text(f'#!/bin/sh\nexec nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    wrapper.chmod(0o755)
+    return wrapper
+
+
 async def benchmark(args, server: Server, workers: int) -> dict:
     from playwright.async_api import async_playwright
 
     async with async_playwright() as p:
-        browser = await p.chromium.launch(executable_path=str(CHROMIUM), args=[*CHROMIUM_ARGS, "--disable-gpu"])
+        browser = await p.chromium.launch(executable_path=str(browser_executable(args.browser_nice)),
+                                          args=[*CHROMIUM_ARGS, "--disable-gpu"])
         try:
             solo = await warm_and_solo(browser, server, workers, args.solo_runs)
             largest = max(args.sessions)
@@ -534,6 +548,8 @@ def summary_table(report: dict) -> str:
                      "than the dashboard's own")
     g = report["goals_met"]
     lines += ["", "goals: " + ", ".join(f"{k} {v}" for k, v in g.items())]
+    if report["args"].get("browser_nice"):
+        lines.append(f"(Chromium ran at nice {report['args']['browser_nice']}: a diagnosis, not the goals' setting)")
     return "\n".join(lines)
 
 
@@ -546,7 +562,12 @@ def main() -> None:
     ap.add_argument("--out", default="benchmarks/results/app_load.json")
     ap.add_argument("--streamlit-option", action="append", default=[], metavar="KEY=VALUE",
                     help="a further option for `streamlit run` (repeatable; a diagnosis, e.g. runner.postScriptGC=false)")
+    ap.add_argument("--browser-nice", type=int, default=0, metavar="N",
+                    help="start Chromium at nice level N (1-19): the browsers get only the CPU the server leaves, as if "
+                         "on their own machines (a diagnosis; the goals are judged at 0)")
     args = ap.parse_args()
+    if not 0 <= args.browser_nice <= 19:
+        raise SystemExit(f"--browser-nice {args.browser_nice}: must be 0 to 19")
     if args.quick:
         args.sessions, args.minutes = "1,3", 2.0
     args.sessions = [int(x) for x in str(args.sessions).split(",") if x.strip()]
@@ -582,7 +603,8 @@ def main() -> None:
                           "python": platform.python_version()},
               "workers": workers, "server_start_s": round(server.start_s, 2), "goals": GOALS, "goals_met": goals,
               "args": {"sessions": args.sessions, "minutes": args.minutes, "solo_runs": args.solo_runs, "quick": args.quick,
-                       "streamlit_options": args.streamlit_option},
+                       "streamlit_options": args.streamlit_option,
+                       "browser_nice": args.browser_nice},
               **result, "page_switch_case": largest["sessions"], "server_log_problems": problems,
               "total_s": round(time.perf_counter() - t_start, 1)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

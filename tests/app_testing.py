@@ -109,6 +109,23 @@ def trace_names(chart) -> list[str]:
     return [d.get("name", "") for d in figure(chart)["data"]]
 
 
+def open_tab(at, key: str, label: str):
+    """Open the tab ``label`` of the lazy ``st.tabs`` with this key (only the open tab is drawn), then rerun."""
+    at.session_state[key] = label
+    at.run()
+    assert not at.exception, at.exception
+    return at
+
+
+def charts_of_every_tab(at, key: str, labels: list[str]) -> list:
+    """The charts of every tab of the lazy ``st.tabs`` ``key`` (each opened in turn), then the first tab open again."""
+    found = []
+    for label in labels:
+        found += charts(open_tab(at, key, label))
+    open_tab(at, key, labels[0])
+    return found
+
+
 def chart_titled(at, start: str):
     found = [c for c in charts(at) if title(c).startswith(start)]
     assert found, f"no chart titled {start!r}; titles: {[title(c) for c in charts(at)]}"

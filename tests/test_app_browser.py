@@ -77,12 +77,17 @@ def _value(page, key: str) -> str:
 
 
 def _tab(page, name: str) -> None:
-    """Open the tab ``name`` and wait until it is selected, its panel shows and the panel's charts fill it."""
+    """Open the tab ``name`` and wait until it is selected, its panel shows something and the panel's charts fill it.
+
+    The results' tabs on Design & simulate draw only the open one: the click reruns the page, waited for here.
+    """
     tab = page.get_by_role("tab", name=name).first
     tab.click()
     sync_api.expect(tab).to_have_attribute("aria-selected", "true", timeout=30_000)
     panel = page.locator(f'[role="tabpanel"][id="{tab.get_attribute("aria-controls")}"]')
     panel.wait_for(state="visible", timeout=30_000)
+    panel.locator('[data-testid="stElementContainer"]').first.wait_for(timeout=60_000)
+    _idle(page)
     wait_charts_drawn(page, panel.element_handle())
 
 

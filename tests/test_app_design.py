@@ -10,11 +10,13 @@ import pytest
 from app_testing import (
     chart_titled,
     charts,
+    charts_of_every_tab,
     finish_jobs,
     fmt,
     load_tiny,
     metric,
     new_app,
+    open_tab,
     patch_worker_step,
     restore_worker_step,
     texts,
@@ -30,6 +32,10 @@ from bots_engine.export.verdict import format_probability
 from bots_engine.simulation import iterate_study, run_repetitions, run_study
 from bots_engine.study.results import study_metrics
 from bots_engine.study.summary import summarise
+
+RESULT_TABS = ["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants", "Distributions",
+               "Repetitions"]  # the results' tabs (app/views/design.py): one is drawn at a time
+RESULT_TABS_KEY = "design.results_tab"
 
 
 def _run(at) -> None:
@@ -63,8 +69,10 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     for got, want in zip(run.rounds, iterate_study(cfg), strict=True):
         np.testing.assert_array_equal(got.returns, want.returns)
         np.testing.assert_array_equal(got.trajectory.actions, want.trajectory.actions)
-    # returns (with the TS baselines and the ceiling), GP slices, contour, trust-region sizes, proposals, cohort, distributions
-    figs = charts(at)
+    # returns (with the TS baselines and the ceiling), GP slices, contour, trust-region sizes, proposals, cohort, distributions:
+    # one tab drawn at a time (the Returns tab first)
+    assert [title(f) for f in charts(at)] == ["Mean return per round"]
+    figs = charts_of_every_tab(at, RESULT_TABS_KEY, RESULT_TABS)
     assert len(figs) >= 7
     names = trace_names(chart_titled(at, "Mean return per round"))
     for name in ("mean return of the round", "study-average return so far", "TS(Fixed) study average",
@@ -79,6 +87,7 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
         assert any(t.startswith(start) for t in titles), (start, titles)
     assert not at.error
     # the GP that proposed round 3, with the trust region round 3 was drawn from, on the contour
+    open_tab(at, RESULT_TABS_KEY, "GP posterior")
     at.select_slider(key="design.gp_round").set_value("round 3").run()
     assert not at.exception
     contour = trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 3)"))
@@ -92,7 +101,7 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
     at.run()
     assert not at.exception, at.exception
     assert metric(at, "Study-average return") == fmt(expected.metrics["study_average_return"])
-    assert len(charts(at)) == len(figs)
+    assert at.session_state[RESULT_TABS_KEY] == "GP posterior"  # the open tab is kept, and what was chosen in it
     assert trace_names(chart_titled(at, "GP posterior mean over β₁ and β₂ (round 3)")) == contour  # the widgets too
     np.testing.assert_array_equal(_run_of(at).rounds[-1].returns, run.rounds[-1].returns)
 
@@ -144,7 +153,7 @@ def test_stop_keeps_the_finished_rounds(monkeypatch, tmp_path):
     rounds = list(iterate_study(tiny_config()))[:2]
     assert metric(at, "Study-average return") == fmt(study_metrics(rounds)["study_average_return"])
     assert metric(at, "Recommended-parameter return") == "n/a"
-    assert len(charts(at)) >= 3
+    assert len(charts_of_every_tab(at, RESULT_TABS_KEY, RESULT_TABS)) >= 3
     assert not at.button(key="btn.run").disabled and at.button(key="btn.stop").disabled
     # the rounds survive page switches
     at.switch_page("views/method.py").run()
@@ -247,6 +256,7 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
     # a margin the designer sets moves P(gain > margin)
     at.number_input(key="design.margin").set_value(50.0).run()
     assert metric(at, "P(gain > 50)") == format_probability(stats.t.sf((50 - diff.mean()) / se, 2))
+    open_tab(at, RESULT_TABS_KEY, "Repetitions")
     assert chart_titled(at, "The paired gain over TS(Update) as repetitions accumulate") is not None
     assert not at.exception
     # the protocol-ready summary states the numbers the page states

@@ -166,6 +166,11 @@ if running:
 
 
 # ----------------------------------------------------------------------------- results
+RESULT_TABS = ["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants", "Distributions",
+               "Repetitions"]
+RESULT_TABS_KEY = "design.results_tab"  # the open tab (its label), kept in the session
+
+
 def _participants_tab(run: runs.DesignRun) -> None:
     rounds = run.rounds
     c1, c2 = st.columns(2)
@@ -364,24 +369,32 @@ if run is not None and not running:
         bound = panels.class_ceiling_line(run.config, "design", (s.study_average_return.mean if s else
                                                                  m["study_average_return"]) if result is not None else None)
         views = V.round_views(rounds)
-        tabs = st.tabs(["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants",
-                        "Distributions", "Repetitions"])
-        with tabs[0]:
-            panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
-                                                          if bound is not None else {}), optimal, "design",
-                                 unit=units.unit_label(run.config.dynamics))
-        with tabs[1]:
-            panels.gp_section(run.config, views, "design", run.final_gp)
-        with tabs[2]:
-            panels.trust_region_section(run.config, views, "design")
-        with tabs[3]:
-            panels.proposals_chart(run.config, views, "design")
-        with tabs[4]:
-            _participants_tab(run)
-        with tabs[5]:
-            panels.distributions_chart(views, "design")
-        with tabs[6]:
-            _repetitions_tab(run)
+        # only the open tab is drawn (each figure is built on the server and drawn by the browser - the GP tab
+        # evaluates the posterior on a grid): a click on another tab draws that one
+        tabs = st.tabs(RESULT_TABS, key=RESULT_TABS_KEY, on_change="rerun")
+        if tabs[0].open:
+            with tabs[0]:
+                panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
+                                                              if bound is not None else {}), optimal, "design",
+                                     unit=units.unit_label(run.config.dynamics))
+        if tabs[1].open:
+            with tabs[1]:
+                panels.gp_section(run.config, views, "design", run.final_gp)
+        if tabs[2].open:
+            with tabs[2]:
+                panels.trust_region_section(run.config, views, "design")
+        if tabs[3].open:
+            with tabs[3]:
+                panels.proposals_chart(run.config, views, "design")
+        if tabs[4].open:
+            with tabs[4]:
+                _participants_tab(run)
+        if tabs[5].open:
+            with tabs[5]:
+                panels.distributions_chart(views, "design")
+        if tabs[6].open:
+            with tabs[6]:
+                _repetitions_tab(run)
         if result is not None:
             _protocol_downloads(run)
         if get_method(run.config.optimiser.method).family == "rl" and result is not None:
