@@ -461,12 +461,51 @@ def _malloc_trim():
         return None
 
 
+TRACE_MEMORY_ENV = "BOTS_TRACE_MEMORY"  # a file: the watchdog traces the server's allocations and reports there
+TRACE_MEMORY_EVERY_S = 120.0
+
+
+class _MemoryTrace:
+    """A diagnosis for an operator (``$BOTS_TRACE_MEMORY=FILE``): what the server's memory grew by, and where.
+
+    Python's ``tracemalloc`` follows every allocation (it slows the server down; never on by default).
+    After :data:`TRACE_MEMORY_EVERY_S` it takes a first snapshot; every :data:`TRACE_MEMORY_EVERY_S`
+    after it, the file gets the traced total and the 12 call sites that grew most since that snapshot,
+    after a collection (so what is left is held, not garbage).
+    """
+
+    def __init__(self, path: str):
+        import tracemalloc
+
+        self.path, self.tracemalloc = Path(path), tracemalloc
+        tracemalloc.start(12)
+        self.first = None
+        self.last = time.monotonic()
+
+    def step(self) -> None:
+        if time.monotonic() - self.last < TRACE_MEMORY_EVERY_S:  # (the first snapshot too: after the warm-up)
+            return
+        self.last = time.monotonic()
+        gc.collect()
+        snap = self.tracemalloc.take_snapshot().filter_traces([self.tracemalloc.Filter(False, self.tracemalloc.__file__)])
+        if self.first is None:
+            self.first = snap
+            return
+        lines = [f"--- {time.strftime('%H:%M:%S')} traced {self.tracemalloc.get_traced_memory()[0] / 1e6:,.1f} MB"]
+        for d in snap.compare_to(self.first, "traceback")[:12]:
+            lines.append(f"{d.size_diff / 1e6:+,.2f} MB ({d.count_diff:+,} blocks), now {d.size / 1e6:,.2f} MB")
+            lines += [f"    {f.filename}:{f.lineno}" for f in d.traceback[-6:]]
+        with self.path.open("a", encoding="utf-8") as out:
+            out.write("\n".join(lines) + "\n")
+
+
 def _watch_abandoned(every_s: float = 5.0) -> None:
     """A server thread: every few seconds, :func:`stop_abandoned` with the Streamlit runtime's connected sessions;
     every :data:`RELEASE_MEMORY_EVERY_S`, :func:`release_memory`."""
     from streamlit import runtime
 
     released, frozen = time.monotonic(), False
+    trace = _MemoryTrace(os.environ[TRACE_MEMORY_ENV]) if os.environ.get(TRACE_MEMORY_ENV) else None
     while True:
         time.sleep(every_s)
         try:
@@ -475,6 +514,8 @@ def _watch_abandoned(every_s: float = 5.0) -> None:
             if time.monotonic() - released >= RELEASE_MEMORY_EVERY_S:
                 release_memory(freeze=not frozen)
                 released, frozen = time.monotonic(), True
+            if trace is not None:
+                trace.step()
         except Exception:  # noqa: BLE001 - a watchdog never takes the server down
             pass
 
@@ -532,20 +573,29 @@ def _make_spill_dir() -> str:
 
 
 def _to_disk(job: Job) -> None:
-    """Move a finished job from memory to disk (called with ``_LOCK`` held); one that cannot be pickled is dropped."""
+    """Move a finished job from memory to disk (called with ``_LOCK`` held); one that cannot be pickled is dropped,
+    one a page is changing just now stays in memory until the next time the limits apply."""
     state = job.__getstate__()
     for name in job.transient:  # (a dict or list: emptied)
         value = state.get(name)
         state[name] = type(value)() if isinstance(value, (dict, list)) else None
-    _JOBS.pop(job.id, None)
     try:
         data = pickle.dumps((type(job), state), protocol=pickle.HIGHEST_PROTOCOL)
+    except RuntimeError:  # a page changed it meanwhile (a dict grew while it was pickled): kept, tried next time
+        return
+    except Exception as exc:  # noqa: BLE001 - it cannot be pickled: memory stays bounded, the job goes, the log says why
+        _JOBS.pop(job.id, None)
+        logging.getLogger("bots.jobs").warning("dropped finished %s job %s (could not keep it on disk: %s)", job.kind,
+                                               job.id, one_line(exc))
+        return
+    _JOBS.pop(job.id, None)
+    try:
         path = _spill_dir() / f"{job.id}.pickle"
         tmp = path.with_suffix(".tmp")
         tmp.write_bytes(data)
         os.replace(tmp, path)
-    except Exception as exc:  # noqa: BLE001 - memory stays bounded: the job goes, and the log says why
-        logging.getLogger("bots.jobs").warning("dropped finished %s job %s (could not keep it on disk: %s)", job.kind,
+    except OSError as exc:  # a full disk: memory stays bounded, the job goes, the log says why
+        logging.getLogger("bots.jobs").warning("dropped finished %s job %s (could not write it to disk: %s)", job.kind,
                                                job.id, one_line(exc))
         return
     _ON_DISK[job.id] = JobInfo.of(job)

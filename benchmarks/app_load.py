@@ -30,13 +30,16 @@ page shows, never fixed sleeps). Goals on two cores (the issue "A team service")
    runs.
 
 The browser runs on the same cores as the server and its workers (on a team service the people's browsers are on
-their own machines): every phase reports the CPU seconds of the server process, its worker processes, Chromium
-and anything else on the machine meanwhile, so that a figure slowed by the browser, or by other work on the
-machine, says so. ``--browser-nice N`` starts Chromium at nice level N, so the server and its workers get the
-cores first, as if the browsers were elsewhere (a diagnosis: the goals are judged with the browsers at 0). The server runs without Streamlit's file watcher (``--server.fileWatcherType none``): it serves
-the code as it was at the start, and an edit of ``app/`` during a long run (Streamlit would re-import the app's
-modules, and the server's job registry with them) cannot end the runs under way. ``--streamlit-option
-KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g. ``runner.postScriptGC=false``).
+their own machines): every phase reports the CPU seconds of the server process, its worker processes, Chromium and
+anything else on the machine meanwhile, so that a figure slowed by the browser, or by other work on the machine,
+says so. Each run is also timed on the server's own clock (the page's Wall time metric: from the job's start, its
+wait for a worker included, to its end - no drawing in it). ``--browser-nice N`` starts Chromium at nice level N,
+so the server and its workers get the cores first, as if the browsers were elsewhere (a diagnosis: the goals are
+judged with the browsers at 0). The server runs without Streamlit's file watcher (``--server.fileWatcherType
+none``): it serves the code as it was at the start, and an edit of ``app/`` during a long run (Streamlit would
+re-import the app's modules, and the server's job registry with them) cannot end the runs under way.
+``--streamlit-option KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g.
+``runner.postScriptGC=false``).
 """
 
 from __future__ import annotations
@@ -336,7 +339,15 @@ class Session:
         finished = await page.get_by_text(FINISHED).count() > 0
         errors = await page.locator('[data-testid="stException"], [data-testid="stAlertContentError"]').count()
         run_id = self.run_id()
-        return {"session": self.label, "name": name, "seconds": round(seconds, 3), "finished": finished,
+        server_s = None  # the page's "Wall time": the server's own clock, from the job's start (queue wait included)
+        try:
+            wall = await page.locator('[data-testid="stMetric"]', has_text="Wall time").locator(
+                '[data-testid="stMetricValue"]').first.inner_text(timeout=10_000)
+            server_s = float(wall.replace(",", "").split()[0])
+        except (PlaywrightTimeout, ValueError, IndexError):
+            pass
+        return {"session": self.label, "name": name, "seconds": round(seconds, 3), "server_s": server_s,
+                "finished": finished,
                 "run_id": run_id, "new_run_id": run_id is not None and run_id != before,
                 "name_kept": await self.name_field().input_value() == name,
                 "own_results": await page.get_by_text(OTHER_DESIGN_NOTE).count() == 0, "error_elements": errors}
@@ -401,10 +412,13 @@ async def warm_and_solo(browser, server: Server, workers: int, solo_runs: int) -
     await solo.close()
     return {"warmup_s": round(warm_s, 3), "warmup_rows": warm_rows, "rows": rows, "cpu": cpu,
             "solo_s": round(statistics.median(r["seconds"] for r in rows if r["seconds"] is not None), 3),
+            "solo_server_s": rnd(statistics.median(served)) if (served := [r["server_s"] for r in rows
+                                                                          if r.get("server_s") is not None]) else None,
             "isolation": isolation(rows)}
 
 
-async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe: bool) -> dict:
+async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe: bool,
+                          solo_server_s: float | None = None) -> dict:
     sessions = await open_sessions(browser, server, [f"c{n}-s{i + 1}" for i in range(n)])
     prober = await Session(browser, server.url, "probe").open() if probe else None
     health = Sampler(0.5, server.health)
@@ -428,6 +442,12 @@ async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe:
             "ratios": [rnd(x) for x in ratios], "slowest_ratio": rnd(slowest), "ratio_goal": limit,
             "ratio_goal_met": None if limit is None else slowest is not None and slowest <= limit,
             "health": health_summary(health_samples), "cpu": cpu, "isolation": isolation(rows), "rows": rows}
+    # the same runs on the server's clock (the page's Wall time, start to end in the server), against the solo one's:
+    # what the people would see with their browsers on their own machines, apart from drawing the page
+    served = [r.get("server_s") for r in rows]
+    if solo_server_s and None not in served:
+        case["server_run_s"] = served
+        case["server_slowest_ratio"] = rnd(max(served) / solo_server_s)
     case["health_goal_met"] = (case["health"]["failed"] == 0 and case["health"]["max_s"] is not None
                                and case["health"]["p95_s"] <= GOALS["health_s"] and case["health"]["max_s"] <= GOALS["health_s"])
     if probe:
@@ -490,7 +510,10 @@ def browser_executable(nice: int) -> Path:
     if nice <= 0:
         return CHROMIUM
     wrapper = Path(tempfile.gettempdir()) / f"bots-chromium-nice{nice}"
-    wrapper.write_text(f'#!/bin/sh\nexec nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    # Playwright starts the browser in a session of its own, and Linux's autogroup scheduling shares the CPU between
+    # sessions first: the session's own nice level is set too (where the kernel has autogroups)
+    wrapper.write_text(f'#!/bin/sh\necho {int(nice)} > /proc/self/autogroup 2>/dev/null\n'
+                       f'exec nice -n {int(nice)} {CHROMIUM} "$@"\n')
     wrapper.chmod(0o755)
     return wrapper
 
@@ -504,7 +527,8 @@ async def benchmark(args, server: Server, workers: int) -> dict:
         try:
             solo = await warm_and_solo(browser, server, workers, args.solo_runs)
             largest = max(args.sessions)
-            cases = [await concurrent_case(browser, server, n, solo["solo_s"], probe=n == largest) for n in args.sessions]
+            cases = [await concurrent_case(browser, server, n, solo["solo_s"], probe=n == largest,
+                                           solo_server_s=solo.get("solo_server_s")) for n in args.sessions]
             memory = await memory_phase(browser, server, args.minutes) if args.minutes > 0 else None
             version = browser.version
         finally:
@@ -529,6 +553,13 @@ def summary_table(report: dict) -> str:
         slowest = "n/a" if c["slowest_ratio"] is None else f"{c['slowest_ratio']:.2f}x"
         lines.append(f"{c['sessions']:>8} {runs:<40} {slowest:>8} {goal:>6} {met:>5} "
                      f"{str(c['isolation']['ok']):>8} {health:>19} {switch:>19}")
+    if solo.get("solo_server_s"):
+        lines += ["", f"on the server's clock (the page's Wall time: from the job's start, its wait for a worker "
+                      f"included, to its end; no drawing): solo {solo['solo_server_s']:.1f} s"]
+        for c in report["cases"]:
+            if c.get("server_run_s"):
+                lines.append(f"{c['sessions']:>8} {', '.join(f'{x:.1f}' for x in c['server_run_s']):<40} "
+                             f"{c['server_slowest_ratio']:.2f}x")
     m = report["memory"]
     if m:
         lines += ["", f"memory ({m['sessions']} sessions, {m['minutes']:g} min, {m['runs']} runs, median run "

@@ -234,6 +234,7 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
     results = run_repetitions(cfg, 3, workers=1)
     s = summarise(cfg, results)
     want = f"{s.study_average_return.mean:,.1f} ± {s.study_average_return.se:,.1f}"
+    open_tab(at, RESULT_TABS_KEY, "Repetitions")
     assert metric(at, "Study-average return (mean ± SE)") == want
     assert metric(at, "Study-average return (mean of 3 repetitions)") == want  # the headline tile: the mean, not rep 1
     assert _run_of(at).summary.study_average_return == s.study_average_return
@@ -256,7 +257,6 @@ def test_a_three_repetition_run_gives_the_verdict_against_ts_update(monkeypatch,
     # a margin the designer sets moves P(gain > margin)
     at.number_input(key="design.margin").set_value(50.0).run()
     assert metric(at, "P(gain > 50)") == format_probability(stats.t.sf((50 - diff.mean()) / se, 2))
-    open_tab(at, RESULT_TABS_KEY, "Repetitions")
     assert chart_titled(at, "The paired gain over TS(Update) as repetitions accumulate") is not None
     assert not at.exception
     # the protocol-ready summary states the numbers the page states
@@ -281,6 +281,7 @@ def test_baselines_run_without_gp_charts(monkeypatch, tmp_path, method, reason):
     expected = run_study(tiny_config().with_overrides(optimiser={"method": method}))
     assert metric(at, "Study-average return") == fmt(expected.metrics["study_average_return"])
     assert metric(at, "Recommended-parameter return") == fmt(expected.recommended_return)
+    open_tab(at, RESULT_TABS_KEY, "GP posterior")  # it says why there is no GP
     assert any(reason in i for i in texts(at.info))
 
 

@@ -10,6 +10,7 @@ in this test process, before any job starts.
 from __future__ import annotations
 
 import io
+import re
 import shutil
 from contextlib import redirect_stdout
 from dataclasses import dataclass, field
@@ -185,7 +186,7 @@ class _Quick(Job):
 
     def work(self) -> None:
         self.payload = [self.id] * 1000
-        self.scratch = {"figure": object()}  # (an object() does not pickle: the spill must leave it out)
+        self.scratch = {"figure": lambda: None}  # (a lambda does not pickle: the spill must leave it out)
         self.done = self.total
 
 
@@ -234,3 +235,28 @@ def test_finished_jobs_beyond_a_few_wait_on_disk_and_the_limits_drop_the_oldest(
     gone = next(i.id for i in jobs.kept() if i.id not in {j.id for j in jobs.all_jobs()})
     (tmp_path / f"{gone}.pickle").unlink()  # removed behind the server's back: the job is gone, no error
     assert jobs.get(gone) is None and gone not in {i.id for i in jobs.kept()}
+
+
+def test_the_memory_housekeeping_runs_and_the_optional_trace_reports_where_memory_grew(monkeypatch, tmp_path):
+    """``release_memory`` (every RELEASE_MEMORY_EVERY_S in the server) and the operator's diagnosis ``$BOTS_TRACE_MEMORY``:
+    after its first snapshot, each report names the traced total and the call sites that grew, with their lines."""
+    import tracemalloc
+
+    from app import jobs
+
+    jobs.release_memory()
+    monkeypatch.setattr(jobs, "TRACE_MEMORY_EVERY_S", 0.0)
+    report = tmp_path / "memory.txt"
+    trace = jobs._MemoryTrace(str(report))
+    try:
+        trace.step()  # the first snapshot
+        held = [bytearray(100_000) for _ in range(20)]  # 2 MB held from here on
+        trace.step()
+    finally:
+        tracemalloc.stop()
+    text = report.read_text(encoding="utf-8")
+    assert text.startswith("--- ") and " MB traced " not in text and "traced" in text
+    first = text.splitlines()[1]
+    assert re.match(r"\+2\.0\d MB \(\+\d+ blocks\), now 2\.0\d MB$", first), text[:600]  # the 20 arrays, and their list
+    assert "test_app_isolation.py:" in text  # the line that allocated it
+    del held
