@@ -509,8 +509,9 @@ def _watch_abandoned(every_s: float = 5.0) -> None:
     while True:
         time.sleep(every_s)
         try:
-            if runtime.exists() and isinstance(runtime.get_instance(), runtime.Runtime):  # AppTest's is a mock
-                stop_abandoned(runtime.get_instance().is_active_session)
+            if not (runtime.exists() and isinstance(runtime.get_instance(), runtime.Runtime)):  # AppTest's is a mock
+                continue  # (not a server: a test's process is neither watched nor frozen)
+            stop_abandoned(runtime.get_instance().is_active_session)
             if time.monotonic() - released >= RELEASE_MEMORY_EVERY_S:
                 release_memory(freeze=not frozen)
                 released, frozen = time.monotonic(), True
@@ -562,7 +563,7 @@ def _spill_dir() -> Path:
     A job is pickled there by this process and read back only by it; the folder goes when the
     process ends - as the jobs in memory do (a restarted server has no jobs).
     """
-    folder = serverstate.kept("jobs_dir", lambda: _make_spill_dir())
+    folder = serverstate.kept("jobs_dir", _make_spill_dir)
     return Path(folder)
 
 
@@ -631,8 +632,7 @@ def _trim(now: float, keep: str | None = None) -> None:
     """Apply the limits (called with ``_LOCK`` held); ``keep``: the id just read, which stays in memory.
 
     Dropped: finished jobs older than :data:`KEEP_FINISHED_S`, an owner's oldest finished ones beyond
-    :data:`MAX_KEPT_PER_OWNER`, the server's oldest beyond :data:`MAX_JOBS`. Then the finished jobs in
-    memory beyond :data:`KEEP_IN_MEMORY`, the least recently read first, go to disk.
+    :data:`MAX_KEPT_PER_OWNER`, the server's oldest beyond :data:`MAX_JOBS`. Then :func:`_spill_over`.
     """
     finished = [JobInfo.of(j) for j in _JOBS.values() if not j.running and j.finished_at is not None]
     finished += list(_ON_DISK.values())
@@ -650,9 +650,17 @@ def _trim(now: float, keep: str | None = None) -> None:
     finished = [j for j in finished if j.id in _JOBS or j.id in _ON_DISK]
     for j in finished[: max(0, len(finished) - MAX_JOBS)]:
         _forget(j.id)
-    in_memory = sorted((j for j in _JOBS.values() if not j.running and j.finished_at is not None and j.id != keep),
-                       key=lambda j: _READ.get(j.id, j.finished_at or 0.0))
-    for j in in_memory[: max(0, len(in_memory) - (KEEP_IN_MEMORY - (keep in _JOBS)))]:
+    _spill_over(keep)
+
+
+def _spill_over(keep: str | None = None) -> None:
+    """The finished jobs in memory beyond :data:`KEEP_IN_MEMORY` go to disk, the least recently read first (called
+    with ``_LOCK`` held; ``keep`` stays)."""
+    in_memory = [j for j in _JOBS.values() if not j.running and j.finished_at is not None]
+    if len(in_memory) <= KEEP_IN_MEMORY:
+        return
+    in_memory.sort(key=lambda j: (j.id == keep, _READ.get(j.id, j.finished_at or 0.0)))  # ``keep`` last
+    for j in in_memory[: len(in_memory) - KEEP_IN_MEMORY]:
         _to_disk(j)
 
 
@@ -703,8 +711,8 @@ def get(job_id: str | None, kind: str | None = None) -> Job | None:
             job = _from_disk(job_id)
         if job is not None:
             _READ[job_id] = time.time()
-            if job.finished_at is not None and len(_JOBS) > KEEP_IN_MEMORY:
-                _trim(time.time(), keep=job_id)
+            if job.finished_at is not None:  # (on every page run: only the memory limit, a count when nothing is over)
+                _spill_over(keep=job_id)
     return job if job is not None and (kind is None or job.kind == kind) else None
 
 

@@ -372,29 +372,19 @@ if run is not None and not running:
         # only the open tab is drawn (each figure is built on the server and drawn by the browser - the GP tab
         # evaluates the posterior on a grid): a click on another tab draws that one
         tabs = st.tabs(RESULT_TABS, key=RESULT_TABS_KEY, on_change="rerun")
-        if tabs[0].open:
-            with tabs[0]:
-                panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
-                                                              if bound is not None else {}), optimal, "design",
-                                     unit=units.unit_label(run.config.dynamics))
-        if tabs[1].open:
-            with tabs[1]:
-                panels.gp_section(run.config, views, "design", run.final_gp)
-        if tabs[2].open:
-            with tabs[2]:
-                panels.trust_region_section(run.config, views, "design")
-        if tabs[3].open:
-            with tabs[3]:
-                panels.proposals_chart(run.config, views, "design")
-        if tabs[4].open:
-            with tabs[4]:
-                _participants_tab(run)
-        if tabs[5].open:
-            with tabs[5]:
-                panels.distributions_chart(views, "design")
-        if tabs[6].open:
-            with tabs[6]:
-                _repetitions_tab(run)
+        draw = [lambda: panels.returns_chart(views, run.references | ({"class-ceiling bound (study average)": bound}
+                                                                      if bound is not None else {}), optimal, "design",
+                                             unit=units.unit_label(run.config.dynamics)),
+                lambda: panels.gp_section(run.config, views, "design", run.final_gp),
+                lambda: panels.trust_region_section(run.config, views, "design"),
+                lambda: panels.proposals_chart(run.config, views, "design"),
+                lambda: _participants_tab(run),
+                lambda: panels.distributions_chart(views, "design"),
+                lambda: _repetitions_tab(run)]  # one per label of RESULT_TABS, in order
+        for tab, draw_tab in zip(tabs, draw, strict=True):
+            if tab.open:
+                with tab:
+                    draw_tab()
         if result is not None:
             _protocol_downloads(run)
         if get_method(run.config.optimiser.method).family == "rl" and result is not None:
