@@ -139,10 +139,15 @@ class Job:
             if self._stop.is_set():
                 self._remote_stop.set()
             future = c.submit(_work_in_worker, self, pure=False, key=f"bots-{self.kind}-{self.id}")
+            self.detail = "starting in a worker process"
+            _changed(self)
             while True:  # a non-blocking read (a blocking one logs a traceback in the scheduler on its timeout)
                 finished = future.done()
-                for item in queue.get(batch=True):
+                items = queue.get(batch=True)
+                for item in items:
                     self._apply(item)
+                if items and not finished:
+                    _changed(self)
                 if finished:
                     break
                 try:  # the end is seen at once; what it sends meanwhile, every POLL_S
@@ -369,7 +374,10 @@ class FairQueue:
                         self._cond.notify_all()
                         job.queued_at = None
                         return True
-                    job.detail = self.describe(job)
+                    detail = self.describe(job)
+                    if detail != job.detail:
+                        job.detail = detail
+                        _changed(job)
                     self._cond.wait(poll_s)
         finally:
             with self._cond:
@@ -398,6 +406,26 @@ def _worker_slots() -> int:
 
 
 QUEUE: FairQueue = serverstate.kept("queue", lambda: FairQueue(_worker_slots))
+
+
+_LISTENERS: dict[str, Callable[[Job, bool], None]] = serverstate.kept("job_listeners", dict)
+
+
+def on_change(fn: Callable[[Job, bool], None]) -> None:
+    """Call ``fn(job, ended)`` whenever a job in a worker changes: its place in the queue, what its work sent, its end.
+
+    ``fn`` is called in the job's server thread and must return at once (``app/push.py`` hands it to the web
+    server's event loop); registering the same function again (a re-imported module) replaces it.
+    """
+    _LISTENERS[f"{fn.__module__}.{fn.__qualname__}"] = fn
+
+
+def _changed(job: Job, ended: bool = False) -> None:
+    for fn in list(_LISTENERS.values()):
+        try:
+            fn(job, ended)
+        except Exception:  # noqa: BLE001 - a listener's failure never ends a job
+            logging.getLogger("bots.jobs").exception("a listener of job %s failed", job.id)
 
 
 def followed_by(job: Job, session: str | None) -> None:
@@ -499,19 +527,29 @@ class _MemoryTrace:
             out.write("\n".join(lines) + "\n")
 
 
+def streamlit_runtime():
+    """The Streamlit runtime of a real server in this process; None in a test's process - AppTest installs a
+    ``MagicMock(spec=Runtime)``, which passes an ``isinstance`` check - or where none runs."""
+    from streamlit import runtime
+
+    if not runtime.exists():
+        return None
+    rt = runtime.get_instance()
+    return rt if type(rt) is runtime.Runtime else None
+
+
 def _watch_abandoned(every_s: float = 5.0) -> None:
     """A server thread: every few seconds, :func:`stop_abandoned` with the Streamlit runtime's connected sessions;
     every :data:`RELEASE_MEMORY_EVERY_S`, :func:`release_memory`."""
-    from streamlit import runtime
-
     released, frozen = time.monotonic(), False
     trace = _MemoryTrace(os.environ[TRACE_MEMORY_ENV]) if os.environ.get(TRACE_MEMORY_ENV) else None
     while True:
         time.sleep(every_s)
         try:
-            if not (runtime.exists() and isinstance(runtime.get_instance(), runtime.Runtime)):  # AppTest's is a mock
+            rt = streamlit_runtime()
+            if rt is None:
                 continue  # (not a server: a test's process is neither watched nor frozen)
-            stop_abandoned(runtime.get_instance().is_active_session)
+            stop_abandoned(rt.is_active_session)
             if time.monotonic() - released >= RELEASE_MEMORY_EVERY_S:
                 release_memory(freeze=not frozen)
                 released, frozen = time.monotonic(), True
@@ -665,7 +703,9 @@ def _spill_over(keep: str | None = None) -> None:
 
 
 def _ended(job: Job) -> None:
-    """A job has just ended (in its server thread): the limits apply again, the job itself staying in memory."""
+    """A job has just ended (in its server thread): the pages showing it are told, and the limits apply again, the
+    job itself staying in memory."""
+    _changed(job, ended=True)
     try:
         with _LOCK:
             if job.id in _JOBS:

@@ -16,7 +16,7 @@ if str(ROOT) not in sys.path:  # `streamlit run app/main.py` puts app/ on the pa
 
 import streamlit as st  # noqa: E402
 
-from app import form, jobs, state  # noqa: E402
+from app import form, jobs, push, state  # noqa: E402
 from app.pages import PAGES as RECORDS  # noqa: E402
 
 PAGES = Path(__file__).resolve().parent / "views"  # not "pages/": that folder name turns on the old multipage mode
@@ -65,6 +65,7 @@ def _app() -> None:
 
     def _sidebar_status() -> None:
         run = state.current_run()
+        push.watch(run)  # (in its fragment: redrawn when the run changes)
         if run is not None:
             st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
             if run.running and page.title != design.title:
@@ -86,10 +87,10 @@ def _app() -> None:
             st.caption(f"Open server without sign-in ({state.OPEN_SERVER_ENV}=1): anyone who reaches "
                        f"{state.server_address() or 'this server'} can open, propose and record every study here.")
         followed = state.current_run()
-        # while a run goes on, the sidebar's line is redrawn every two seconds - on the other pages: Design & simulate
+        # while a run goes on, the sidebar's line is redrawn when it changes - on the other pages: Design & simulate
         # has the run's own progress box, whose end redraws the whole page, this line with it
         live = followed is not None and followed.running and page.title != design.title
-        (st.fragment(run_every=2.0)(_sidebar_status) if live else _sidebar_status)()
+        (st.fragment(_sidebar_status, run_every=push.every(followed)) if live else _sidebar_status)()
 
 
 def _sign_in_page() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import state
+from app import push, state
 from bots_engine.config import StudyConfig, effective_prior_mode
 from bots_engine.export import charts
 from bots_engine.export import views as V
@@ -238,21 +238,22 @@ def recommendation_caption(config: StudyConfig, rec, interval) -> None:
 
 
 def job_progress(key: str, kind: str, describe) -> None:
-    """A progress bar of the background job this session follows under ``key``, redrawn every two seconds.
+    """A progress bar of the background job this session follows under ``key``, redrawn when the job changes
+    (``app/push.py``).
 
     ``describe(job)`` words the bar; when the job has ended the whole page is drawn again (its results).
     """
     from app.jobs import format_duration
 
-    @st.fragment(run_every=2.0)
     def _draw() -> None:
         job = state.job_of(key, kind)
         if job is None or not job.running:
             st.rerun()
+        push.watch(job)
         eta = job.eta_seconds()
         st.progress(job.fraction, text=describe(job) + (f" - about {format_duration(eta)} left" if eta else ""))
 
-    _draw()
+    st.fragment(_draw, run_every=push.every(state.job_of(key, kind)))()
 
 
 def summary_metrics(cols, items: list[tuple[str, str, str | None]]) -> None:

@@ -75,6 +75,17 @@ FAILED = "The simulated study failed"
 OTHER_DESIGN_NOTE = "These results are for the design as it was when Run was clicked"
 PROBE_PAGES = (("Study plan", "Study plan"), ("Method", "Method"), ("Design & simulate", DESIGN_HEADING))
 GOALS = {"ratio_3": 2.0, "ratio_6": 3.5, "switch_p95_s": 2.0, "health_s": 0.2, "memory_growth_mb": 100.0}
+# What the waits look for, read by a small function in the page every POLL_MS - not by Playwright's text or role
+# locators, which scan every element of the page (about 4,000) at each poll: with seven pages waiting at once those
+# scans took a good part of the two cores the runs were measured on. Every wait still waits for what it asserts.
+POLL_MS = 50
+ALERT_HAS_JS = """(words) => [...document.querySelectorAll('[data-testid^="stAlertContent"]')]
+  .some((e) => words.some((w) => e.textContent.includes(w)))"""
+PROGRESS_OF_JS = """(name) => { const box = document.querySelector('.st-key-design-progress');
+  return !!box && box.textContent.includes('Simulating ' + name); }"""
+RUN_ENDED_JS = f"""(words) => !document.querySelector('.st-key-design-progress') && ({ALERT_HAS_JS})(words)"""
+HEADING_JS = """(name) => [...document.querySelectorAll('h1')].some((h) => h.textContent.trim() === name)"""
+SWITCH_EVERY_S = 2.0  # the probe person clicks to another page every 2 s (reading each for what is left of that)
 RUN_TIMEOUT_MS = 300_000  # a run that has not finished by then is recorded as timed out (seconds None)
 VIEWPORT = {"width": 1400, "height": 900}
 
@@ -284,7 +295,7 @@ class Session:
 
     async def settled(self, timeout_ms: int = 300_000) -> None:
         """The script run last asked for has finished and is drawn (``tests/browser_testing.wait_settled``)."""
-        await self.page.wait_for_function(SETTLED_JS, polling="raf", timeout=timeout_ms)
+        await self.page.wait_for_function(SETTLED_JS, polling=POLL_MS, timeout=timeout_ms)
 
     def name_field(self):
         return self.page.locator(".st-key-cfg-name input").first
@@ -296,11 +307,12 @@ class Session:
         await field.press("Enter")
         await self.page.wait_for_function("([sel, want]) => { const el = document.querySelector(sel); "
                                           "return el && el.value === want; }", arg=[".st-key-cfg-name input", name],
-                                          timeout=60_000)
+                                          polling=POLL_MS, timeout=60_000)
         await self.settled()
-        await self.page.get_by_text("Valid design:").first.wait_for(timeout=60_000)
+        await self.page.wait_for_function(ALERT_HAS_JS, arg=["Valid design:"], polling=POLL_MS, timeout=60_000)
         button = self.page.get_by_role("button", name=RUN_BUTTON).first
-        await self.page.wait_for_function("(b) => b && !b.disabled", arg=await button.element_handle(), timeout=60_000)
+        await self.page.wait_for_function("(b) => b && !b.disabled", arg=await button.element_handle(), polling=POLL_MS,
+                                          timeout=60_000)
 
     def run_id(self) -> str | None:
         return urllib.parse.parse_qs(urllib.parse.urlparse(self.page.url).query).get("run", [None])[0]
@@ -315,13 +327,10 @@ class Session:
         step = "click Run"
         try:
             await page.get_by_role("button", name=RUN_BUTTON).first.click(timeout=60_000)
-            progress = page.get_by_text(f"Simulating {name}").first
-            step = "its progress box"
-            await progress.wait_for(timeout=RUN_TIMEOUT_MS)  # the progress box of *this* design's run
-            step = "the end of the progress box"
-            await progress.wait_for(state="hidden", timeout=RUN_TIMEOUT_MS)
-            step = "the finished message"
-            await page.get_by_text(FINISHED).or_(page.get_by_text(FAILED)).first.wait_for(timeout=RUN_TIMEOUT_MS)
+            step = "its progress box"  # the progress box of *this* design's run
+            await page.wait_for_function(PROGRESS_OF_JS, arg=name, polling=POLL_MS, timeout=RUN_TIMEOUT_MS)
+            step = "the end of the progress box and the finished message"
+            await page.wait_for_function(RUN_ENDED_JS, arg=[FINISHED, FAILED], polling=POLL_MS, timeout=RUN_TIMEOUT_MS)
             seconds = time.perf_counter() - t0
             step = "the page settled"
             await self.settled()
@@ -363,8 +372,13 @@ async def together(sessions: list[Session], names: list[str]) -> list[dict]:
     return list(await asyncio.gather(*(s.press_run(n) for s, n in zip(sessions, names))))
 
 
-async def probe_switches(probe: Session, halt: asyncio.Event) -> list[float]:
-    """Switch pages in the sidebar until ``halt``: each switch's seconds from the click to the page's heading."""
+async def probe_switches(probe: Session, halt: asyncio.Event, every_s: float = 0.0) -> list[float]:
+    """Switch pages in the sidebar until ``halt``: each switch's seconds from the click to the page's heading.
+
+    ``every_s``: a person's pace - the next click comes that long after the last one, or once the page is drawn
+    in full if that takes longer (a load generator's think time, not a wait for something to happen); 0: click
+    again as soon as the page is drawn.
+    """
     from playwright.async_api import TimeoutError as PlaywrightTimeout
 
     latencies, timeouts, k = [], 0, 0
@@ -375,11 +389,17 @@ async def probe_switches(probe: Session, halt: asyncio.Event) -> list[float]:
         try:
             t0 = time.perf_counter()
             await link.click(timeout=60_000)
-            await probe.page.get_by_role("heading", name=heading, exact=True).first.wait_for(timeout=60_000)
+            await probe.page.wait_for_function(HEADING_JS, arg=heading, polling=POLL_MS, timeout=60_000)
             latencies.append(time.perf_counter() - t0)
             await probe.settled(timeout_ms=120_000)  # the page drawn in full before the next click (not timed)
         except PlaywrightTimeout:
             timeouts += 1
+        left = every_s - (time.perf_counter() - t0)
+        if left > 0:
+            try:  # reading the page until the next click; the end of the case stops it at once
+                await asyncio.wait_for(halt.wait(), timeout=left)
+            except asyncio.TimeoutError:
+                pass
     return latencies, timeouts
 
 
@@ -418,13 +438,13 @@ async def warm_and_solo(browser, server: Server, workers: int, solo_runs: int) -
 
 
 async def concurrent_case(browser, server: Server, n: int, solo_s: float, probe: bool,
-                          solo_server_s: float | None = None) -> dict:
+                          solo_server_s: float | None = None, switch_every_s: float = 0.0) -> dict:
     sessions = await open_sessions(browser, server, [f"c{n}-s{i + 1}" for i in range(n)])
     prober = await Session(browser, server.url, "probe").open() if probe else None
     health = Sampler(0.5, server.health)
     health.start()
     halt = asyncio.Event()
-    probe_task = asyncio.create_task(probe_switches(prober, halt)) if prober else None
+    probe_task = asyncio.create_task(probe_switches(prober, halt, switch_every_s)) if prober else None
     cpu = CpuMeter(server).start()
     t0 = time.perf_counter()
     rows = await together(sessions, [f"load-{n}x-{i + 1}" for i in range(n)])
@@ -528,7 +548,8 @@ async def benchmark(args, server: Server, workers: int) -> dict:
             solo = await warm_and_solo(browser, server, workers, args.solo_runs)
             largest = max(args.sessions)
             cases = [await concurrent_case(browser, server, n, solo["solo_s"], probe=n == largest,
-                                           solo_server_s=solo.get("solo_server_s")) for n in args.sessions]
+                                           solo_server_s=solo.get("solo_server_s"), switch_every_s=args.switch_every)
+                     for n in args.sessions]
             memory = await memory_phase(browser, server, args.minutes) if args.minutes > 0 else None
             version = browser.version
         finally:
@@ -593,6 +614,9 @@ def main() -> None:
     ap.add_argument("--out", default="benchmarks/results/app_load.json")
     ap.add_argument("--streamlit-option", action="append", default=[], metavar="KEY=VALUE",
                     help="a further option for `streamlit run` (repeatable; a diagnosis, e.g. runner.postScriptGC=false)")
+    ap.add_argument("--switch-every", type=float, default=SWITCH_EVERY_S, metavar="S",
+                    help="the probe person's pace: a page switch every S seconds (or as soon as the last page is drawn, "
+                         "if that takes longer); 0: back to back")
     ap.add_argument("--browser-nice", type=int, default=0, metavar="N",
                     help="start Chromium at nice level N (1-19): the browsers get only the CPU the server leaves, as if "
                          "on their own machines (a diagnosis; the goals are judged at 0)")
@@ -635,7 +659,8 @@ def main() -> None:
               "workers": workers, "server_start_s": round(server.start_s, 2), "goals": GOALS, "goals_met": goals,
               "args": {"sessions": args.sessions, "minutes": args.minutes, "solo_runs": args.solo_runs, "quick": args.quick,
                        "streamlit_options": args.streamlit_option,
-                       "browser_nice": args.browser_nice},
+                       "browser_nice": args.browser_nice, "switch_every_s": args.switch_every,
+                       "worker_nice": os.environ.get("BOTS_APP_WORKER_NICE", "default")},
               **result, "page_switch_case": largest["sessions"], "server_log_problems": problems,
               "total_s": round(time.perf_counter() - t_start, 1)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

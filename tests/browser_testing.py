@@ -75,14 +75,15 @@ def streamlit_server(tmp: Path, env: dict | None = None, start_timeout_s: float 
 # protobuf messages Streamlit exchanges with the server, read at their top level only. A ``BackMsg`` holds one
 # field of a oneof, so a rerun request starts with the tag of ``rerun_script`` (field 11, length-delimited: 0x5a).
 # The server answers each run it starts with a ``ForwardMsg`` carrying ``new_session`` (field 4) and ends it with
-# ``script_finished`` (field 6, an enum; 2 = FINISHED_EARLY_FOR_RERUN, a run cut short by the next one).
+# ``script_finished`` (field 6, an enum; 2 = FINISHED_EARLY_FOR_RERUN, a run cut short by the next one); ``runs``
+# counts the runs started, the ones the server started unasked (a pushed redraw) among them.
 # ``sent`` counts rerun requests; a run that starts is credited to the requests sent so far (``started``), and
 # when it finishes (not early) those requests are answered (``finished``). A MutationObserver notes any change
 # of the DOM (``mutated``).
 WATCH_RUNS_JS = r"""
 (() => {
   if (window.__botsRuns) return;
-  const s = window.__botsRuns = {sent: 0, started: -1, finished: -1, mutated: true, quiet: 0};
+  const s = window.__botsRuns = {sent: 0, started: -1, finished: -1, runs: 0, mutated: true, quiet: 0};
   const varint = (b, i) => {
     let v = 0, m = 1, c;
     do { c = b[i++]; v += (c & 0x7f) * m; m *= 128; } while (c & 0x80);
@@ -94,7 +95,7 @@ WATCH_RUNS_JS = r"""
       let tag, v; [tag, i] = varint(b, i);
       const field = Math.floor(tag / 8), wire = tag & 7;
       if (wire === 0) { [v, i] = varint(b, i); if (field === 6 && v !== 2) s.finished = s.started; }
-      else if (wire === 2) { [v, i] = varint(b, i); i += v; if (field === 4) s.started = s.sent; }
+      else if (wire === 2) { [v, i] = varint(b, i); i += v; if (field === 4) { s.started = s.sent; s.runs += 1; } }
       else if (wire === 1) i += 8;
       else if (wire === 5) i += 4;
       else return;  // not a message this reader knows: leave it

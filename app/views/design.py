@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from app import form, jobs, panels, runs, state
+from app import form, jobs, panels, push, runs, state
 from bots_engine.common import slug
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export import charts, units
@@ -137,13 +137,13 @@ def _status_line(run: runs.DesignRun) -> str:
             f"{format_number(res.cumulative_mean_return)} - now {run.detail} - elapsed {run.elapsed:,.1f} s")
 
 
-@st.fragment(run_every=2.0)
 def _progress() -> None:
-    """Redrawn every two seconds while the run goes on; when it has ended, the whole page is drawn again."""
+    """A fragment, redrawn when the run changes (``app/push.py``); when it has ended, the whole page is drawn again."""
     run = state.current_run()
     if run is None or not run.running:
         st.rerun()
-    with st.container(border=True):
+    push.watch(run)
+    with st.container(border=True, key="design-progress"):  # (the key: a class a browser can find it by)
         st.markdown(f"**Simulating {state.md(run.config.name)}** - {run.label()}")
         if not state.may_stop(run):
             st.caption(state.READ_ONLY_NOTE)
@@ -162,7 +162,7 @@ def _progress() -> None:
 
 
 if running:
-    _progress()
+    st.fragment(_progress, run_every=push.every(run))()
 
 
 # ----------------------------------------------------------------------------- results
