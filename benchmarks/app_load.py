@@ -17,12 +17,15 @@ page shows, never fixed sleeps). Goals on two cores (the issue "A team service")
 2. 1, 3 and 6 sessions press Run at the same time: each run's time to finished as a ratio to solo. Goals: with 3
    sessions the slowest run <= 2x solo; with 6 (the runs queue for the workers) each <= 3.5x solo.
 3. While the runs of the largest case go (6 by default), a separate probe session switches pages in the sidebar
-   (Study plan, Method, Design & simulate, round and round): each switch's latency until the page's main heading
-   shows, p50 and p95 (goal p95 <= 2 s). ``GET /_stcore/health`` is timed every 0.5 s (urllib) during every case
+   (Study plan, Method, Design & simulate, round and round), at a person's pace (``--switch-every``, a click every
+   2 s, or as soon as the last page is drawn if that takes longer): each switch's latency until the page's main
+   heading shows, p50 and p95 (goal p95 <= 2 s). ``GET /_stcore/health`` is timed every 0.5 s (urllib) during every case
    (goal p95 and max <= 0.2 s).
-4. No session shows another's run: every session's run id (``?run=`` in its URL) differs from the others', its
-   progress box named its own design, its results carry no "for the design as it was when Run was clicked" note
-   (the run's config is the form's), and its Study name field still shows its own name afterwards.
+4. No session shows another's run: every session's run id (``?run=`` in its URL) differs from the others', no
+   progress box it drew named another design (a browser starved of CPU may draw only the run's end, pushed by the
+   server: ``progress_boxes_seen`` counts the pages that drew their box), its results carry no "for the design
+   as it was when Run was clicked" note (the run's config is the form's), and its Study name field still shows
+   its own name afterwards.
 5. Server memory over repeated runs: for ``--minutes`` two sessions press Run together, round after round, with
    the default study; the RSS of the server process and all its descendants (the Dask workers) is sampled every
    10 s (psutil) and between rounds, when no run goes on. Reported: the memory after warm-up (the first rounds,
@@ -38,7 +41,9 @@ so the server and its workers get the cores first, as if the browsers were elsew
 judged with the browsers at 0). The server runs without Streamlit's file watcher (``--server.fileWatcherType
 none``): it serves the code as it was at the start, and an edit of ``app/`` during a long run (Streamlit would
 re-import the app's modules, and the server's job registry with them) cannot end the runs under way.
-``--streamlit-option KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g.
+The waits read the page with small functions run in it every 50 ms, not with Playwright's text or role
+locators, which scan every element of the page at each poll (with seven pages waiting, a good part of the two
+cores). ``--streamlit-option KEY=VALUE`` passes a further option to ``streamlit run`` for a diagnosis (e.g.
 ``runner.postScriptGC=false``).
 """
 
@@ -76,14 +81,23 @@ OTHER_DESIGN_NOTE = "These results are for the design as it was when Run was cli
 PROBE_PAGES = (("Study plan", "Study plan"), ("Method", "Method"), ("Design & simulate", DESIGN_HEADING))
 GOALS = {"ratio_3": 2.0, "ratio_6": 3.5, "switch_p95_s": 2.0, "health_s": 0.2, "memory_growth_mb": 100.0}
 # What the waits look for, read by a small function in the page every POLL_MS - not by Playwright's text or role
-# locators, which scan every element of the page (about 4,000) at each poll: with seven pages waiting at once those
+# locators, which scan every element of the page (about 3,000) at each poll: with seven pages waiting at once those
 # scans took a good part of the two cores the runs were measured on. Every wait still waits for what it asserts.
 POLL_MS = 50
 ALERT_HAS_JS = """(words) => [...document.querySelectorAll('[data-testid^="stAlertContent"]')]
   .some((e) => words.some((w) => e.textContent.includes(w)))"""
-PROGRESS_OF_JS = """(name) => { const box = document.querySelector('.st-key-design-progress');
-  return !!box && box.textContent.includes('Simulating ' + name); }"""
 RUN_ENDED_JS = f"""(words) => !document.querySelector('.st-key-design-progress') && ({ALERT_HAS_JS})(words)"""
+# After the click: 'box' once the run's progress box shows (naming its own design), 'other' for a box naming another
+# design, 'ended' once the page shows the end of the run the URL now names (a new run id; the end's box carries the
+# id as a class) - a browser starved of CPU may draw the run's end, pushed by the server, without ever drawing the
+# progress box in between
+RUN_STARTED_JS = """([name, before, words]) => {
+  const box = document.querySelector('.st-key-design-progress');
+  if (box) return box.textContent.includes('Simulating ' + name) ? 'box' : 'other';
+  const id = new URLSearchParams(location.search).get('run');
+  const end = id && id !== before && document.querySelector('.st-key-design-ended-' + id);
+  return end && words.some((w) => end.textContent.includes(w)) ? 'ended' : false;
+}"""
 HEADING_JS = """(name) => [...document.querySelectorAll('h1')].some((h) => h.textContent.trim() === name)"""
 SWITCH_EVERY_S = 2.0  # the probe person clicks to another page every 2 s (reading each for what is left of that)
 RUN_TIMEOUT_MS = 300_000  # a run that has not finished by then is recorded as timed out (seconds None)
@@ -327,10 +341,13 @@ class Session:
         step = "click Run"
         try:
             await page.get_by_role("button", name=RUN_BUTTON).first.click(timeout=60_000)
-            step = "its progress box"  # the progress box of *this* design's run
-            await page.wait_for_function(PROGRESS_OF_JS, arg=name, polling=POLL_MS, timeout=RUN_TIMEOUT_MS)
-            step = "the end of the progress box and the finished message"
-            await page.wait_for_function(RUN_ENDED_JS, arg=[FINISHED, FAILED], polling=POLL_MS, timeout=RUN_TIMEOUT_MS)
+            step = "its progress box"  # the progress box of *this* design's run (or, on a starved browser, its end)
+            started = await (await page.wait_for_function(RUN_STARTED_JS, arg=[name, before or "", [FINISHED, FAILED]],
+                                                          polling=POLL_MS, timeout=RUN_TIMEOUT_MS)).json_value()
+            if started != "ended":
+                step = "the end of the progress box and the finished message"
+                await page.wait_for_function(RUN_ENDED_JS, arg=[FINISHED, FAILED], polling=POLL_MS,
+                                             timeout=RUN_TIMEOUT_MS)
             seconds = time.perf_counter() - t0
             step = "the page settled"
             await self.settled()
@@ -344,7 +361,7 @@ class Session:
             print(f"{self.label}: run {name} timed out waiting for {step} (the page: {shot})", flush=True)
             return {"session": self.label, "name": name, "seconds": None, "finished": False, "timed_out": step,
                     "page_text": text, "screenshot": str(shot), "run_id": self.run_id(), "new_run_id": False, "name_kept": False,
-                    "own_results": False, "error_elements": 0}
+                    "own_results": False, "own_progress": False, "progress_seen": False, "error_elements": 0}
         finished = await page.get_by_text(FINISHED).count() > 0
         errors = await page.locator('[data-testid="stException"], [data-testid="stAlertContentError"]').count()
         run_id = self.run_id()
@@ -359,7 +376,8 @@ class Session:
                 "finished": finished,
                 "run_id": run_id, "new_run_id": run_id is not None and run_id != before,
                 "name_kept": await self.name_field().input_value() == name,
-                "own_results": await page.get_by_text(OTHER_DESIGN_NOTE).count() == 0, "error_elements": errors}
+                "own_results": await page.get_by_text(OTHER_DESIGN_NOTE).count() == 0, "error_elements": errors,
+                "own_progress": started != "other", "progress_seen": started != "ended"}
 
 
 async def open_sessions(browser, server: Server, labels: list[str]) -> list[Session]:
@@ -408,8 +426,11 @@ def isolation(rows: list[dict]) -> dict:
     checks = {"distinct_run_ids": None not in ids and len(set(ids)) == len(ids),
               "new_run_ids": all(r["new_run_id"] for r in rows), "names_kept": all(r["name_kept"] for r in rows),
               "own_results": all(r["own_results"] for r in rows), "all_finished": all(r["finished"] for r in rows),
+              "own_progress_boxes": all(r.get("own_progress", True) for r in rows),
               "no_error_elements": all(r["error_elements"] == 0 for r in rows)}
     checks["ok"] = all(checks.values())
+    # how many pages drew their run's progress box at all (a starved browser may draw only the pushed end)
+    checks["progress_boxes_seen"] = sum(bool(r.get("progress_seen")) for r in rows)
     return checks
 
 

@@ -323,12 +323,13 @@ def _protocol_downloads(run: runs.DesignRun) -> None:
 if run is not None and not running:
     st.subheader("Results")
     label = run.label()
-    if run.status == "finished":
-        st.success(f"Simulated study {label}.")
-    elif run.status == "stopped":
-        st.warning(f"Simulated study {label}. The finished rounds are kept below; Run starts a new study.")
-    elif run.status == "failed":
-        st.error(f"The simulated study {label}. The rounds finished before are kept below.")
+    with st.container(key=f"design-ended-{run.id}"):  # (the run's id as a class: a browser can tell whose end it is)
+        if run.status == "finished":
+            st.success(f"Simulated study {label}.")
+        elif run.status == "stopped":
+            st.warning(f"Simulated study {label}. The finished rounds are kept below; Run starts a new study.")
+        elif run.status == "failed":
+            st.error(f"The simulated study {label}. The rounds finished before are kept below.")
     if config is not None and run.config != config:
         st.info(f"These results are for the design as it was when Run was clicked ({run.config.optimiser.method}, "
                 f"{run.config.schedule.label}); the form has changed since.")
