@@ -93,7 +93,11 @@ RUN_ENDED_JS = f"""(words) => !document.querySelector('.st-key-design-progress')
 # progress box in between
 RUN_STARTED_JS = """([name, before, words]) => {
   const box = document.querySelector('.st-key-design-progress');
-  if (box) return box.textContent.includes('Simulating ' + name) ? 'box' : 'other';
+  if (box) {  // (drawn a moment before its text: wait for the text)
+    const text = box.textContent;
+    if (!text.includes('Simulating ')) return false;
+    return text.includes('Simulating ' + name + ' ') ? 'box' : 'other: ' + text.slice(0, 200);
+  }
   const id = new URLSearchParams(location.search).get('run');
   const end = id && id !== before && document.querySelector('.st-key-design-ended-' + id);
   return end && words.some((w) => end.textContent.includes(w)) ? 'ended' : false;
@@ -377,7 +381,8 @@ class Session:
                 "run_id": run_id, "new_run_id": run_id is not None and run_id != before,
                 "name_kept": await self.name_field().input_value() == name,
                 "own_results": await page.get_by_text(OTHER_DESIGN_NOTE).count() == 0, "error_elements": errors,
-                "own_progress": started != "other", "progress_seen": started != "ended"}
+                "own_progress": not started.startswith("other"), "progress_seen": started != "ended",
+                **({"other_progress_box": started} if started.startswith("other") else {})}
 
 
 async def open_sessions(browser, server: Server, labels: list[str]) -> list[Session]:
@@ -538,6 +543,8 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
             "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
             "isolation": isolation(rows), "run_s": times, "not_finished": [r for r in rows if not r["finished"]],
+            "not_isolated": [r for r in rows if not (r["new_run_id"] and r["name_kept"] and r["own_results"]
+                                                     and r.get("own_progress", True))],
             "server_process_growth_mb": rnd(last[3] - warm[3], 1),
             "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1), "server_process_mb": round(m0, 1)}
                      for t, r, m, m0 in idle],
