@@ -65,8 +65,12 @@ def _app() -> None:
 
     def _sidebar_status() -> None:
         run = state.current_run()
-        push.watch(run)  # (in its fragment: redrawn when the run changes)
-        if run is not None:
+        if run is not None and run.running:
+            push.watch(run)  # (in its fragment: redrawn when the run changes, its end included)
+        if run is not None and run.running and page.title == design.title:  # (this line is not redrawn here)
+            st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): running - "
+                       "its progress is on this page.")
+        elif run is not None:
             st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
             if run.running and page.title != design.title:
                 st.caption("It goes on while you look at other pages; its results are on Design & simulate.")

@@ -94,7 +94,12 @@ def _event_loop():
 
 
 def watch(job: jobs.Job | None) -> None:
-    """Called inside a live box's fragment: redraw this fragment when ``job`` changes (see the module docstring)."""
+    """Called inside a live box's fragment that shows ``job`` running: redraw this fragment when ``job`` changes.
+
+    Call it only for a job the box draws as running: a box that shows a job's end must not ask to be redrawn
+    at that end, or each redraw would ask for the next. A job that has ended since the box read it gets one
+    redraw, which shows the end.
+    """
     if not available(job):
         return
     try:
@@ -111,14 +116,21 @@ def watch(job: jobs.Job | None) -> None:
         return
     assert job is not None
     with _LOCK:
-        mine = _WATCHES.setdefault(job.id, {})
-        old = mine.get(w.session_id)
-        if old is not None and old.fragment_id == w.fragment_id:  # (drawn again: the next push PUSH_MIN_S from now)
-            old.page_script_hash, old.query_string, old.last_push = w.page_script_hash, w.query_string, w.last_push
-        else:
-            mine[w.session_id] = w
-    if not job.running:  # it ended between the page's read and now: one more redraw shows the end
-        _job_changed(job, ended=True)
+        ended = not job.running  # (its status is final before its end is announced)
+        if not ended:
+            mine = _WATCHES.setdefault(job.id, {})
+            old = mine.get(w.session_id)
+            if old is not None and old.fragment_id == w.fragment_id:  # drawn again: the next push PUSH_MIN_S from now
+                old.page_script_hash, old.query_string, old.last_push = w.page_script_hash, w.query_string, w.last_push
+            else:
+                mine[w.session_id] = w
+    if ended:  # it ended between the box's read and now, perhaps before this watch could hear of it: one redraw
+        loop = _event_loop()
+        if loop is not None:
+            try:
+                loop.call_soon_threadsafe(_schedule, job.id, [w], True)
+            except RuntimeError:  # the loop has closed: the server is stopping
+                pass
 
 
 def watching(job_id: str) -> list[str]:

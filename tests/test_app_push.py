@@ -207,3 +207,37 @@ def test_apptests_stand_in_runtime_is_not_taken_for_a_server(monkeypatch):
     monkeypatch.setattr(Runtime, "_instance", MagicMock(spec=Runtime))
     assert isinstance(Runtime.instance(), Runtime)  # what an isinstance check would have let through
     assert jobs.streamlit_runtime() is None and push._runtime() is None and not push.available(_Job())
+
+
+def test_a_box_registers_for_a_running_job_and_one_that_just_ended_gets_one_redraw(monkeypatch):
+    """A box that drew its job running registers; if the job ended meanwhile, one redraw shows the end and nothing
+    is registered - so a box that shows the end (and so calls nothing) is never asked to redraw again and again."""
+    import types
+
+    from streamlit.runtime import scriptrunner
+    from streamlit.runtime.scriptrunner_utils import script_run_context
+
+    calls: list[tuple] = []
+
+    class Loop:
+        def call_soon_threadsafe(self, fn, *args):
+            calls.append((fn, args))
+
+    ctx = types.SimpleNamespace(session_id="s1", page_script_hash="page", query_string="run=x")
+    monkeypatch.setattr(push, "available", lambda job: True)
+    monkeypatch.setattr(push, "_event_loop", lambda: Loop())
+    monkeypatch.setattr(scriptrunner, "get_script_run_ctx", lambda *a, **k: ctx)
+    monkeypatch.setattr(script_run_context.ThreadState, "get", staticmethod(lambda: types.SimpleNamespace(fragment_id="f1")))
+    job = _Job()
+    job.status = "running"
+    push.watch(job)
+    assert push.watching(job.id) == ["s1"] and calls == []
+    push.watch(job)  # drawn again: still one watch
+    assert push.watching(job.id) == ["s1"]
+    with push._LOCK:
+        push._WATCHES.pop(job.id)
+    job.status = "finished"  # it ended (its end announced, say) before the box's next watch
+    push.watch(job)
+    assert push.watching(job.id) == []
+    ((fn, (job_id, (w,), ended)),) = calls
+    assert fn is push._schedule and job_id == job.id and ended and (w.session_id, w.fragment_id) == ("s1", "f1")

@@ -51,5 +51,25 @@ def test_a_runs_progress_and_end_are_pushed_to_the_page(tmp_path):
             assert page.locator(".st-key-design-progress").count() == 0
             page.get_by_role("tab", name="Returns").first.wait_for(timeout=30_000)
             no_errors(page)
+
+            # on another page the sidebar's line follows the run: its end is pushed there too, once - the line
+            # that shows the end asks for nothing more (before a fix, each redraw of it asked for the next)
+            run.click()
+            page.locator(".st-key-design-progress").wait_for(timeout=120_000)
+            idle(page)
+            page.locator('[data-testid="stSidebarNav"] a', has_text="Method").first.click()
+            page.get_by_text("It goes on while you look at other pages").first.wait_for(timeout=60_000)
+            idle(page)
+            sidebar = page.locator('[data-testid="stSidebar"]')
+            sidebar.get_by_text("finished: rounds", exact=False).first.wait_for(timeout=240_000)
+            idle(page)
+            ended = page.evaluate(RUNS)
+            page.locator('[data-testid="stSidebarNav"] a', has_text="Study plan").first.click()  # one round trip
+            page.get_by_role("heading", name="Study plan").first.wait_for(timeout=60_000)
+            idle(page)
+            later = page.evaluate(RUNS)
+            assert later["sent"] == ended["sent"] + 1, (ended, later)
+            assert later["runs"] - ended["runs"] <= 2, (ended, later)  # the page switch's run, not a stream of redraws
+            no_errors(page)
         finally:
             browser.close()
