@@ -65,15 +65,17 @@ def _app() -> None:
 
     def _sidebar_status() -> None:
         run = state.current_run()
-        if run is not None and run.running:
+        if run is None:
+            return
+        what = f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label})"
+        if run.running and page.title == design.title:  # (this line is not redrawn here: the page's box is)
+            st.caption(f"{what}: running - its progress is on this page.")
+            return
+        if run.running:
             push.watch(run)  # (in its fragment: redrawn when the run changes, its end included)
-        if run is not None and run.running and page.title == design.title:  # (this line is not redrawn here)
-            st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): running - "
-                       "its progress is on this page.")
-        elif run is not None:
-            st.caption(f"Simulated study ({run.config.optimiser.method}, {run.config.schedule.label}): {run.label()}")
-            if run.running and page.title != design.title:
-                st.caption("It goes on while you look at other pages; its results are on Design & simulate.")
+        st.caption(f"{what}: {run.label()}")
+        if run.running:
+            st.caption("It goes on while you look at other pages; its results are on Design & simulate.")
 
     with st.sidebar:
         st.caption("BOTS: batch Bayesian optimisation of an extended Thompson sampler, for adaptive health-intervention "

@@ -395,7 +395,7 @@ async def together(sessions: list[Session], names: list[str]) -> list[dict]:
     return list(await asyncio.gather(*(s.press_run(n) for s, n in zip(sessions, names))))
 
 
-async def probe_switches(probe: Session, halt: asyncio.Event, every_s: float = 0.0) -> list[float]:
+async def probe_switches(probe: Session, halt: asyncio.Event, every_s: float = 0.0) -> tuple[list[float], int]:
     """Switch pages in the sidebar until ``halt``: each switch's seconds from the click to the page's heading.
 
     ``every_s``: a person's pace - the next click comes that long after the last one, or once the page is drawn
@@ -424,6 +424,11 @@ async def probe_switches(probe: Session, halt: asyncio.Event, every_s: float = 0
             except asyncio.TimeoutError:
                 pass
     return latencies, timeouts
+
+
+def row_isolated(r: dict) -> bool:
+    """One run showed only its own things: a new run id, its own name, results and progress box."""
+    return bool(r["new_run_id"] and r["name_kept"] and r["own_results"] and r.get("own_progress", True))
 
 
 def isolation(rows: list[dict]) -> dict:
@@ -543,8 +548,7 @@ async def memory_phase(browser, server: Server, minutes: float, n: int = 2, warm
             "busy_max_mb": rnd(max(v[0] for _, v in series), 1) if series else None,
             "growth_goal_met": growth <= GOALS["memory_growth_mb"], "cpu": cpu, "processes_at_end": server.process_count(),
             "isolation": isolation(rows), "run_s": times, "not_finished": [r for r in rows if not r["finished"]],
-            "not_isolated": [r for r in rows if not (r["new_run_id"] and r["name_kept"] and r["own_results"]
-                                                     and r.get("own_progress", True))],
+            "not_isolated": [r for r in rows if not row_isolated(r)],
             "server_process_growth_mb": rnd(last[3] - warm[3], 1),
             "idle": [{"t_s": round(t, 1), "runs": r, "rss_mb": round(m, 1), "server_process_mb": round(m0, 1)}
                      for t, r, m, m0 in idle],
@@ -651,6 +655,8 @@ def main() -> None:
     args = ap.parse_args()
     if not 0 <= args.browser_nice <= 19:
         raise SystemExit(f"--browser-nice {args.browser_nice}: must be 0 to 19")
+    if not 0 <= args.switch_every <= 600:
+        raise SystemExit(f"--switch-every {args.switch_every}: must be 0 to 600 seconds")
     if args.quick:
         args.sessions, args.minutes = "1,3", 2.0
     args.sessions = [int(x) for x in str(args.sessions).split(",") if x.strip()]
@@ -687,8 +693,7 @@ def main() -> None:
               "workers": workers, "server_start_s": round(server.start_s, 2), "goals": GOALS, "goals_met": goals,
               "args": {"sessions": args.sessions, "minutes": args.minutes, "solo_runs": args.solo_runs, "quick": args.quick,
                        "streamlit_options": args.streamlit_option,
-                       "browser_nice": args.browser_nice, "switch_every_s": args.switch_every,
-                       "worker_nice": os.environ.get("BOTS_APP_WORKER_NICE", "default")},
+                       "browser_nice": args.browser_nice, "switch_every_s": args.switch_every},
               **result, "page_switch_case": largest["sessions"], "server_log_problems": problems,
               "total_s": round(time.perf_counter() - t_start, 1)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
