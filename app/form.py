@@ -38,6 +38,7 @@ DESIGN_PARAM = "design"  # the URL query parameter that holds the current design
 SCHED_BASE = "sched_base"  # DataFrame of BO rounds the table editor starts from
 SCHED_VERSION = "sched_version"  # bumped whenever the base changes, so the editor starts afresh
 SCHED_ROWS = "sched_rows"  # the batch sizes as last edited (kept across page switches)
+SCHED_DRAWN = "sched_drawn"  # the table editor was drawn in the last run of the Schedule tab
 MODE_SHORTHAND, MODE_TABLE = "Shorthand (e.g. R14B10)", "Round by round (table)"
 
 SPACE_HELP = {"beta": "β₁..β₃ (3 parameters)", "beta+sigma": "β₁..β₃, shared σ_Y (4)",
@@ -425,68 +426,93 @@ def _schedule_tab() -> None:
             hide_index=False)  # the index is the round number (round 0 the MRT, round 1 Sobol, BO from round 2)
         sizes = [None if pd.isna(v) else int(v) for v in edited["participants"].tolist()]
         st.session_state[SCHED_ROWS] = sizes
+        st.session_state[SCHED_DRAWN] = True
         st.caption(f"{len(sizes)} BO rounds; add or delete rows to change their number.")
 
 
-def render_form() -> None:
-    """Draw the form (the preset picker is drawn by the page)."""
-    tabs = st.tabs(["Method & parameters", "Schedule", "Dynamics", "Prior & sampler", "Optimiser",
-                    "Deep-RL baselines"])
+FORM_TABS = ("Method & parameters", "Schedule", "Dynamics", "Prior & sampler", "Optimiser", "Deep-RL baselines")
+FORM_TAB_KEY = "design.form_tab"  # the open tab of the form (its label), kept in the session like the form's values
+
+
+def _method_tab() -> None:
     P = PolicyConfig.model_fields
-    with tabs[0]:
-        c1, c2, c3 = st.columns(3)
-        with c1:
-            st.selectbox("Method", list(METHOD_NAMES), key="cfg.optimiser.method", help=methods_help(),
-                         format_func=lambda m: get_method(m).display)
-            _widget("cfg.name", "name", StudyConfig.model_fields["name"])
-        with c2:
-            st.selectbox("Parameter space", list(SPACES), key="cfg.policy.space",
-                         format_func=lambda s: f"{s}: {SPACE_HELP[s]}", help="the xTS parameters BO searches")
-            st.selectbox("Prior mode", ["fixed", "update"], key="cfg.policy.prior_mode", help=PRIOR_MODE_HELP)
-        with c3:
-            _widget("cfg.seed", "seed", StudyConfig.model_fields["seed"])
-            st.number_input("Repetitions", key="cfg.repetitions", step=1,
-                            help="independent simulated studies; repetition 0 runs round by round for the charts")
-        c1, c2 = st.columns(2)
-        with c1:
-            _widget("cfg.policy.beta_bounds", "beta_bounds", P["beta_bounds"])
-        with c2:
-            _widget("cfg.policy.sigma_bounds", "sigma_bounds", P["sigma_bounds"],
-                    disabled=st.session_state.get("cfg.policy.space") == "beta")
-    with tabs[1]:
-        _schedule_tab()
-    with tabs[2]:
-        st.multiselect("Observed features (in this order)", list(FEATURE_NAMES), key="cfg.dynamics.observed_features",
-                       format_func=lambda f: f"{f} - {get_feature(f).label}",
-                       help="what the policy sees each day; the order is the feature order. The paper uses C, H, D")
-        stochastic = st.session_state.get("cfg.dynamics.variant") == "stochastic"
-        _fields(DynamicsConfig, "cfg.dynamics", skip=("observed_features",),
-                disabled={k: not stochastic for k in ("stochastic_kind", "stochastic_width",
-                                                      "stochastic_concentration", "step_noise_sd")})
-    with tabs[3]:
-        _fields(PolicyConfig, "cfg.policy", skip=("space", "beta_bounds", "sigma_bounds", "prior_mode",
-                                                 "mrt_action_probabilities"))
-        key = "cfg.policy.mrt_action_probabilities"
-        st.checkbox("Custom MRT randomisation", key=key + ".on",
-                    help="probabilities of the 4 actions in the MRT round (else uniform 0.25 each)")
-        cols = st.columns(4)
-        for a, col in enumerate(cols):
-            with col:
-                st.number_input(f"P(action {a})", key=f"{key}.{a}", format="%g",
-                                disabled=not st.session_state.get(key + ".on"))
-    with tabs[4]:
-        st.caption("Acquisition and GP settings of the BO methods (ignored by the TS and deep-RL baselines).")
-        _fields(OptimiserConfig, "cfg.optimiser", skip=("method",))
-        st.markdown("**TuRBO trust region**")
-        _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
-        st.markdown("**GP hyper-priors**")
-        _fields(GPConfig, "cfg.optimiser.gp")
-        for key, settings in SETTINGS_SECTIONS.items():  # each method's own settings, under its title
-            users = ", ".join(m.name for m in METHODS if m.settings_key == key)
-            st.markdown(f"**{settings.title or key}** (methods {users} only)")
-            _fields(settings, f"cfg.optimiser.{key}")
-    with tabs[5]:
-        st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")
-        for name, info in BaselinesConfig.model_fields.items():
-            st.markdown(f"**{name.upper() if name != 'reinforce' else 'REINFORCE'}**")
-            _fields(info.annotation, f"cfg.baselines.{name}")
+    c1, c2, c3 = st.columns(3)
+    with c1:
+        st.selectbox("Method", list(METHOD_NAMES), key="cfg.optimiser.method", help=methods_help(),
+                     format_func=lambda m: get_method(m).display)
+        _widget("cfg.name", "name", StudyConfig.model_fields["name"])
+    with c2:
+        st.selectbox("Parameter space", list(SPACES), key="cfg.policy.space",
+                     format_func=lambda s: f"{s}: {SPACE_HELP[s]}", help="the xTS parameters BO searches")
+        st.selectbox("Prior mode", ["fixed", "update"], key="cfg.policy.prior_mode", help=PRIOR_MODE_HELP)
+    with c3:
+        _widget("cfg.seed", "seed", StudyConfig.model_fields["seed"])
+        st.number_input("Repetitions", key="cfg.repetitions", step=1,
+                        help="independent simulated studies; repetition 0 runs round by round for the charts")
+    c1, c2 = st.columns(2)
+    with c1:
+        _widget("cfg.policy.beta_bounds", "beta_bounds", P["beta_bounds"])
+    with c2:
+        _widget("cfg.policy.sigma_bounds", "sigma_bounds", P["sigma_bounds"],
+                disabled=st.session_state.get("cfg.policy.space") == "beta")
+
+
+def _dynamics_tab() -> None:
+    st.multiselect("Observed features (in this order)", list(FEATURE_NAMES), key="cfg.dynamics.observed_features",
+                   format_func=lambda f: f"{f} - {get_feature(f).label}",
+                   help="what the policy sees each day; the order is the feature order. The paper uses C, H, D")
+    stochastic = st.session_state.get("cfg.dynamics.variant") == "stochastic"
+    _fields(DynamicsConfig, "cfg.dynamics", skip=("observed_features",),
+            disabled={k: not stochastic for k in ("stochastic_kind", "stochastic_width",
+                                                  "stochastic_concentration", "step_noise_sd")})
+
+
+def _prior_tab() -> None:
+    _fields(PolicyConfig, "cfg.policy", skip=("space", "beta_bounds", "sigma_bounds", "prior_mode",
+                                             "mrt_action_probabilities"))
+    key = "cfg.policy.mrt_action_probabilities"
+    st.checkbox("Custom MRT randomisation", key=key + ".on",
+                help="probabilities of the 4 actions in the MRT round (else uniform 0.25 each)")
+    cols = st.columns(4)
+    for a, col in enumerate(cols):
+        with col:
+            st.number_input(f"P(action {a})", key=f"{key}.{a}", format="%g",
+                            disabled=not st.session_state.get(key + ".on"))
+
+
+def _optimiser_tab() -> None:
+    st.caption("Acquisition and GP settings of the BO methods (ignored by the TS and deep-RL baselines).")
+    _fields(OptimiserConfig, "cfg.optimiser", skip=("method",))
+    st.markdown("**TuRBO trust region**")
+    _fields(TrustRegionConfig, "cfg.optimiser.trust_region")
+    st.markdown("**GP hyper-priors**")
+    _fields(GPConfig, "cfg.optimiser.gp")
+    for key, settings in SETTINGS_SECTIONS.items():  # each method's own settings, under its title
+        users = ", ".join(m.name for m in METHODS if m.settings_key == key)
+        st.markdown(f"**{settings.title or key}** (methods {users} only)")
+        _fields(settings, f"cfg.optimiser.{key}")
+
+
+def _baselines_tab() -> None:
+    st.caption("Hyperparameters of the deep-RL baselines (used only by the methods reinforce, ppo and dqn).")
+    for name, info in BaselinesConfig.model_fields.items():
+        st.markdown(f"**{name.upper() if name != 'reinforce' else 'REINFORCE'}**")
+        _fields(info.annotation, f"cfg.baselines.{name}")
+
+
+def render_form() -> None:
+    """Draw the form (the preset picker is drawn by the page).
+
+    Only the open tab's widgets are drawn (a click on another tab reruns the page): the values of the
+    others are kept by ``state.keep_widget_state`` as they are across page switches, and the design is
+    read from the session, not from drawn widgets. The page is then about a third of the elements, and
+    each rerun costs the browser about half as much.
+    """
+    tabs = st.tabs(list(FORM_TABS), key=FORM_TAB_KEY, on_change="rerun")
+    draw = (_method_tab, _schedule_tab, _dynamics_tab, _prior_tab, _optimiser_tab, _baselines_tab)  # as FORM_TABS
+    if not tabs[FORM_TABS.index("Schedule")].open and st.session_state.pop(SCHED_DRAWN, False):
+        refresh_schedule_table()  # the table editor left: its edits go into the table it restarts from
+    for tab, draw_tab in zip(tabs, draw, strict=True):
+        if tab.open:
+            with tab:
+                draw_tab()

@@ -124,9 +124,10 @@ def rnd(x: float | None, digits: int = 3) -> float | None:
 
 # ----------------------------------------------------------------------------- the server
 class Server:
-    """``streamlit run app/main.py`` on a free port of 127.0.0.1, its folders in ``tmp``; ``stop`` ends its process tree."""
+    """``streamlit run app/main.py`` (of the checkout ``root``) on a free port of 127.0.0.1, its folders in ``tmp``;
+    ``stop`` ends its process tree."""
 
-    def __init__(self, tmp: Path, options: list[str] = ()):
+    def __init__(self, tmp: Path, options: list[str] = (), root: Path = ROOT):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = tmp / "streamlit.log"
@@ -137,7 +138,7 @@ class Server:
         self.proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app/main.py", "--server.headless", "true",
                                       "--server.port", str(self.port), "--server.address", "127.0.0.1",
                                       "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
-                                      *(f"--{opt}" for opt in options)], cwd=ROOT, env=env, stdout=self._log,
+                                      *(f"--{opt}" for opt in options)], cwd=root, env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT)
         self.ps = psutil.Process(self.proc.pid)
         deadline = time.time() + 120

@@ -116,6 +116,11 @@ def test_dashboard_in_browser(server):
             _tab(page, "Schedule")
             assert _value(page, "cfg.schedule.mrt_size") == "16"
             assert _value(page, "cfg.schedule.shorthand") == "R14B10"
+            # the form draws only its open tab: another tab and back, the edit is still there
+            _tab(page, "Dynamics")
+            assert _widget(page, "cfg.schedule.mrt_size").count() == 0
+            _tab(page, "Schedule")
+            _wait_value(page, "cfg.schedule.mrt_size", "16")
             # the Check describes the design the form shows: 16 + 10 + 120 participants break the preset's budget of 140
             page.get_by_text("budget = 140 disagrees with the schedule's participant total 146").first.wait_for(
                 timeout=30_000)

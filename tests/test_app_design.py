@@ -36,6 +36,7 @@ from bots_engine.study.summary import summarise
 RESULT_TABS = ["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants", "Distributions",
                "Repetitions"]  # the results' tabs (app/views/design.py): one is drawn at a time
 RESULT_TABS_KEY = "design.results_tab"
+FORM_TAB_KEY = "design.form_tab"  # the form's tabs: only the open one is drawn
 
 
 def _run(at) -> None:
@@ -114,6 +115,7 @@ def test_tiny_study_matches_engine(monkeypatch, tmp_path):
 def test_invalid_inputs_show_the_engine_message(monkeypatch, tmp_path, key, value, field, place):
     """The engine's message, with the field named by its tab and label in the form (not its config path)."""
     at = new_app(monkeypatch, tmp_path)
+    open_tab(at, FORM_TAB_KEY, place.split(" › ")[0])  # the tab the message names: only the open one is drawn
     if key.startswith("cfg.schedule.shorthand"):
         at.text_input(key=key).set_value(value).run()
     else:
@@ -288,6 +290,7 @@ def test_baselines_run_without_gp_charts(monkeypatch, tmp_path, method, reason):
 def test_schedule_table_editor(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
+    open_tab(at, FORM_TAB_KEY, "Schedule")  # only the open tab of the form is drawn
     at.radio(key="cfg.schedule.mode").set_value("Round by round (table)").run()
     editor = at.data_editor[0]
     assert editor.value["participants"].tolist() == [3, 3]
@@ -299,11 +302,18 @@ def test_schedule_table_editor(monkeypatch, tmp_path):
     assert not at.exception
     assert at.session_state["design_config"].schedule.batch_sizes == (3, 5, 2)
     assert any("5 rounds (R5[3,5,2]), 18 participants" in s for s in texts(at.success)), texts(at.success)
+    # another tab of the form, then back: the edits are still in the table and in the design
+    open_tab(at, FORM_TAB_KEY, "Dynamics")
+    assert not at.data_editor and at.session_state["design_config"].schedule.batch_sizes == (3, 5, 2)
+    open_tab(at, FORM_TAB_KEY, "Schedule")
+    assert at.data_editor[0].value["participants"].tolist() == [3, 5, 2]
+    assert at.session_state["design_config"].schedule.batch_sizes == (3, 5, 2)
 
 
 def test_empty_table_row_is_reported_and_survives_a_page_switch(monkeypatch, tmp_path):
     at = new_app(monkeypatch, tmp_path)
     load_tiny(at)
+    open_tab(at, FORM_TAB_KEY, "Schedule")
     at.radio(key="cfg.schedule.mode").set_value("Round by round (table)").run()
     version = at.session_state["sched_version"]
     at.session_state[f"sched_editor_{version}"] = {"edited_rows": {}, "added_rows": [{}], "deleted_rows": []}
@@ -314,6 +324,7 @@ def test_empty_table_row_is_reported_and_survives_a_page_switch(monkeypatch, tmp
     for page in ("views/method.py", "views/plan.py", "views/compare.py", "views/design.py"):
         at.switch_page(page).run()
         assert not at.exception, (page, at.exception)
+    assert at.session_state[FORM_TAB_KEY] == "Schedule"  # the form's open tab is kept too
     assert at.data_editor[0].value["participants"].isna().tolist() == [False, False, True]
 
 
@@ -332,6 +343,7 @@ def test_the_budget_aware_settings_are_in_the_form(monkeypatch, tmp_path):
     from app import state
 
     at = new_app(monkeypatch, tmp_path)
+    open_tab(at, FORM_TAB_KEY, "Optimiser")
     at.number_input(key="cfg.optimiser.budget_aware.explore_power").set_value(2.0).run()
     assert not at.exception
     assert at.session_state[state.DESIGN_KEY].optimiser.budget_aware.explore_power == 2.0

@@ -109,6 +109,7 @@ def test_the_scenarios_page_cannot_reach_a_scheduler_of_the_visitor(attacker, tm
             where = page.locator(".st-key-sweep-where")
             where.wait_for(timeout=30_000)
             options = where.get_by_role("radio")
+            options.first.wait_for(timeout=30_000)  # the box is drawn before its radio (the suite loads both cores)
             assert options.count() == 1, [options.nth(i).get_attribute("aria-label") for i in range(options.count())]
             assert "worker processes" in where.inner_text()
             labels = [t.get_attribute("aria-label") or "" for t in page.locator('[data-testid="stTextInput"] input').all()]

@@ -20,6 +20,8 @@ def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path
     # 14 rounds of 50 days: 700 days, under two years; but no days between rounds to analyse one
     assert [w.split(":")[0] for w in texts(at.warning)] == ["No days between rounds (days_between_rounds = 0)"]
     at.switch_page("views/design.py").run()
+    at.session_state["design.form_tab"] = "Schedule"  # only the form's open tab is drawn
+    at.run()
     at.text_input(key="cfg.schedule.shorthand").set_value("R26B5").run()
     at.switch_page("views/plan.py").run()
     assert not at.exception

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from app_testing import new_app
+from app_testing import new_app, open_tab
 
+from app.form import FORM_TAB_KEY, FORM_TABS
 from app.pages import PAGES, widget_prefixes
 
 KEPT_PREFIXES = widget_prefixes()  # from the page records, as the app reads them
@@ -28,6 +29,25 @@ def _value_widgets(at) -> list:
     for kind in ("number_input", "text_input", "checkbox", "selectbox", "multiselect", "radio", "date_input"):
         found += [w for w in at.get(kind) if isinstance(w.key, str) and w.key.startswith(KEPT_PREFIXES)]
     return found
+
+
+def _every_value(at, page) -> dict:
+    """Each value widget of the page: its value and what the browser shows. The design form draws only its open
+    tab, so there each tab is opened in turn (the last one stays open)."""
+    found = {}
+    for label in (FORM_TABS if page == "views/design.py" else (None,)):
+        if label is not None:
+            open_tab(at, FORM_TAB_KEY, label)
+        found |= {w.key: (w.value, _shown(w)) for w in _value_widgets(at)}
+    return found
+
+
+def _tab_of(key: str) -> str:
+    """The design form's tab that holds the widget ``key`` (of those edited below)."""
+    for prefix, tab in (("cfg.schedule.", "Schedule"), ("cfg.dynamics.", "Dynamics")):
+        if key.startswith(prefix):
+            return tab
+    return "Method & parameters"
 
 
 EDITS = {
@@ -56,9 +76,11 @@ def test_every_page_with_inputs_is_checked_and_kept():
 def test_every_input_survives_a_page_switch(monkeypatch, tmp_path, page):
     at = new_app(monkeypatch, tmp_path, page=page)
     for kind, key, value in EDITS[page]:
+        if page == "views/design.py":
+            open_tab(at, FORM_TAB_KEY, _tab_of(key))
         getattr(at, kind)(key=key).set_value(value).run()
         assert not at.exception, at.exception
-    before = {w.key: w.value for w in _value_widgets(at)}
+    before = {k: v for k, (v, _) in _every_value(at, page).items()}
     assert len(before) >= len(EDITS[page])
     for other in ("views/plan.py", "views/method.py", "views/compare.py", "views/design.py"):
         if other != page:
@@ -66,10 +88,13 @@ def test_every_input_survives_a_page_switch(monkeypatch, tmp_path, page):
             assert not at.exception, at.exception
     at.switch_page(page).run()
     assert not at.exception, at.exception
-    after = {w.key: w for w in _value_widgets(at)}
+    if page == "views/design.py":
+        assert at.session_state[FORM_TAB_KEY] == FORM_TABS[-1]  # the form's open tab is kept too
+    after = _every_value(at, page)
+    assert set(after) == set(before)
     for _kind, key, value in EDITS[page]:
-        assert after[key].value == value, key
-    lost = {k: (before[k], _shown(w)) for k, w in after.items() if k in before and _shown(w) != before[k]}
+        assert after[key][0] == value, key
+    lost = {k: (before[k], shown) for k, (_, shown) in after.items() if shown != before[k]}
     assert not lost, f"inputs the browser would show reset after a page switch: {lost}"
     if page == "views/design.py":
         assert at.button(key="btn.run").disabled is False  # the kept design is still a valid one
