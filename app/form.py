@@ -430,7 +430,6 @@ def _schedule_tab() -> None:
         st.caption(f"{len(sizes)} BO rounds; add or delete rows to change their number.")
 
 
-FORM_TABS = ("Method & parameters", "Schedule", "Dynamics", "Prior & sampler", "Optimiser", "Deep-RL baselines")
 FORM_TAB_KEY = "design.form_tab"  # the open tab of the form (its label), kept in the session like the form's values
 
 
@@ -500,6 +499,11 @@ def _baselines_tab() -> None:
         _fields(info.annotation, f"cfg.baselines.{name}")
 
 
+FORM_TAB_DRAW = {"Method & parameters": _method_tab, "Schedule": _schedule_tab, "Dynamics": _dynamics_tab,
+                 "Prior & sampler": _prior_tab, "Optimiser": _optimiser_tab, "Deep-RL baselines": _baselines_tab}
+FORM_TABS = tuple(FORM_TAB_DRAW)  # the tabs' labels, in order
+
+
 def render_form() -> None:
     """Draw the form (the preset picker is drawn by the page).
 
@@ -508,11 +512,10 @@ def render_form() -> None:
     read from the session, not from drawn widgets. The page is then about a third of the elements, and
     each rerun costs the browser about half as much.
     """
-    tabs = st.tabs(list(FORM_TABS), key=FORM_TAB_KEY, on_change="rerun")
-    draw = (_method_tab, _schedule_tab, _dynamics_tab, _prior_tab, _optimiser_tab, _baselines_tab)  # as FORM_TABS
-    if not tabs[FORM_TABS.index("Schedule")].open and st.session_state.pop(SCHED_DRAWN, False):
+    tabs = dict(zip(FORM_TABS, st.tabs(list(FORM_TABS), key=FORM_TAB_KEY, on_change="rerun"), strict=True))
+    if not tabs["Schedule"].open and st.session_state.pop(SCHED_DRAWN, False):
         refresh_schedule_table()  # the table editor left: its edits go into the table it restarts from
-    for tab, draw_tab in zip(tabs, draw, strict=True):
+    for label, tab in tabs.items():
         if tab.open:
             with tab:
-                draw_tab()
+                FORM_TAB_DRAW[label]()

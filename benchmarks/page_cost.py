@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from app_load import POLL_MS, Server, browser_processes  # noqa: E402
+from app_load import POLL_MS, CpuMeter, Server, browser_processes  # noqa: E402
 from browser_testing import CHROMIUM, CHROMIUM_ARGS, SETTLED_JS, WATCH_RUNS_JS  # noqa: E402
 
 from app.pages import PAGES  # noqa: E402
@@ -52,21 +52,15 @@ def revision(root: Path) -> str:
 
 
 def cpu_seconds(procs) -> float:
-    total = 0.0
-    for p in procs:
-        try:
-            t = p.cpu_times()
-            total += t.user + t.system
-        except Exception:  # noqa: BLE001 - a process that ended meanwhile
-            pass
-    return total
+    """User + system CPU seconds of these processes so far (those that ended meanwhile left out)."""
+    return sum(CpuMeter._times(procs).values())
 
 
 class Checkout:
     """One checkout's server and its browser page."""
 
     def __init__(self, root: Path, browser):
-        self.root, self.browser = root, browser
+        self.root, self.browser, self.revision = root, browser, revision(root)
         self.server = Server(Path(tempfile.mkdtemp(prefix="page-cost-")), root=root)
 
     async def open(self) -> Checkout:
@@ -74,6 +68,11 @@ class Checkout:
         self.page = await self.context.new_page()
         await self.page.add_init_script(WATCH_RUNS_JS)
         return self
+
+    def cpu(self) -> tuple[float, float]:
+        """CPU seconds so far of Chromium's processes and of this server's (its process and its workers)."""
+        return (cpu_seconds(browser_processes(self.server)),
+                cpu_seconds([self.server.ps, *self.server.descendants()]))
 
     async def settled(self) -> None:
         await self.page.wait_for_function(SETTLED_JS, polling=POLL_MS, timeout=120_000)
@@ -89,8 +88,7 @@ class Checkout:
         browser_cpu, server_cpu, walls = [], [], []
         for _ in range(reruns):
             await page.evaluate("() => document.activeElement && document.activeElement.blur()")
-            b0, s0, t0 = (cpu_seconds(browser_processes(self.server)),
-                          cpu_seconds([self.server.ps, *self.server.descendants()]), time.perf_counter())
+            b0, s0, t0 = self.cpu() + (time.perf_counter(),)
             sent = await page.evaluate("() => window.__botsRuns.sent")
             for _ in range(20):  # the shortcut is ignored while the page still handles an earlier event: again
                 await page.keyboard.press("r")
@@ -101,11 +99,12 @@ class Checkout:
                 except PlaywrightTimeout:
                     continue
             else:
-                raise SystemExit(f"{self.root} /{url_path}: the page does not rerun on the r key")
+                raise SystemExit(f"{self.revision} /{url_path}: the page does not rerun on the r key")
             await self.settled()
             walls.append(time.perf_counter() - t0)
-            browser_cpu.append(cpu_seconds(browser_processes(self.server)) - b0)
-            server_cpu.append(cpu_seconds([self.server.ps, *self.server.descendants()]) - s0)
+            b1, s1 = self.cpu()
+            browser_cpu.append(b1 - b0)
+            server_cpu.append(s1 - s0)
         return {"elements": await page.evaluate(ELEMENTS_JS), "reruns": reruns,
                 "browser_cpu_s": round(statistics.median(browser_cpu), 3),
                 "server_cpu_s": round(statistics.median(server_cpu), 3),
@@ -115,15 +114,19 @@ class Checkout:
 async def run(roots: list[Path], reruns: int) -> dict:
     from playwright.async_api import async_playwright
 
-    out: dict[str, dict] = {revision(r): {} for r in roots}
+    out: dict[str, dict] = {}
     async with async_playwright() as p:
         browser = await p.chromium.launch(executable_path=str(CHROMIUM), args=[*CHROMIUM_ARGS, "--disable-gpu"])
-        checkouts = [await Checkout(r, browser).open() for r in roots]
+        checkouts: list[Checkout] = []
         try:
+            for r in roots:
+                checkouts.append(c := Checkout(r, browser))  # kept at once: its server is stopped below, whatever happens
+                await c.open()
+                out[c.revision] = {}
             for record in PAGES:
                 for c in checkouts:
-                    out[revision(c.root)][record.title] = row = await c.measure(record.url_path, reruns)
-                    print(f"{record.title:20s} {revision(c.root)}: {row['elements']:5d} elements, browser "
+                    out[c.revision][record.title] = row = await c.measure(record.url_path, reruns)
+                    print(f"{record.title:20s} {c.revision}: {row['elements']:5d} elements, browser "
                           f"{row['browser_cpu_s']:.2f} CPU-s, server {row['server_cpu_s']:.2f} CPU-s, "
                           f"{row['wall_s']:.2f} s per rerun", flush=True)
         finally:

@@ -27,6 +27,7 @@ from app_testing import (
     wait_until,
 )
 
+from app.form import FORM_TAB_KEY  # the form's tabs: only the open one is drawn
 from bots_engine.config import ConfigError, StudyConfig
 from bots_engine.export.verdict import format_probability
 from bots_engine.simulation import iterate_study, run_repetitions, run_study
@@ -36,7 +37,6 @@ from bots_engine.study.summary import summarise
 RESULT_TABS = ["Returns", "GP posterior", "Trust region", "Proposed parameters", "Participants", "Distributions",
                "Repetitions"]  # the results' tabs (app/views/design.py): one is drawn at a time
 RESULT_TABS_KEY = "design.results_tab"
-FORM_TAB_KEY = "design.form_tab"  # the form's tabs: only the open one is drawn
 
 
 def _run(at) -> None:

@@ -6,8 +6,9 @@ import io
 
 import pandas as pd
 import pytest
-from app_testing import chart_titled, load_tiny, metric, new_app, run_design, table_with, texts, tiny_config
+from app_testing import chart_titled, load_tiny, metric, new_app, open_tab, run_design, table_with, texts, tiny_config
 
+from app.form import FORM_TAB_KEY
 from bots_engine.config import StudyConfig
 from bots_engine.export.tables import decisions_table, rounds_table, study_plan
 from bots_engine.simulation import run_study
@@ -20,8 +21,7 @@ def test_plan_of_the_default_design_warns_beyond_two_years(monkeypatch, tmp_path
     # 14 rounds of 50 days: 700 days, under two years; but no days between rounds to analyse one
     assert [w.split(":")[0] for w in texts(at.warning)] == ["No days between rounds (days_between_rounds = 0)"]
     at.switch_page("views/design.py").run()
-    at.session_state["design.form_tab"] = "Schedule"  # only the form's open tab is drawn
-    at.run()
+    open_tab(at, FORM_TAB_KEY, "Schedule")  # only the form's open tab is drawn
     at.text_input(key="cfg.schedule.shorthand").set_value("R26B5").run()
     at.switch_page("views/plan.py").run()
     assert not at.exception
