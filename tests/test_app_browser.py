@@ -79,16 +79,28 @@ def _value(page, key: str) -> str:
 def _tab(page, name: str) -> None:
     """Open the tab ``name`` and wait until it is selected, its panel shows something and the panel's charts fill it.
 
-    The results' tabs on Design & simulate draw only the open one: the click reruns the page, waited for here.
+    The design form's tabs and the results' tabs on Design & simulate draw only the open one: the click reruns
+    the page, waited for here. The panel is looked up after that rerun: a run that draws one element less above
+    the tabs (a message shown once) draws them anew, under new ids.
     """
+    _idle(page)
     tab = page.get_by_role("tab", name=name).first
     tab.click()
+    sync_api.expect(tab).to_have_attribute("aria-selected", "true", timeout=30_000)
+    _idle(page)
     sync_api.expect(tab).to_have_attribute("aria-selected", "true", timeout=30_000)
     panel = page.locator(f'[role="tabpanel"][id="{tab.get_attribute("aria-controls")}"]')
     panel.wait_for(state="visible", timeout=30_000)
     panel.locator('[data-testid="stElementContainer"]').first.wait_for(timeout=60_000)
     _idle(page)
     wait_charts_drawn(page, panel.element_handle())
+
+
+def _tabs_id(page) -> str:
+    """The id the browser gave the first set of tabs on the page (new when it draws them anew)."""
+    panel = page.locator('[role="tablist"]').first.locator('[role="tab"][aria-selected="true"]').get_attribute(
+        "aria-controls")
+    return panel.rsplit("-tabpanel", 1)[0]
 
 
 def test_dashboard_in_browser(server):
@@ -130,7 +142,10 @@ def test_dashboard_in_browser(server):
             page.get_by_role("button", name="Load preset").click()
             page.get_by_text("Loaded preset tiny-demo.toml").wait_for(timeout=30_000)
             page.get_by_text("Valid design: TuRBO(qEI), 4 rounds (R4B3)").wait_for(timeout=30_000)
-            _tab(page, "Method & parameters")
+            _idle(page)
+            form_tabs = _tabs_id(page)
+            _tab(page, "Method & parameters")  # its run no longer shows "Loaded preset": the form stays where it was
+            assert _tabs_id(page) == form_tabs, "the form was drawn anew"
             _fill(page, "Repetitions", "3")  # three repetitions: the verdict against TS(Update) with an interval
             page.get_by_text("4 rounds (R4B3), 14 participants, 10-day episodes, 3 repetitions").wait_for(timeout=30_000)
             t1 = time.perf_counter()

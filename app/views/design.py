@@ -28,9 +28,11 @@ st.caption("Set up a multi-round study, check it, and simulate it: every round's
            "Returns are a participant's total daily step count over the episode, in the model's units (a real unit "
            "and its scale can be set on the Dynamics tab).")
 
-link_problem = st.session_state.pop(state.LINK_PROBLEM_KEY, None)
+# the messages shown once sit in slots drawn on every run: the form below them keeps its place, so the browser
+# does not draw it anew (under new ids) on the run after a message
+link_problem, link_slot = st.session_state.pop(state.LINK_PROBLEM_KEY, None), st.empty()
 if link_problem:
-    st.warning(state.md(link_problem))
+    link_slot.warning(state.md(link_problem))
 
 
 def _load_preset() -> None:
@@ -64,9 +66,9 @@ with c2:
     st.file_uploader("Open a design (TOML)", type=["toml"], key="upload.design",
                      help="a design saved from this page or the Study plan page, or any config `bots run` takes")
     st.button("Open the uploaded design", key="btn.load_upload", on_click=_load_upload)
-msg = st.session_state.pop("_preset_message", None)
+msg, msg_slot = st.session_state.pop("_preset_message", None), st.empty()
 if msg:
-    (st.success if msg[0] == "ok" else st.error)(state.md(msg[1]))
+    (msg_slot.success if msg[0] == "ok" else msg_slot.error)(state.md(msg[1]))
 
 form.render_form()
 config, problems = form.build_config()
